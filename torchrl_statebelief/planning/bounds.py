@@ -132,7 +132,7 @@ def _informed_matrix(pomdp: TabularPOMDP) -> torch.Tensor:
     rows = (actions[entry] * num_states + states[entry]) * num_obs + obs
     indices = torch.from_numpy(np.stack([rows, next_states[entry]]))
     size = (pomdp.num_actions * num_states * num_obs, num_states)
-    return _to_csr(torch.sparse_coo_tensor(indices, torch.from_numpy(values), size))
+    return _to_csr(torch.sparse_coo_tensor(indices, torch.from_numpy(values), size, check_invariants=False))
 
 
 def _iterate(step, alphas: torch.Tensor, *, tol: float, max_iterations: int) -> tuple[torch.Tensor, int, float]:
