@@ -81,7 +81,7 @@ class AlphaVectors:
             raise ValueError(f"phase must be 0 or 1, got {phase}.")
         alphas = self.alphas if phase == 0 else self.alphas[self.actions != REQUEST_VECTOR]
         if isinstance(belief, torch.Tensor):
-            return (belief.to(torch.float64) @ torch.from_numpy(alphas).T.to(belief.device)).amax(-1)
+            return (belief.to(torch.float64) @ torch.from_numpy(alphas.copy()).T.to(belief.device)).amax(-1)
         values = (np.asarray(belief, np.float64) @ alphas.T).max(-1)
         return float(values) if values.ndim == 0 else values
 

@@ -6,7 +6,7 @@ Conventions (thesis §4.2): ``transition[a, s, s'] = P(s' | s, a)``,
 
 The model is held as float64 NumPy arrays (the planners' hot paths run on them) and exposed
 as torch tensors sharing the same memory. Belief updates and expansions work on the
-belief's support and the sparse successor lists, so a belief with a small support costs
+belief's support and the a one-step reachability mask, so a belief with a small support costs
 little even on models with hundreds of states.
 """
 
@@ -67,7 +67,7 @@ class Expansion:
 
 
 class TabularPOMDP:
-    """A finite POMDP with validated arrays, exact belief updates and sparse successor lists.
+    """A finite POMDP with validated arrays, exact belief updates and a one-step reachability mask.
 
     Args:
         transition: ``[A, S, S]``, ``transition[a, s, s'] = P(s' | s, a)``; rows sum to 1.
@@ -94,7 +94,7 @@ class TabularPOMDP:
         >>> R = np.array([[1.0, -1.0], [-1.0, 1.0]])
         >>> pomdp = TabularPOMDP(T, O, R, 0.9, [0.5, 0.5])
         >>> posterior, p = pomdp.belief_update(pomdp.initial_belief, 0, 1)
-        >>> round(p, 3), posterior.round(3).tolist()
+        >>> round(p, 3), posterior.round(decimals=3).tolist()
         (0.45, [0.222, 0.778])
     """
 
@@ -161,10 +161,7 @@ class TabularPOMDP:
         self._terminal = terminal_mask
         self._legal = legal
         self.discount = float(discount)
-        self._successors = [
-            [np.flatnonzero(transition[action, state]) for state in range(num_states)]
-            for action in range(num_actions)
-        ]
+        self._reachable = (transition > 0).any(0)
 
     @property
     def num_states(self) -> int:
@@ -211,10 +208,6 @@ class TabularPOMDP:
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(transition, observation, reward)`` as the model's own NumPy arrays (read-only use)."""
         return self._transition, self._observation, self._reward
-
-    def successors(self, action: int, state: int) -> np.ndarray:
-        """Indices ``s'`` with ``P(s' | state, action) > 0``."""
-        return self._successors[action][state]
 
     def reward_bounds(self) -> tuple[float, float]:
         """``(R_min, R_max)`` over legal, non-terminal state-action pairs."""
@@ -275,8 +268,8 @@ class TabularPOMDP:
         belief = np.asarray(belief.detach().cpu() if isinstance(belief, torch.Tensor) else belief, np.float64)
         support = np.flatnonzero(belief)
         weights = belief[support]
-        reachable = np.unique(np.concatenate([self._successors[a][s] for a in range(self.num_actions) for s in support]))
-        predicted = weights @ self._transition[:, support][:, :, reachable]  # [A, R]
+        reachable = np.flatnonzero(self._reachable[support].any(0))
+        predicted = weights @ self._transition[:, support[:, None], reachable]  # [A, R]
         joint = predicted[:, :, None] * self._observation[:, reachable]  # [A, R, O]
         probability = joint.sum(1)  # [A, O]
         safe = np.where(probability > 0.0, probability, 1.0)
