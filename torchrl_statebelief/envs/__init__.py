@@ -1,0 +1,13 @@
+"""TorchRL environments that expose the privileged true state under ``"state"``.
+
+Examples:
+    >>> from torchrl_statebelief.envs import TabularPOMDPEnv
+    >>> from torchrl_statebelief.planning import domains
+    >>> env = TabularPOMDPEnv(domains.tag(), num_envs=2, seed=0)
+    >>> env.reset()["state"].shape
+    torch.Size([2])
+"""
+
+from torchrl_statebelief.envs.tabular import TabularPOMDPEnv
+
+__all__ = ["TabularPOMDPEnv"]
