@@ -8,6 +8,9 @@ Examples:
     torch.Size([2])
 """
 
+from torchrl_statebelief.envs.adapters import make_mpe2_spread, make_smacv2
+from torchrl_statebelief.envs.checkers import CheckersEnv
+from torchrl_statebelief.envs.spread import POSpreadEnv
 from torchrl_statebelief.envs.tabular import TabularPOMDPEnv
 
-__all__ = ["TabularPOMDPEnv"]
+__all__ = ["CheckersEnv", "POSpreadEnv", "TabularPOMDPEnv", "make_mpe2_spread", "make_smacv2"]
