@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 from pathlib import Path
 from typing import Any
 
@@ -47,13 +48,29 @@ def _payloads(data: bytes) -> list[bytes]:
     return payloads
 
 
-def read_offline_run(run_dir: Path) -> dict[str, Any]:
+def _records(run_file: Path, timeout: float) -> list[Any]:
+    """The run file's records, waiting until its "exit" record is on disk.
+
+    ``run.finish()`` can return before wandb-core has flushed the transaction log (seen under
+    load on 2 cores: a file holding only its 7-byte header right after ``finish``).
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        records = []
+        for payload in _payloads(run_file.read_bytes()):
+            record = wandb_internal_pb2.Record()
+            record.ParseFromString(payload)
+            records.append(record)
+        if any(record.WhichOneof("record_type") == "exit" for record in records) or time.monotonic() > deadline:
+            return records
+        time.sleep(0.1)
+
+
+def read_offline_run(run_dir: Path, *, timeout: float = 30.0) -> dict[str, Any]:
     """History rows, config and run id of the offline run under ``run_dir/wandb``."""
     (run_file,) = sorted(Path(run_dir).glob("wandb/offline-run-*/run-*.wandb"))
     history, config, run_id = [], {}, None
-    for payload in _payloads(run_file.read_bytes()):
-        record = wandb_internal_pb2.Record()
-        record.ParseFromString(payload)
+    for record in _records(run_file, timeout):
         kind = record.WhichOneof("record_type")
         if kind == "history":
             history.append(
