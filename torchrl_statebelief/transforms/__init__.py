@@ -1,4 +1,5 @@
-"""TorchRL env transforms: buy the privileged state (``StateRequest``), track the exact belief (``ExactBelief``).
+"""TorchRL env transforms: buy the privileged state (``StateRequest``), track the exact belief
+(``ExactBelief``), carry WBU's learned sub-belief through rollouts (``BeliefTransform``).
 
 Examples:
     >>> import torch
@@ -16,7 +17,8 @@ Examples:
     True
 """
 
+from torchrl_statebelief.transforms.belief_transform import BeliefTransform
 from torchrl_statebelief.transforms.exact_belief import ExactBelief
 from torchrl_statebelief.transforms.state_request import StateRequest
 
-__all__ = ["ExactBelief", "StateRequest"]
+__all__ = ["BeliefTransform", "ExactBelief", "StateRequest"]

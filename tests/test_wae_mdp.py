@@ -1,0 +1,240 @@
+"""WAE-MDP components and WAEMDPLoss: gradient penalty, gradient routing, keys, n_critic, a short learning check."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import InitTracker, TransformedEnv
+
+from torchrl_statebelief.envs import TabularPOMDPEnv
+from torchrl_statebelief.modules import WAEMDP, LipschitzCritic
+from torchrl_statebelief.objectives import WAEMDPLoss, gradient_penalty
+from torchrl_statebelief.planning import TabularPOMDP
+
+@pytest.fixture
+def one_thread():
+    """Learning checks run on one torch thread (the machine is shared); restored afterwards."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+SMALL = {"hidden": (16,), "encoder_hidden": (16,), "fused_hidden": (16,), "made_hidden": (16,)}
+
+
+def _wae(state_dim=3, observation_dim=4, num_actions=2, bits=5, **kwargs) -> WAEMDP:
+    return WAEMDP(state_dim, observation_dim, num_actions, bits, **{**SMALL, **kwargs})
+
+
+def _batch(n=12, state_dim=3, observation_dim=4, num_actions=2, *, init=True) -> TensorDict:
+    data = {
+        "state": torch.randn(n, state_dim),
+        "observation": torch.randn(n, observation_dim),
+        "action": torch.randint(num_actions, (n,)),
+        "next": {"state": torch.randn(n, state_dim), "observation": torch.randn(n, observation_dim), "reward": torch.randn(n, 1)},
+    }
+    if init:
+        flags = torch.zeros(n, 1, dtype=torch.bool)
+        flags[::3] = True
+        data["is_init"] = flags
+    return TensorDict(data, [n])
+
+
+# ---------------------------------------------------------------- the penalty
+def test_gradient_penalty_is_zero_for_a_unit_norm_linear_critic_and_positive_otherwise():
+    torch.manual_seed(0)
+    real, fake = torch.randn(64, 3), torch.randn(64, 3)
+    critic = torch.nn.Linear(3, 1)
+    with torch.no_grad():
+        critic.weight.copy_(torch.tensor([[2.0, -1.0, 2.0]]) / 3.0)  # unit norm: 1-Lipschitz, gradient norm 1
+    assert gradient_penalty(critic, real, fake).item() == pytest.approx(0.0, abs=1e-12)
+    with torch.no_grad():
+        critic.weight.mul_(0.5)  # gradient norm 0.5 everywhere: penalty (0.5 - 1)^2
+    assert gradient_penalty(critic, real, fake).item() == pytest.approx(0.25, rel=1e-6)
+    with torch.no_grad():
+        critic.weight.mul_(6.0)  # norm 3
+    assert gradient_penalty(critic, real, fake).item() == pytest.approx(4.0, rel=1e-6)
+    mlp_critic = LipschitzCritic(3, hidden=(8,))
+    assert gradient_penalty(mlp_critic, real, fake).item() > 0
+
+
+def test_gradient_penalty_trains_the_critic_only_and_works_under_no_grad():
+    critic = LipschitzCritic(2, context_dim=1, hidden=(8,))
+    real = torch.randn(10, 2, requires_grad=True)
+    fake = torch.randn(10, 2, requires_grad=True)
+    gp = gradient_penalty(critic, real, fake, torch.ones(10, 1))
+    gp.backward()
+    assert real.grad is None and fake.grad is None
+    assert sum(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in critic.parameters()) >= 2
+    with torch.no_grad():
+        assert gradient_penalty(critic, real, fake, torch.ones(10, 1)).item() >= 0
+
+
+# --------------------------------------------------------------- components
+def test_encoder_relaxed_bits_hard_bits_and_reset_bit():
+    wae = _wae()
+    state, obs = torch.randn(7, 3), torch.randn(7, 4)
+    logits = wae.encode_logits(state, obs)
+    relaxed = wae.encode(state, obs, hard=False)
+    assert torch.allclose(relaxed[:, :-1], torch.sigmoid(2 * logits / wae.encoder_temperature))
+    assert torch.equal(wae.encode(state, obs, hard=True)[:, :-1], (logits > 0).float())
+    assert (relaxed[:, -1] == 0).all()
+    wae.eval()
+    assert set(wae.encode(state, obs).unique().tolist()) <= {0.0, 1.0}
+    assert wae.reset_latent(torch.Size([2]))[:, -1].tolist() == [1.0, 1.0]
+
+
+def test_tabular_indices_are_one_hot_encoded():
+    wae = _wae(state_dim=5, observation_dim=3)
+    by_index = wae.encode(torch.tensor([4, 0]), torch.tensor([1, 2]), hard=False)
+    by_vector = wae.encode(torch.eye(5)[[4, 0]], torch.eye(3)[[1, 2]], hard=False)
+    assert torch.allclose(by_index, by_vector)
+    with pytest.raises(ValueError, match="state"):
+        wae.encode(torch.randn(2, 4), torch.randn(2, 3))
+
+
+def test_observation_model_variance_is_floored():
+    wae = _wae(min_observation_variance=0.01)
+    with torch.no_grad():
+        wae.observation_variance[-1].bias.fill_(-50.0)
+    z = wae.encode(torch.randn(4, 3), torch.randn(4, 4))
+    var = wae.observation_var(z)
+    assert (var >= 0.01).all() and torch.allclose(var, torch.full_like(var, 0.01), atol=1e-6)
+    dist = wae.observation_distribution(z)
+    assert dist.event_shape == (4,) and dist.log_prob(torch.randn(4, 4)).shape == (4,)
+
+
+# -------------------------------------------------------------------- loss
+def test_loss_outputs_and_gradient_routing():
+    torch.manual_seed(0)
+    wae = _wae()
+    loss = WAEMDPLoss(wae, critic_hidden=(16,))
+    out = loss(_batch())
+    assert set(loss.out_keys) == set(out.keys())
+    for key in loss.out_keys:
+        assert out[key].shape == () and torch.isfinite(out[key])
+    critics = loss.maximizer_parameters()
+    model = loss.minimizer_parameters()
+    assert {id(p) for p in critics}.isdisjoint({id(p) for p in model})
+    assert len(model) + len(critics) == len(list(loss.parameters()))
+
+    # the minimiser's terms reach every WAE-MDP component and no critic
+    WAEMDPLoss.minimizer_objective(out).backward(retain_graph=True)
+    assert all(p.grad is None for p in critics)
+    for name in ("encoder", "transition", "prior", "reward_model", "state_decoder", "observation_decoder", "observation_variance"):
+        grads = [p.grad for p in getattr(wae, name).parameters()]
+        assert any(g is not None and g.abs().sum() > 0 for g in grads), name
+    for p in model:
+        p.grad = None
+    # the critic's loss reaches the critics only
+    WAEMDPLoss.maximizer_objective(out).backward()
+    assert all(p.grad is None for p in model)
+    assert all(p.grad is not None for p in critics)
+
+
+def test_observation_regularizer_trains_the_variance_network_only():
+    wae = _wae()
+    loss = WAEMDPLoss(wae, critic_hidden=(16,))
+    loss(_batch())["loss_observation"].backward()
+    assert all(p.grad is not None for p in wae.observation_variance.parameters())
+    others = [wae.encoder, wae.observation_decoder, wae.transition, wae.state_decoder]
+    assert all(p.grad is None for m in others for p in m.parameters())
+
+
+def test_reconstruction_is_the_euclidean_norm_not_its_square():
+    torch.manual_seed(1)
+    wae = _wae()
+    loss = WAEMDPLoss(wae, critic_hidden=(8,))
+    td = _batch()
+    out = loss(td)
+    z = wae.encode(td["state"], td["observation"], hard=False)
+    z2 = wae.encode(td["next", "state"], td["next", "observation"], hard=False)
+    expected = (
+        (td["state"] - wae.decode_state(z)).norm(dim=-1)
+        + (td["observation"] - wae.observation_mean(z)).norm(dim=-1)
+        + (td["next", "state"] - wae.decode_state(z2)).norm(dim=-1)
+        + (td["next", "observation"] - wae.observation_mean(z2)).norm(dim=-1)
+    ).mean()
+    assert out["loss_reconstruction"].item() == pytest.approx(expected.item(), rel=1e-5)
+    reward = (td["next", "reward"].squeeze(-1) - wae.reward(z, td["action"], z2)).abs().mean()
+    assert out["loss_reward"].item() == pytest.approx(reward.item(), rel=1e-5)
+
+
+def test_n_critic_schedule():
+    loss = WAEMDPLoss(_wae(), critic_hidden=(8,), n_critic=5)
+    assert [i for i in range(15) if loss.minimizer_step(i)] == [4, 9, 14]
+    assert all(WAEMDPLoss(_wae(), critic_hidden=(8,), n_critic=1).minimizer_step(i) for i in range(3))
+    with pytest.raises(ValueError, match="n_critic"):
+        WAEMDPLoss(_wae(), n_critic=0)
+
+
+def test_keys_are_configurable_and_missing_keys_are_named():
+    loss = WAEMDPLoss(_wae(), critic_hidden=(8,))
+    td = _batch()
+    with pytest.raises(KeyError, match="is_init"):
+        loss(td.exclude("is_init"))
+    assert torch.isfinite(WAEMDPLoss(_wae(), critic_hidden=(8,), initial_transitions=False)(td.exclude("is_init"))["loss_transition"])
+    renamed = td.rename_key_("observation", "obs").rename_key_(("next", "observation"), ("next", "obs"))
+    with pytest.raises(KeyError) as info:
+        loss(renamed)
+    assert "reads 'observation'" in info.value.args[0] and "set_keys" in info.value.args[0]
+    loss.set_keys(observation="obs")
+    assert "obs" in loss.in_keys and ("next", "obs") in loss.in_keys
+    assert torch.isfinite(loss(renamed)["loss_reconstruction"])
+    with pytest.raises(ValueError, match="not an accepted"):
+        loss.set_keys(nonsense="x")
+
+
+def test_any_batch_shape_and_shape_errors():
+    loss = WAEMDPLoss(_wae(), critic_hidden=(8,))
+    td = _batch(12).reshape(3, 4)
+    assert torch.isfinite(loss(td)["loss_critic"])
+    bad = _batch()
+    bad["state"] = torch.randn(12, 5)
+    with pytest.raises(ValueError, match="state"):
+        loss(bad)
+
+
+# ---------------------------------------------------------- learning check
+def _toy_env(num_envs: int) -> TransformedEnv:
+    """4 states on a ring, 2 actions (stay / step), a noisy position sensor, reward in state 3."""
+    stay, step = torch.eye(4), torch.roll(torch.eye(4), 1, dims=1)
+    transition = torch.stack([0.9 * stay + 0.1 * step, 0.9 * step + 0.1 * stay])
+    observation = (0.6 * torch.eye(4) + 0.1)[None].repeat(2, 1, 1)
+    reward = torch.zeros(4, 2)
+    reward[3] = 1.0
+    pomdp = TabularPOMDP(transition, observation, reward, 0.9, torch.full((4,), 0.25))
+    env = TabularPOMDPEnv(pomdp, num_envs=num_envs, state_format="one_hot", observation_format="one_hot", max_steps=10, seed=0)
+    return TransformedEnv(env, InitTracker())
+
+
+@pytest.mark.parametrize("iterations", [pytest.param(300, id="fast"), pytest.param(1500, marks=pytest.mark.slow, id="slow")])
+def test_wae_mdp_learns_reconstruction_and_reward(iterations, one_thread):
+    torch.manual_seed(0)
+    env = _toy_env(64)
+    data = env.rollout(16, break_when_any_done=False).reshape(-1)  # 1024 transitions
+    wae = WAEMDP(4, 4, 2, 5, hidden=(32,), encoder_hidden=(32,), fused_hidden=(32,), made_hidden=(32,))
+    loss = WAEMDPLoss(wae, critic_hidden=(32,), n_critic=1, steady_state_coef=1.0, transition_coef=1.0)
+    opt_min = torch.optim.Adam(loss.minimizer_parameters(), lr=3e-3)
+    opt_max = torch.optim.Adam(loss.maximizer_parameters(), lr=3e-3)
+    first = None
+    for i in range(iterations):
+        batch = data[torch.randint(len(data), (256,))]
+        out = loss(batch)
+        if first is None:
+            first = out.detach()
+        opt_min.zero_grad()
+        opt_max.zero_grad()
+        (WAEMDPLoss.minimizer_objective(out) + WAEMDPLoss.maximizer_objective(out)).backward()
+        opt_max.step()
+        if loss.minimizer_step(i):
+            opt_min.step()
+    with torch.no_grad():
+        last = loss(data)
+    assert last["reconstruction_state"] < 0.5 * first["reconstruction_state"]
+    assert last["reconstruction_observation"] < 0.5 * first["reconstruction_observation"]
+    assert last["reward_error"] < first["reward_error"]
+    if iterations >= 1000:  # measured at 900 iterations: reconstruction_state 0.25, reward_error 0.034
+        assert last["reconstruction_state"] < 0.4 and last["reward_error"] < 0.1

@@ -1,0 +1,372 @@
+"""``WAEMDPLoss``: the WAE-MDP objective of WBU (thesis §5.3.2, Algorithm 7), a min-max TorchRL loss.
+
+For a batch of transitions ``(s, o, a, r, s', o')`` of the observation-augmented MDP, with
+``z = φ(s, o)`` and ``z' = φ(s', o')`` (relaxed encodings, reset bit 0), the *minimiser* (the
+WAE-MDP's parameters) gets
+
+=========================  =================================================================================
+key                        term (batch mean)
+=========================  =================================================================================
+``loss_reconstruction``    ``‖s - Ψ^S(z)‖₂ + ‖o - Ō_μ(z)‖₂ + ‖s' - Ψ^S(z')‖₂ + ‖o' - Ō_μ(z')‖₂`` (norms,
+                           not squares: the WAE cost)
+``loss_reward``            ``|r - R̄(z, a, z')|`` (``L_R`` of §5.3.2)
+``loss_steady_state``      ``α_ss · [F_ξ(z) - F_ξ(z̃)]``, ``z̃ ~ ξ̄`` (the latent prior): the dual estimate of
+                           ``W(φ ξ_π, ξ̄)``
+``loss_transition``        ``α_P · [F_P(z' | z, a) - F_P(z̃' | z, a)]``, ``z̃' ~ P̄(· | z, a)``: the local
+                           Wasserstein ``L_P`` (critic conditioned on ``(z, a)``); with ``is_init`` rows, also
+                           the reset transition ``z_I --0--> φ(s_0, o_0)`` (learns ``P̄(· | z_I, 0)``)
+``loss_observation``       ``w_O · [F_Ω(o') - F_Ω(õ')]``, ``õ' ~ N(sg Ō_μ(z'), Ō_σ²(sg z'))``: trains the
+                           variance network Ō_σ only (Algorithm 7, ``L_O``)
+=========================  =================================================================================
+
+and the *maximiser* (the three critics) gets ``loss_critic = -(W_ss + W_P + W_O) + λ_GP (GP_ξ + GP_P)
++ λ_GP^Ω GP_Ω``, with the gradient penalty ``E (‖∇_x F(x̂)‖ - 1)²`` at random interpolates
+(Gulrajani et al. 2017; :func:`gradient_penalty`).
+
+**Gradients are split by construction.** The minimiser's terms evaluate the critics with
+detached parameters; the critic's terms see detached inputs. So one ``backward`` of the sum of
+all ``loss_*`` entries gives each parameter group exactly its own gradient, and two optimizers
+(:meth:`WAEMDPLoss.minimizer_parameters`, :meth:`WAEMDPLoss.maximizer_parameters`) can step
+them; :meth:`WAEMDPLoss.minimizer_step` tells whether the minimiser steps this iteration
+(critics every iteration, the model every ``n_critic``-th).
+
+Examples:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from torchrl_statebelief.modules import WAEMDP
+    >>> wae = WAEMDP(3, 4, 2, 5, hidden=(16,), encoder_hidden=(16,), made_hidden=(16,))
+    >>> loss = WAEMDPLoss(wae, critic_hidden=(16,), n_critic=2)
+    >>> n = 8
+    >>> td = TensorDict({"state": torch.randn(n, 3), "observation": torch.randn(n, 4),
+    ...                  "action": torch.randint(2, (n,)), "is_init": torch.zeros(n, 1, dtype=torch.bool),
+    ...                  "next": {"state": torch.randn(n, 3), "observation": torch.randn(n, 4),
+    ...                           "reward": torch.randn(n, 1)}}, [n])
+    >>> out = loss(td)
+    >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+    ['loss_critic', 'loss_observation', 'loss_reconstruction', 'loss_reward', 'loss_steady_state', 'loss_transition']
+    >>> sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
+    >>> [loss.minimizer_step(i) for i in range(4)]
+    [False, True, False, True]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+from torchrl.objectives import LossModule
+
+from torchrl_statebelief import keys
+from torchrl_statebelief.modules.wae_mdp import WAEMDP, LipschitzCritic, as_features, call_with_detached_parameters
+
+__all__ = ["WAEMDPLoss", "gradient_penalty", "require"]
+
+
+def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> Tensor:
+    """``tensordict[key]``, or a ``KeyError`` that names the key, the loss and the keys present.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> try:
+        ...     require(TensorDict({}, []), ("next", "observation"), "MyLoss")
+        ... except KeyError as err:
+        ...     print("('next', 'observation')" in str(err))
+        True
+    """
+    value = tensordict.get(key, None)
+    if value is None:
+        present = sorted(str(k) for k in tensordict.keys(True, True))
+        raise KeyError(
+            f"{owner} reads {key!r}, which the input tensordict does not have (present: {present}). "
+            f"Rename it with {owner}.set_keys(...)."
+        )
+    return value
+
+
+def gradient_penalty(
+    critic: Callable[..., Tensor], real: Tensor, fake: Tensor, context: Tensor | None = None
+) -> Tensor:
+    """WGAN-GP's two-sided penalty ``E (‖∇_x F(x̂)‖₂ - 1)²``, ``x̂ = ε real + (1 - ε) fake``, ``ε ~ U(0, 1)``.
+
+    The inputs are detached: the penalty trains the critic only. Zero exactly when the
+    critic's gradient has unit norm at every interpolate (e.g. a linear critic with a
+    unit-norm weight), positive otherwise.
+
+    Args:
+        critic: ``F(x)`` or ``F(x, context)`` → ``[*B]`` (or ``[*B, 1]``).
+        real: samples ``[*B, d]`` of one distribution.
+        fake: samples ``[*B, d]`` of the other.
+        context: an optional context passed to the critic (not interpolated).
+
+    Examples:
+        >>> import torch
+        >>> lin = torch.nn.Linear(3, 1)
+        >>> with torch.no_grad():
+        ...     _ = lin.weight.copy_(torch.tensor([[0.6, 0.8, 0.0]]))
+        >>> gradient_penalty(lin, torch.randn(16, 3), torch.randn(16, 3)).abs().item() < 1e-10
+        True
+    """
+    if real.shape != fake.shape:
+        raise ValueError(f"real and fake must have the same shape, got {tuple(real.shape)} and {tuple(fake.shape)}.")
+    with torch.enable_grad():
+        eps = torch.rand(*real.shape[:-1], 1, dtype=real.dtype, device=real.device)
+        x = (eps * real.detach() + (1.0 - eps) * fake.detach()).requires_grad_(True)
+        out = critic(x) if context is None else critic(x, context.detach())
+        (grad,) = torch.autograd.grad(out.sum(), x, create_graph=True)
+    return ((grad.norm(dim=-1) - 1.0) ** 2).mean()
+
+
+def _critic_terms(
+    critic: LipschitzCritic, real: Tensor, fake: Tensor, context: Tensor | None
+) -> tuple[Tensor, Tensor]:
+    """(the minimiser's estimate, with the critic frozen; the critic's estimate, on detached inputs)."""
+    args_real = (real,) if context is None else (real, context)
+    args_fake = (fake,) if context is None else (fake, context)
+    for_minimiser = (
+        call_with_detached_parameters(critic, *args_real) - call_with_detached_parameters(critic, *args_fake)
+    ).mean()
+    detached = [t.detach() for t in args_real], [t.detach() for t in args_fake]
+    for_critic = (critic(*detached[0]) - critic(*detached[1])).mean()
+    return for_minimiser, for_critic
+
+
+class WAEMDPLoss(LossModule):
+    """The WAE-MDP min-max loss (module docstring: every term and its gradient routing).
+
+    Args:
+        wae_mdp: the :class:`~torchrl_statebelief.modules.WAEMDP` to train.
+
+    Keyword Args:
+        steady_state_coef: ``α_ss``. Defaults to 100 (RepeatPrevious).
+        transition_coef: ``α_P``. Defaults to 80 (RepeatPrevious).
+        reconstruction_coef: weight of the reconstruction term. Defaults to 1.
+        reward_coef: weight of the reward term. Defaults to 1.
+        observation_coef: weight of the observation regularizer. Defaults to 1.
+        gradient_penalty_coef: ``λ_GP`` of the latent critics. Defaults to 10.
+        observation_gradient_penalty_coef: ``λ_GP`` of the observation critic (50–1000 in the
+            authors' runs). Defaults to 100.
+        n_critic: the minimiser steps every ``n_critic``-th iteration. Defaults to 5.
+        critic_hidden: the critics' hidden widths. Defaults to ``(128, 128)``.
+        critic_activation: the critics' activation. Defaults to :class:`torch.nn.ELU`.
+        initial_transitions: learn ``P̄(· | z_I, 0)`` from the rows flagged ``"is_init"`` (written by
+            TorchRL's ``InitTracker``); the key is then required. Defaults to ``True``.
+
+    Keys (``set_keys``): ``state``, ``observation``, ``action``, ``reward`` (read under
+    ``"next"``), ``is_init``. ``state`` and ``observation`` are read at the root and under ``"next"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_statebelief.modules import WAEMDP
+        >>> wae = WAEMDP(2, 3, 2, 4, hidden=(8,), encoder_hidden=(8,), made_hidden=(8,))
+        >>> loss = WAEMDPLoss(wae, critic_hidden=(8,), initial_transitions=False)
+        >>> loss.set_keys(observation="obs")
+        >>> td = TensorDict({"state": torch.randn(4, 2), "obs": torch.randn(4, 3), "action": torch.tensor([0, 1, 1, 0]),
+        ...                  "next": {"state": torch.randn(4, 2), "obs": torch.randn(4, 3), "reward": torch.zeros(4, 1)}}, [4])
+        >>> out = loss(td)
+        >>> opt_min = torch.optim.Adam(loss.minimizer_parameters())
+        >>> opt_max = torch.optim.Adam(loss.maximizer_parameters())
+        >>> (loss.minimizer_objective(out) + loss.maximizer_objective(out)).backward()
+        >>> opt_max.step(); opt_min.step() if loss.minimizer_step(4) else None
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (``loss.set_keys(state=..., ...)``).
+
+        Attributes:
+            state: the privileged state. Defaults to ``"state"``.
+            observation: the observation. Defaults to ``"observation"``.
+            action: the action (index or one-hot). Defaults to ``"action"``.
+            reward: the reward, read under ``"next"``. Defaults to ``"reward"``.
+            is_init: the first-step flag of ``InitTracker``. Defaults to ``"is_init"``.
+        """
+
+        state: NestedKey = keys.STATE
+        observation: NestedKey = keys.OBSERVATION
+        action: NestedKey = keys.ACTION
+        reward: NestedKey = keys.REWARD
+        is_init: NestedKey = keys.IS_INIT
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = None
+
+    MINIMIZER_KEYS = ("loss_reconstruction", "loss_reward", "loss_steady_state", "loss_transition", "loss_observation")
+    MAXIMIZER_KEYS = ("loss_critic",)
+
+    def __init__(
+        self,
+        wae_mdp: WAEMDP,
+        *,
+        steady_state_coef: float = 100.0,
+        transition_coef: float = 80.0,
+        reconstruction_coef: float = 1.0,
+        reward_coef: float = 1.0,
+        observation_coef: float = 1.0,
+        gradient_penalty_coef: float = 10.0,
+        observation_gradient_penalty_coef: float = 100.0,
+        n_critic: int = 5,
+        critic_hidden: Sequence[int] = (128, 128),
+        critic_activation: type[nn.Module] = nn.ELU,
+        initial_transitions: bool = True,
+    ) -> None:
+        super().__init__()
+        if isinstance(n_critic, bool) or not isinstance(n_critic, int) or n_critic < 1:
+            raise ValueError(f"n_critic must be a positive int, got {n_critic!r}.")
+        self.wae_mdp = wae_mdp
+        self.steady_state_coef = float(steady_state_coef)
+        self.transition_coef = float(transition_coef)
+        self.reconstruction_coef = float(reconstruction_coef)
+        self.reward_coef = float(reward_coef)
+        self.observation_coef = float(observation_coef)
+        self.gradient_penalty_coef = float(gradient_penalty_coef)
+        self.observation_gradient_penalty_coef = float(observation_gradient_penalty_coef)
+        self.n_critic = n_critic
+        self.initial_transitions = bool(initial_transitions)
+        latent, events = wae_mdp.latent_dim, wae_mdp.event_dim
+        self.steady_state_critic = LipschitzCritic(events, hidden=critic_hidden, activation=critic_activation)
+        self.transition_critic = LipschitzCritic(
+            events, context_dim=latent + wae_mdp.num_actions, hidden=critic_hidden, activation=critic_activation
+        )
+        self.observation_critic = LipschitzCritic(
+            wae_mdp.observation_dim, hidden=critic_hidden, activation=critic_activation
+        )
+
+    # ------------------------------------------------------------ plumbing
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        k = self.tensor_keys
+        out = [k.state, k.observation, k.action, keys.next_key(k.reward), keys.next_key(k.state), keys.next_key(k.observation)]
+        if self.initial_transitions:
+            out.append(k.is_init)
+        return out
+
+    @property
+    def out_keys(self) -> list[str]:
+        return [
+            *self.MINIMIZER_KEYS,
+            *self.MAXIMIZER_KEYS,
+            "wasserstein_steady_state",
+            "wasserstein_transition",
+            "wasserstein_observation",
+            "gradient_penalty",
+            "reconstruction_state",
+            "reconstruction_observation",
+            "reward_error",
+            "observation_std",
+        ]
+
+    def minimizer_parameters(self) -> list[nn.Parameter]:
+        """The WAE-MDP's parameters (encoder, P̄, ξ̄, R̄, decoders, Ō_σ): one optimizer."""
+        return list(self.wae_mdp.parameters())
+
+    def maximizer_parameters(self) -> list[nn.Parameter]:
+        """The critics' parameters: the other optimizer."""
+        critics = (self.steady_state_critic, self.transition_critic, self.observation_critic)
+        return [p for critic in critics for p in critic.parameters()]
+
+    def minimizer_step(self, iteration: int) -> bool:
+        """Whether the minimiser steps at ``iteration`` (0-based): every ``n_critic``-th, after the critics."""
+        return (int(iteration) + 1) % self.n_critic == 0
+
+    @classmethod
+    def minimizer_objective(cls, out: TensorDictBase) -> Tensor:
+        """The sum of the minimiser's ``loss_*`` terms of a forward's output."""
+        return sum(out.get(k) for k in cls.MINIMIZER_KEYS)
+
+    @classmethod
+    def maximizer_objective(cls, out: TensorDictBase) -> Tensor:
+        """The critics' loss (``loss_critic``) of a forward's output."""
+        return out.get("loss_critic")
+
+    # -------------------------------------------------------------- forward
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The loss terms (``loss_*``) and diagnostics for a batch of transitions (any batch shape)."""
+        name = type(self).__name__
+        k = self.tensor_keys
+        td = tensordict.reshape(-1)
+        batch = td.batch_size
+        n = batch[0]
+        if n == 0:
+            raise ValueError(f"{name} got an empty batch.")
+        wae = self.wae_mdp
+
+        state = as_features(require(td, k.state, name), wae.state_dim, batch, name="state")
+        observation = as_features(require(td, k.observation, name), wae.observation_dim, batch, name="observation")
+        action = wae.one_hot(require(td, k.action, name), batch)
+        reward = require(td, keys.next_key(k.reward), name).reshape(n).to(state.dtype)
+        next_state = as_features(require(td, keys.next_key(k.state), name), wae.state_dim, batch, name="next state")
+        next_observation = as_features(
+            require(td, keys.next_key(k.observation), name), wae.observation_dim, batch, name="next observation"
+        )
+
+        z = wae.encode(state, observation, hard=False, batch_shape=batch)
+        z_next = wae.encode(next_state, next_observation, hard=False, batch_shape=batch)
+
+        # reconstruction (Euclidean norms) and reward
+        rec_state = (state - wae.decode_state(z)).norm(dim=-1) + (next_state - wae.decode_state(z_next)).norm(dim=-1)
+        rec_obs = (observation - wae.observation_mean(z)).norm(dim=-1) + (
+            next_observation - wae.observation_mean(z_next)
+        ).norm(dim=-1)
+        reward_error = (reward - wae.reward(z, action, z_next)).abs()
+
+        # local transition Wasserstein, conditioned on (z, a); plus the reset transitions
+        latents, actions, targets = z, action, z_next[..., :-1]
+        if self.initial_transitions:
+            first = require(td, k.is_init, name).reshape(n, -1).any(-1)
+            if bool(first.any()):
+                count = int(first.sum())
+                latents = torch.cat([latents, wae.reset_latent(torch.Size([count]), dtype=z.dtype)], 0)
+                actions = torch.cat([actions, action.new_zeros(count, wae.num_actions)], 0)
+                targets = torch.cat([targets, z[first][..., :-1]], 0)
+        predicted = wae.transition_distribution(latents, actions).rsample()
+        context = torch.cat([latents, actions], -1)
+        w_transition_min, w_transition = _critic_terms(self.transition_critic, targets, predicted, context)
+        gp_transition = gradient_penalty(self.transition_critic, targets, predicted, context)
+
+        # steady state: encoded states against the latent prior
+        prior_sample = wae.prior_distribution(batch).rsample()
+        w_steady_min, w_steady = _critic_terms(self.steady_state_critic, z[..., :-1], prior_sample, None)
+        gp_steady = gradient_penalty(self.steady_state_critic, z[..., :-1], prior_sample)
+
+        # observation regularizer: trains the variance network only
+        z_obs = z_next.detach()
+        mean = wae.observation_mean(z_obs).detach()
+        std = wae.observation_var(z_obs).sqrt()
+        sampled_obs = mean + std * torch.randn_like(mean)
+        w_obs_min, w_obs = _critic_terms(self.observation_critic, next_observation, sampled_obs, None)
+        gp_obs = gradient_penalty(self.observation_critic, next_observation, sampled_obs)
+
+        gp_latent = gp_steady + gp_transition
+        loss_critic = (
+            -(w_steady + w_transition + w_obs)
+            + self.gradient_penalty_coef * gp_latent
+            + self.observation_gradient_penalty_coef * gp_obs
+        )
+        return TensorDict(
+            {
+                "loss_reconstruction": self.reconstruction_coef * (rec_state + rec_obs).mean(),
+                "loss_reward": self.reward_coef * reward_error.mean(),
+                "loss_steady_state": self.steady_state_coef * w_steady_min,
+                "loss_transition": self.transition_coef * w_transition_min,
+                "loss_observation": self.observation_coef * w_obs_min,
+                "loss_critic": loss_critic,
+                "wasserstein_steady_state": w_steady.detach(),
+                "wasserstein_transition": w_transition.detach(),
+                "wasserstein_observation": w_obs.detach(),
+                "gradient_penalty": (gp_latent + gp_obs).detach(),
+                "reconstruction_state": rec_state.mean().detach(),
+                "reconstruction_observation": rec_obs.mean().detach(),
+                "reward_error": reward_error.mean().detach(),
+                "observation_std": std.mean().detach(),
+            },
+            batch_size=[],
+        )
