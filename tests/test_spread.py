@@ -215,14 +215,12 @@ def test_partial_reset_only_touches_the_masked_envs():
 
 
 def test_the_docs_examples_run(capsys):
-    """Every python block of the envs page runs (the page may since have been merged into docs/envs.md)."""
+    """Every Checkers / POSpread python block of docs/envs.md runs."""
     import re
     from pathlib import Path
 
     docs = Path(__file__).resolve().parents[1] / "docs"
-    page = docs / "envs_checkers_spread.md"
-    if not page.exists():
-        page = docs / "envs.md"
+    page = docs / "envs.md"
     text = page.read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.DOTALL)
     blocks = [block for block in blocks if "CheckersEnv" in block or "POSpreadEnv" in block]

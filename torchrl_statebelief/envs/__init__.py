@@ -10,7 +10,18 @@ Examples:
 
 from torchrl_statebelief.envs.adapters import make_mpe2_spread, make_smacv2
 from torchrl_statebelief.envs.checkers import CheckersEnv
+from torchrl_statebelief.envs.microbattle import MapSpec, MicroBattleEnv, available_maps, register_map
 from torchrl_statebelief.envs.spread import POSpreadEnv
 from torchrl_statebelief.envs.tabular import TabularPOMDPEnv
 
-__all__ = ["CheckersEnv", "POSpreadEnv", "TabularPOMDPEnv", "make_mpe2_spread", "make_smacv2"]
+__all__ = [
+    "CheckersEnv",
+    "MapSpec",
+    "MicroBattleEnv",
+    "POSpreadEnv",
+    "TabularPOMDPEnv",
+    "available_maps",
+    "make_mpe2_spread",
+    "make_smacv2",
+    "register_map",
+]

@@ -1,0 +1,207 @@
+"""MicroBattleEnv throughput: env steps per second (battles × steps / s) with random legal actions.
+
+    python bench/env_throughput.py [--maps 3m 5m_vs_6m 27m_vs_30m] [--num-envs 1 8 64 256 1024]
+                                   [--seconds 1.5] [--threads 1]
+
+Each (map, num_envs) runs in a fresh interpreter with ``torch.set_num_threads(1)`` (one CPU core),
+so its peak resident memory is its own. Two loops are timed:
+
+* ``env``: what a collector does — ``env.rand_action(td)`` (uniform over the action mask) then
+  ``env.step_and_maybe_reset(td)`` (TorchRL's ``step``, ``step_mdp`` and partial ``_reset``);
+* ``raw``: the same work without TorchRL's wrapper — ``env.rand_action`` then ``env._step`` and,
+  when a battle ended, ``env._reset`` on the ``"_reset"`` mask.
+
+Both loops alternate in short repetitions (``--repeats``) and the medians are reported, so that
+other processes on a shared machine disturb both alike; their ratio is TorchRL's overhead.
+Prints a table and writes ``bench/results/env_throughput.json``.
+The target of the task: ≥ 20,000 env steps/s at 64 battles on 5m_vs_6m on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+MAPS = ("3m", "5m_vs_6m", "27m_vs_30m")
+NUM_ENVS = (1, 8, 64, 256, 1024)
+TARGET = {"map": "5m_vs_6m", "num_envs": 64, "env_steps_per_s": 20_000}
+PEERS = (
+    "peers from FACTS.md (2-core CPU, random actions, not measured here): SMAX (jaxmarl 0.2, JAX) 16-59k env "
+    "steps/s at 64 envs after a 5-7 s compile; numpy prototype 25k and torch prototype 17.7k at 32 envs; "
+    "VMAS 1.7-10k at 32 envs"
+)
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def _timed(loop, seconds: float, chunk: int) -> tuple[int, float]:
+    steps, start = 0, time.perf_counter()
+    while True:
+        loop(chunk)
+        steps += chunk
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return steps, elapsed
+
+
+def _median(values: list[float]) -> float:
+    ordered = sorted(values)
+    middle = len(ordered) // 2
+    return ordered[middle] if len(ordered) % 2 else 0.5 * (ordered[middle - 1] + ordered[middle])
+
+
+def worker(map_name: str, num_envs: int, seconds: float, threads: int, repeats: int) -> dict:
+    import torch
+
+    torch.set_num_threads(threads)
+    from torchrl_statebelief.envs.microbattle import MicroBattleEnv
+
+    baseline_rss = _peak_rss_mb()
+    env = MicroBattleEnv(map_name, num_envs=num_envs, seed=0)
+    state = {"td": env.reset()}
+
+    def env_loop(n: int) -> None:
+        td = state["td"]
+        for _ in range(n):
+            env.rand_action(td)
+            _, td = env.step_and_maybe_reset(td)
+        state["td"] = td
+
+    def raw_loop(n: int) -> None:
+        td = state["td"]
+        for _ in range(n):
+            env.rand_action(td)
+            out = env._step(td)
+            done = out["done"]
+            if bool(done.any()):
+                env._reset(out.set("_reset", done))
+        state["td"] = td
+
+    chunk = max(2, min(50, 20_000 // (num_envs * env.n_agents)))
+    env_loop(3)  # warm-up
+    raw_loop(3)
+    # alternate short repetitions of both loops: a noisy (shared) machine disturbs both alike
+    env_rates, raw_rates, env_steps = [], [], 0
+    for _ in range(repeats):
+        steps, elapsed = _timed(env_loop, seconds / repeats, chunk)
+        env_rates.append(steps * num_envs / elapsed)
+        env_steps += steps
+        steps, elapsed = _timed(raw_loop, seconds / repeats, chunk)
+        raw_rates.append(steps * num_envs / elapsed)
+    env_rate, raw_rate = _median(env_rates), _median(raw_rates)
+    peak = _peak_rss_mb()
+    return {
+        "map": map_name,
+        "num_envs": num_envs,
+        "n_agents": env.n_agents,
+        "n_units": env.n_agents + env.n_enemies,
+        "env_steps_per_s": round(env_rate, 1),
+        "env_steps_per_s_best": round(max(env_rates), 1),
+        "env_step_ms": round(num_envs / env_rate * 1e3, 4),
+        "raw_steps_per_s": round(raw_rate, 1),
+        "raw_step_ms": round(num_envs / raw_rate * 1e3, 4),
+        "torchrl_overhead_fraction": round(1.0 - env_rate / raw_rate, 3) if raw_rate > 0 else None,
+        "timed_steps": env_steps,
+        "peak_rss_mb": round(peak, 1),
+        "peak_rss_over_import_mb": round(peak - baseline_rss, 1),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--maps", nargs="+", default=list(MAPS))
+    parser.add_argument("--num-envs", nargs="+", type=int, default=list(NUM_ENVS))
+    parser.add_argument("--seconds", type=float, default=2.0, help="time per loop and configuration")
+    parser.add_argument("--repeats", type=int, default=5, help="alternating repetitions; the median is reported")
+    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (1 = one CPU core)")
+    parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "env_throughput.json")
+    parser.add_argument("--worker", nargs=2, metavar=("MAP", "NUM_ENVS"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+
+    if args.worker:
+        print(json.dumps(worker(args.worker[0], int(args.worker[1]), args.seconds, args.threads, args.repeats)))
+        return
+
+    import torch
+    import torchrl
+
+    root = Path(__file__).resolve().parents[1]
+    environment = dict(os.environ)
+    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), environment.get("PYTHONPATH")]))
+    rows = []
+    header = (
+        f"{'map':12s} {'envs':>5s} {'env steps/s':>12s} {'ms/step':>9s} {'raw steps/s':>12s} {'raw ms':>9s} "
+        f"{'TorchRL':>8s} {'best':>10s} {'peak MB':>8s} {'+MB':>7s} {'load':>5s}"
+    )
+    print(f"MicroBattleEnv throughput, random legal actions, torch.set_num_threads({args.threads})")
+    print(header)
+    for map_name in args.maps:
+        for num_envs in args.num_envs:
+            command = [sys.executable, __file__, "--worker", map_name, str(num_envs), "--seconds",
+                       str(args.seconds), "--threads", str(args.threads), "--repeats", str(args.repeats)]
+            output = subprocess.run(command, capture_output=True, text=True, check=True, env=environment).stdout
+            row = json.loads(output.strip().splitlines()[-1])
+            rows.append(row)
+            print(
+                f"{row['map']:12s} {row['num_envs']:5d} {row['env_steps_per_s']:12,.0f} {row['env_step_ms']:9.3f} "
+                f"{row['raw_steps_per_s']:12,.0f} {row['raw_step_ms']:9.3f} "
+                f"{100 * row['torchrl_overhead_fraction']:7.1f}% {row['env_steps_per_s_best']:10,.0f} "
+                f"{row['peak_rss_mb']:8.1f} {row['peak_rss_over_import_mb']:7.1f} {row['load_average_1min']:5.2f}",
+                flush=True,
+            )
+
+    target_row = next(
+        (r for r in rows if r["map"] == TARGET["map"] and r["num_envs"] == TARGET["num_envs"]), None
+    )
+    met = None if target_row is None else target_row["env_steps_per_s"] >= TARGET["env_steps_per_s"]
+    if target_row is not None:
+        print(
+            f"target: >= {TARGET['env_steps_per_s']:,} env steps/s at {TARGET['num_envs']} battles on "
+            f"{TARGET['map']}: {target_row['env_steps_per_s']:,.0f} -> {'met' if met else 'NOT met'}"
+        )
+    has_jaxmarl = importlib.util.find_spec("jaxmarl") is not None
+    jaxmarl_note = (
+        "jaxmarl is installed but SMAX is not benchmarked by this script"
+        if has_jaxmarl
+        else "jaxmarl is not installed: no SMAX measurement on this machine"
+    )
+    print(jaxmarl_note)
+    print(PEERS)
+    print(
+        "env/raw steps/s: medians of the repetitions; best = the fastest env repetition; TorchRL = share of the "
+        "env loop spent in TorchRL's step/step_mdp/maybe_reset around env._step/_reset; peak MB = the worker's "
+        "peak RSS, +MB = over the RSS after imports; load = 1-min load average (other processes share the cores)"
+    )
+    report = {
+        "benchmark": "MicroBattleEnv env steps per second (battles x steps / s), random legal actions",
+        "threads": args.threads,
+        "seconds_per_loop": args.seconds,
+        "repeats": args.repeats,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torchrl": torchrl.__version__,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'unknown cpu'}",
+        "target": {**TARGET, "met": met},
+        "jaxmarl": jaxmarl_note,
+        "peers": PEERS,
+        "results": rows,
+    }
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()

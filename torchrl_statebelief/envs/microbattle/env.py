@@ -1,0 +1,398 @@
+"""``MicroBattleEnv``: a batched, pure-torch, SMAC-like TorchRL environment.
+
+``num_envs`` battles of one map run side by side; every :meth:`~torchrl.envs.EnvBase.step`
+advances all of them with tensor ops (see :mod:`torchrl_statebelief.envs.microbattle.sim` for
+the mechanics and :mod:`~torchrl_statebelief.envs.microbattle.units` for the unit numbers and
+their sources). Finished battles are restarted by TorchRL's partial reset (the ``"_reset"``
+mask), so collectors and ``env.rollout(..., break_when_any_done=False)`` run continuously.
+
+Keys (``torchrl_statebelief.keys``), for ``B = num_envs``, ``N = n_agents``, ``A = n_actions``:
+
+* ``("agents", "observation")`` float32 ``[B, N, obs_dim]``: what each agent sees (zeros when dead);
+* ``("agents", "action_mask")`` bool ``[B, N, A]``: the legal actions (an observation);
+* ``("agents", "action")`` ``Categorical(A)`` ``[B, N]``: the agents' actions;
+* ``"state"`` float32 ``[B, state_dim]``: the privileged true state;
+* ``"battle_won"`` bool ``[B, 1]``: set in the ``"next"`` of the step that wins the battle;
+* ``"reward"`` float32 ``[B, 1]`` (under ``"next"``): the team reward, at most 20 per episode;
+* ``"done"``, ``"terminated"``, ``"truncated"`` bool ``[B, 1]``: the battle is over; won, lost,
+  drawn or timed out; timed out when ``timeout_is_truncation=True`` (then not terminated).
+
+Actions follow SMAC: 0 no-op (dead agents only), 1 stop, 2–5 move north/south/east/west,
+``6 + k`` attack enemy ``k`` (heal ally ``k`` for a medivac), legal only if the target is alive and
+in range.
+
+**Observation** of agent ``i`` (all zeros when ``i`` is dead), concatenated:
+``[move_ok(4) | enemy 0 … enemy n_e-1 | ally j ≠ i … | own hp, own shield, own type one-hot]``,
+each observed unit as ``[visible, actionable, distance/sight, dx/sight, dy/sight, hp/max_hp,
+shield/max_shield, type one-hot]``, zeros unless the unit is alive and within ``i``'s sight.
+The one-hot spans the unit types present on the map (``env.unit_type_names``).
+
+**State**: for every unit (allies then enemies) ``[hp/max_hp, shield/max_shield,
+cooldown/max_cooldown, x, y (centred and scaled to [-1, 1]), type one-hot]`` (zeros for dead
+units), then, with ``state_last_action``, every agent's previous action one-hot (all zeros right
+after a reset, as in SMAC).
+
+**Reward** (SMAC, ``reward_only_positive``): damage dealt to the enemies' hp + shields
+(counted only below each enemy's previous low, so healing and shield regeneration cannot be
+farmed), + 10 per enemy killed, + 200 for the win, divided by
+``(Σ enemies' max hp + shield + 10·n_enemies + 200) / 20``: an episode's return is at most 20 and
+never negative. A time-out is a defeat.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_statebelief import keys
+from torchrl_statebelief.envs.microbattle.maps import MapSpec, get_map
+from torchrl_statebelief.envs.microbattle.sim import BattleSim, BattleTables
+
+__all__ = ["MicroBattleEnv", "random_legal_actions"]
+
+
+def random_legal_actions(mask: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Draws one action uniformly among the legal ones of every row of ``mask``.
+
+    Args:
+        mask: bool ``[..., n_actions]``, at least one ``True`` per row.
+        generator: the random source (torch's global one if ``None``).
+
+    Returns:
+        int64 ``mask.shape[:-1]``.
+
+    Examples:
+        >>> mask = torch.tensor([[True, False, False], [False, True, True]])
+        >>> random_legal_actions(mask, torch.Generator().manual_seed(0))[0].item()
+        0
+    """
+    noise = torch.rand(mask.shape, generator=generator, device=mask.device)
+    return noise.masked_fill_(~mask, -1.0).argmax(-1)
+
+
+class MicroBattleEnv(EnvBase):
+    """SMAC-like micro-management battles, ``num_envs`` at a time, in pure torch.
+
+    Args:
+        map_name: a registered map (see :func:`~torchrl_statebelief.envs.microbattle.available_maps`)
+            or a :class:`~torchrl_statebelief.envs.microbattle.MapSpec`.
+
+    Keyword Args:
+        num_envs: battles stepped together (the batch size). Defaults to 1.
+        device: where the battles live. Defaults to ``"cpu"``.
+        seed: seeds the env's generators (spawn jitter, :meth:`rand_action`); ``None`` draws one
+            from torch's global generator.
+        strict_actions: raise a ``ValueError`` naming the battle, the agent and the action when an
+            action is not legal (default). ``False`` replaces illegal actions with stop (no-op for
+            dead agents).
+        timeout_is_truncation: a time-out sets ``truncated`` instead of ``terminated`` (SMAC, and
+            this env by default, treat it as a terminal defeat).
+        state_last_action: append every agent's last action (one-hot) to ``"state"``.
+        **overrides: fields of the map's :class:`MapSpec` to change, e.g. ``episode_limit=50``.
+
+    Raises:
+        ValueError: an unknown map (the message lists the known ones) or a bad ``num_envs``.
+        TypeError: an override that is not a ``MapSpec`` field.
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> env = MicroBattleEnv("3m", num_envs=4, seed=0)
+        >>> check_env_specs(env)
+        >>> env.n_agents, env.n_actions, env.observation_spec["agents", "observation"].shape
+        (3, 9, torch.Size([4, 3, 47]))
+        >>> rollout = env.rollout(200, break_when_any_done=False)   # random legal actions
+        >>> rollout["next", "reward"].shape
+        torch.Size([4, 200, 1])
+        >>> bool(rollout["next", "reward"].sum(1).max() <= 20.0)
+        True
+    """
+
+    def __init__(
+        self,
+        map_name: str | MapSpec = "3m",
+        *,
+        num_envs: int = 1,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+        strict_actions: bool = True,
+        timeout_is_truncation: bool = False,
+        state_last_action: bool = True,
+        **overrides,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}.")
+        if isinstance(map_name, MapSpec):
+            spec, name = map_name, "custom"
+        else:
+            spec, name = get_map(map_name), map_name
+        if overrides:
+            spec = spec.replace(**overrides)
+        device = torch.device(device)
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.map_name = name
+        self.map_spec = spec
+        self.strict_actions = bool(strict_actions)
+        self.timeout_is_truncation = bool(timeout_is_truncation)
+        self.state_last_action = bool(state_last_action)
+        self._tables = BattleTables(spec, device)
+        self._sim = BattleSim(self._tables, num_envs, timeout_is_truncation=self.timeout_is_truncation)
+        self._generator = torch.Generator(device=device)
+        self._action_generator = torch.Generator(device=device)
+        self._make_specs()
+        self._false = torch.zeros(num_envs, 1, dtype=torch.bool, device=device)
+        self._observe()
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self.set_seed(seed)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_agents(self) -> int:
+        """Number of controlled agents."""
+        return self._tables.n_allies
+
+    @property
+    def n_enemies(self) -> int:
+        return self._tables.n_enemies
+
+    @property
+    def n_actions(self) -> int:
+        """``6 + max(n_enemies, n_agents)`` with medivacs, else ``6 + n_enemies``."""
+        return self._tables.n_actions
+
+    @property
+    def obs_dim(self) -> int:
+        return self._tables.obs_dim
+
+    @property
+    def state_dim(self) -> int:
+        """Width of ``"state"`` (including the last actions when ``state_last_action``)."""
+        return self._tables.state_dim + (self.n_agents * self.n_actions if self.state_last_action else 0)
+
+    @property
+    def episode_limit(self) -> int:
+        return self._tables.episode_limit
+
+    @property
+    def unit_type_names(self) -> tuple[str, ...]:
+        """The unit types of the type one-hots, in order."""
+        return self._tables.type_names
+
+    @property
+    def reward_scale(self) -> float:
+        """Raw reward (damage + 10/kill + 200/win) divided by this gives the env's reward."""
+        return self._tables.reward_scale
+
+    @property
+    def group_map(self) -> dict[str, list[str]]:
+        """TorchRL's multi-agent group map: one group ``"agents"``."""
+        return {keys.AGENTS: [f"agent_{i}" for i in range(self.n_agents)]}
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        batch, device = self.batch_size, self.device
+        n, a = self.n_agents, self.n_actions
+        flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
+        agents = Composite(
+            {
+                "observation": Unbounded(shape=(*batch, n, self.obs_dim), dtype=torch.float32, device=device),
+                "action_mask": Categorical(2, shape=(*batch, n, a), dtype=torch.bool, device=device),
+            },
+            shape=(*batch, n),
+            device=device,
+        )
+        self.observation_spec = Composite(
+            {
+                keys.AGENTS: agents,
+                keys.STATE: Unbounded(shape=(*batch, self.state_dim), dtype=torch.float32, device=device),
+                keys.BATTLE_WON: flag.clone(),
+            },
+            shape=batch,
+            device=device,
+        )
+        self.full_action_spec = Composite(
+            {
+                keys.AGENTS: Composite(
+                    {"action": Categorical(a, shape=(*batch, n), dtype=torch.int64, device=device)},
+                    shape=(*batch, n),
+                    device=device,
+                )
+            },
+            shape=batch,
+            device=device,
+        )
+        self.full_reward_spec = Composite(
+            {keys.REWARD: Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)}, shape=batch, device=device
+        )
+        self.full_done_spec = Composite(
+            {keys.DONE: flag.clone(), keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()},
+            shape=batch,
+            device=device,
+        )
+
+    # ------------------------------------------------------------------ seeding, devices
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            seed = int(seed)
+            self._generator.manual_seed(seed)
+            self._action_generator.manual_seed((seed * 6364136223846793005 + 1442695040888963407) % (2**63))
+
+    def to(self, device: torch.device | str) -> MicroBattleEnv:
+        """Moves the env (its battles and generators) to ``device``."""
+        target = torch.device(device)
+        if target == self.device:
+            return self
+        seed = int(torch.randint(0, 2**62, (), generator=self._generator, device=self._generator.device))
+        super().to(target)
+        self._sim = self._sim.to(target)
+        self._tables = self._sim.tables
+        self._false = self._false.to(target)
+        self._generator = torch.Generator(device=target)
+        self._action_generator = torch.Generator(device=target)
+        self._set_seed(seed)
+        self._observe()
+        return self
+
+    # ------------------------------------------------------------------ battle state access
+    def get_battle_state(self) -> TensorDict:
+        """A copy of the internal state of every battle (batch ``[num_envs]``).
+
+        Load it (or a slice of it) into another env of the same map with :meth:`set_battle_state`
+        to replay a battle from identical initial conditions.
+        """
+        return TensorDict(self._sim.state_dict(), batch_size=self.batch_size, device=self.device)
+
+    def set_battle_state(self, state: TensorDictBase, battles: torch.Tensor | None = None) -> TensorDict:
+        """Loads battle states and returns the observation they produce (as :meth:`observe`).
+
+        Args:
+            state: a :meth:`get_battle_state` output (or slice) of the same map, batch
+                ``[len(battles)]``, or ``[num_envs]`` when ``battles`` is ``None``.
+            battles: the battle indices (or a bool mask) to overwrite.
+        """
+        if battles is not None:
+            battles = torch.as_tensor(battles, device=self.device)
+            if battles.dtype == torch.bool:
+                battles = battles.nonzero().squeeze(-1)
+        self._sim.load({name: value for name, value in state.items()}, battles)
+        self._observe()
+        return self.observe()
+
+    def observe(self) -> TensorDict:
+        """The current observation entries (agents' observation and mask, state, flags), batch ``[num_envs]``."""
+        sim = self._sim
+        return self._output(sim.won.unsqueeze(-1), sim.terminated.unsqueeze(-1), sim.truncated.unsqueeze(-1))
+
+    # ------------------------------------------------------------------ TorchRL hooks
+    def _observe(self, rows: torch.Tensor | None = None) -> None:
+        """Recomputes the observations, the mask and the state (of ``rows`` only, when given).
+
+        The action spec carries no mask on purpose: a ``TransformedEnv`` compares its (cloned) action
+        spec with the base env's to delegate ``rand_action``, and a mask that changes every step
+        would break that comparison.
+        """
+        if rows is None:
+            self._obs, self._mask, self._state = self._sim.observe(last_action=self.state_last_action)
+        else:
+            obs, mask, state = self._sim.observe(last_action=self.state_last_action, rows=rows)
+            self._obs = self._obs.index_copy(0, rows, obs)
+            self._mask = self._mask.index_copy(0, rows, mask)
+            self._state = self._state.index_copy(0, rows, state)
+
+    def _output(self, won: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor,
+                reward: torch.Tensor | None = None) -> TensorDict:
+        agents = TensorDict._new_unsafe(
+            {"observation": self._obs, "action_mask": self._mask},
+            batch_size=(*self.batch_size, self.n_agents),
+            device=self.device,
+        )
+        source = {
+            keys.AGENTS: agents,
+            keys.STATE: self._state,
+            keys.BATTLE_WON: won,
+            keys.DONE: terminated | truncated,
+            keys.TERMINATED: terminated,
+            keys.TRUNCATED: truncated,
+        }
+        if reward is not None:
+            source[keys.REWARD] = reward
+        return TensorDict._new_unsafe(source, batch_size=self.batch_size, device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        rows = None if tensordict is None else tensordict.get("_reset", None)
+        if rows is None or bool(rows.all()):
+            self._sim.reset(torch.ones(self.batch_size, dtype=torch.bool, device=self.device), self._generator)
+            self._observe()
+        else:
+            rows = rows.reshape(self.batch_size[0], -1).any(-1)
+            self._sim.reset(rows, self._generator)
+            self._observe(rows.nonzero().squeeze(-1))  # the other battles' observations are unchanged
+        false = self._false
+        return self._output(false, false, false)
+
+    def _legal(self, action: torch.Tensor, active: torch.Tensor | None) -> torch.Tensor:
+        n_actions = self.n_actions
+        mask = self._mask
+        in_range = (action >= 0) & (action < n_actions)
+        legal = mask.gather(-1, action.clamp(0, n_actions - 1).unsqueeze(-1)).squeeze(-1) & in_range
+        fallback = mask[..., 1].long()  # stop when alive, no-op when dead
+        checked = ~self._sim.finished if active is None else active & ~self._sim.finished
+        bad = ~legal & checked.unsqueeze(-1)
+        if self.strict_actions and bool(bad.any()):
+            battle, agent = (int(v) for v in bad.nonzero()[0])
+            value = int(action[battle, agent])
+            allowed = mask[battle, agent].nonzero().squeeze(-1).tolist()
+            raise ValueError(
+                f"MicroBattleEnv({self.map_name}): action {value} of agent {agent} in battle {battle} is not "
+                f"available (legal actions: {allowed}); {int(bad.sum())} illegal action(s) in this step. "
+                "Read ('agents', 'action_mask'), or pass strict_actions=False to replace illegal actions with "
+                "stop (no-op for dead agents)."
+            )
+        return torch.where(legal, action, fallback)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(keys.AGENT_ACTION)
+        if action.dtype != torch.int64:
+            action = action.long()
+        if action.shape != self._mask.shape[:-1]:
+            action = action.reshape(self._mask.shape[:-1])
+        partial = tensordict.get("_step", None)
+        sim = self._sim
+        if partial is not None:
+            partial = partial.reshape(self.batch_size)
+            if bool(partial.all()):
+                partial = None
+        action = self._legal(action, partial)
+        if partial is None:
+            result = sim.step(action)
+            reward = result.reward
+        else:
+            before = sim.state_dict()
+            result = sim.step(action)
+            sim.blend(~partial, before)
+            reward = result.reward * partial
+        self._observe()
+        return self._output(sim.won.unsqueeze(-1), sim.terminated.unsqueeze(-1), sim.truncated.unsqueeze(-1),
+                            reward.unsqueeze(-1))
+
+    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
+        """Writes uniformly random *legal* actions (from the current action mask) under ``("agents", "action")``.
+
+        ``env.rollout(n)`` without a policy uses it. Drawn from the env's own generator, so a seeded
+        env gives the same rollout every time.
+        """
+        action = random_legal_actions(self._mask, self._action_generator)
+        if tensordict is None:
+            agents = TensorDict({"action": action}, batch_size=(*self.batch_size, self.n_agents), device=self.device)
+            return TensorDict({keys.AGENTS: agents}, batch_size=self.batch_size, device=self.device)
+        tensordict.set(keys.AGENT_ACTION, action)
+        return tensordict
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(map={self.map_name!r}, num_envs={self.batch_size[0]}, n_agents={self.n_agents}, "
+            f"n_enemies={self.n_enemies}, n_actions={self.n_actions}, obs_dim={self.obs_dim}, "
+            f"state_dim={self.state_dim}, episode_limit={self.episode_limit}, device={self.device})"
+        )

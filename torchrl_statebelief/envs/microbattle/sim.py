@@ -1,0 +1,666 @@
+"""The batched MicroBattle simulation: plain tensors, no TorchRL.
+
+:class:`BattleTables` turns a :class:`~torchrl_statebelief.envs.microbattle.maps.MapSpec` into
+per-unit-slot constant tensors (a slot's unit type never changes, so every type-dependent
+number — damage of slot ``u`` on slot ``v``, ranges, which actions target which slot — is
+precomputed once). :class:`BattleSim` holds the state of ``B`` battles as ``[B, U]`` tensors
+(``U`` = allies then enemies) and advances all of them at once: one env step is
+``ticks_per_step`` ticks, each a fixed sequence of tensor ops over the whole batch (no Python
+loop over battles or units).
+
+At the start of an env step the agents' actions and the built-in AI fix every unit's order for
+the whole step (as SMAX's heuristic enemy, which acts once per env step): an enemy attacks the
+closest targetable living ally if it is within attack range, else moves towards it; an enemy
+medivac heals the closest damaged biological friend in range, else follows the closest one.
+Then each tick, in order:
+
+1. attacks: a unit with an attack order whose target is alive and within range and whose weapon
+   cooldown is 0 fires (cooldown reset to the unit's weapon cooldown); splash units (colossus:
+   around the target, baneling: around itself) hit every targetable living enemy within the
+   splash radius; banelings die when they fire; medivacs heal ``heal_rate × dt`` each tick;
+2. damage: shields absorb raw damage first (shield armor 0); on an unshielded unit every hit
+   loses the armor (at least 0.5 per hit); on a unit whose shield breaks in the tick, the armor is
+   subtracted once from what gets through; a unit at 0 hp is dead (its position freezes, its
+   shields go);
+3. shields regenerate (``SHIELD_REGEN_RATE`` per s) after ``SHIELD_REGEN_DELAY`` s without damage;
+4. movement: ``speed × dt`` along the move order, clamped to the map; a ground unit whose move
+   would enter a wall keeps only the axis of the move that stays free (wall sliding);
+5. cooldowns count down by ``dt``.
+
+After the ticks, SMAX's collision push separates overlapping living ground units (static units
+are not pushed) — once per env step rather than SMAX's once per tick, for speed. Then the
+rewards (new lows of the enemies' hp + shields, kills, win), the outcome, the observations, the
+state and the action mask are computed from the final positions.
+
+Examples:
+    >>> import torch
+    >>> from torchrl_statebelief.envs.microbattle.maps import get_map
+    >>> sim = BattleSim(BattleTables(get_map("3m")), num_battles=2)
+    >>> sim.reset(torch.ones(2, dtype=torch.bool), torch.Generator().manual_seed(0))
+    >>> sim.hp.shape, sim.pos.shape
+    (torch.Size([2, 6]), torch.Size([2, 6, 2]))
+    >>> result = sim.step(torch.ones(2, 3, dtype=torch.long))   # everyone stops
+    >>> result.reward.tolist(), result.elapsed.tolist()
+    ([0.0, 0.0], [1, 1])
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from torchrl_statebelief.envs.microbattle.maps import MapSpec
+from torchrl_statebelief.envs.microbattle.units import (
+    SHIELD_REGEN_DELAY,
+    SHIELD_REGEN_RATE,
+    TYPE_ORDER,
+    UNIT_TYPES,
+)
+
+__all__ = [
+    "ACTION_ATTACK",
+    "ACTION_MOVE_EAST",
+    "ACTION_MOVE_NORTH",
+    "ACTION_MOVE_SOUTH",
+    "ACTION_MOVE_WEST",
+    "ACTION_NOOP",
+    "ACTION_STOP",
+    "BattleSim",
+    "BattleTables",
+    "StepResult",
+]
+
+ACTION_NOOP = 0
+ACTION_STOP = 1
+ACTION_MOVE_NORTH = 2
+ACTION_MOVE_SOUTH = 3
+ACTION_MOVE_EAST = 4
+ACTION_MOVE_WEST = 5
+ACTION_ATTACK = 6
+"""Action ``ACTION_ATTACK + k`` attacks enemy ``k`` (heals ally ``k`` for a medivac)."""
+
+REWARD_DEATH = 10.0
+REWARD_WIN = 200.0
+REWARD_SCALE_RATE = 20.0
+"""SMAC's ``reward_scale_rate``: the maximal episode return after normalisation."""
+
+_DIRECTIONS = ((0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0))  # N, S, E, W as SMAC's actions 2-5
+_UNIT_FEATURES = 5  # visible, actionable, distance, dx, dy (per observed unit, before hp/shield/type)
+_STATE_FIELDS = ("x", "y", "hp", "shield", "cooldown", "since_damage", "low", "elapsed", "last_action",
+                 "finished", "terminated", "truncated", "won")
+
+
+class BattleTables:
+    """Constant per-slot tensors of one map.
+
+    Args:
+        spec: the map.
+        device: where the tensors live.
+
+    Attributes worth knowing: ``n_allies``, ``n_enemies``, ``n_units``, ``n_types`` (unit types
+    present on the map: the type one-hot width), ``n_actions``, ``obs_dim``, ``state_dim``
+    (without last actions), ``reward_scale`` (raw reward / scale = normalised reward).
+    """
+
+    def __init__(self, spec: MapSpec, device: torch.device | str = "cpu") -> None:
+        device = torch.device(device)
+        self.spec = spec
+        self.device = device
+        allies, enemies = spec.ally_units, spec.enemy_units
+        names = allies + enemies
+        units = [UNIT_TYPES[name] for name in names]
+        na, ne = len(allies), len(enemies)
+        nu = na + ne
+        present = [name for name in TYPE_ORDER if name in set(names)]
+        self.unit_names = names
+        self.type_names = tuple(present)
+        self.n_allies, self.n_enemies, self.n_units, self.n_types = na, ne, nu, len(present)
+        self.n_actions = spec.n_actions
+        self.dt = float(spec.tick_seconds)
+        self.ticks = int(spec.ticks_per_step)
+        self.episode_limit = int(spec.episode_limit)
+        width, height = spec.map_size
+        self.width, self.height = float(width), float(height)
+
+        f32 = {"dtype": torch.float32, "device": device}
+        # 0-dim constants: cheaper than Python scalars in torch.where
+        self.zero = torch.zeros((), **f32)
+        self.minus_one = torch.full((), -1.0, **f32)
+        self.inf = torch.full((), math.inf, **f32)
+
+        def vec(values) -> torch.Tensor:
+            return torch.tensor(list(values), **f32)
+
+        team = [0] * na + [1] * ne
+        self.type_onehot = torch.zeros(nu, self.n_types, **f32)
+        for u, name in enumerate(names):
+            self.type_onehot[u, present.index(name)] = 1.0
+        self.max_hp = vec(unit.hp for unit in units)
+        self.max_shield = vec(unit.shield for unit in units)
+        self.inv_max_hp = 1.0 / self.max_hp
+        self.inv_max_shield = torch.where(self.max_shield > 0, 1.0 / self.max_shield.clamp_min(1e-9), 0.0)
+        self.armor = vec(unit.armor for unit in units)
+        self.speed = vec(unit.speed for unit in units)
+        self.range = vec(unit.attack_range for unit in units)
+        self.range_sq = self.range**2
+        self.sight = vec(unit.sight_range for unit in units)
+        self.max_cooldown = vec(unit.cooldown for unit in units)
+        self.inv_max_cooldown = torch.where(self.max_cooldown > 0, 1.0 / self.max_cooldown.clamp_min(1e-9), 0.0)
+        self.heal_per_tick = vec(unit.heal_rate * self.dt for unit in units)
+        self.is_healer = torch.tensor([unit.is_healer for unit in units], dtype=torch.bool, device=device)
+        self.combat = ~self.is_healer
+        self.suicide = torch.tensor([unit.suicide for unit in units], dtype=torch.bool, device=device)
+        self.ground = torch.tensor([not unit.air for unit in units], dtype=torch.bool, device=device)
+        self.mobile = self.speed > 0
+        self.step_length = self.speed * self.dt  # distance per tick
+        splash = [unit.splash_radius > 0 for unit in units]
+        self.direct = self.combat & ~torch.tensor(splash, dtype=torch.bool, device=device)
+
+        damage = torch.zeros(nu, nu, **f32)
+        heal_ok = torch.zeros(nu, nu, dtype=torch.bool, device=device)
+        for u, attacker in enumerate(units):
+            for v, target in enumerate(units):
+                if team[u] != team[v]:
+                    damage[u, v] = attacker.damage_against(target)
+                elif u != v and attacker.can_heal(target):
+                    heal_ok[u, v] = True
+        self.can_hit = damage > 0
+        # what reaches hit points when the victim has no shield: armor once per hit, at least 0.5
+        effective = torch.where(self.can_hit, (damage - self.armor[None, :]).clamp_min(0.5), 0.0)
+        self.damage = damage
+        self.damage_flat = damage.reshape(-1)
+        self.effective_flat = effective.reshape(-1)
+        self.heal_ok = heal_ok
+        self.can_act = self.can_hit | heal_ok
+        self.row_offset = torch.arange(nu, device=device) * nu
+
+        self.splash_rows = torch.tensor([u for u in range(nu) if splash[u]], dtype=torch.long, device=device)
+        self.has_splash = bool(self.splash_rows.numel())
+        if self.has_splash:
+            rows = self.splash_rows.tolist()
+            self.splash_radius_sq = vec(units[u].splash_radius ** 2 for u in rows).unsqueeze(-1)
+            self.splash_on_self = torch.tensor([units[u].splash_on_self for u in rows], dtype=torch.bool, device=device)
+            self.splash_damage = damage[self.splash_rows]
+            self.splash_effective = effective[self.splash_rows]
+            self.splash_can_hit = self.can_hit[self.splash_rows]
+        self.has_shields = bool((self.max_shield > 0).any())
+        self.has_heal = bool(self.is_healer.any())
+        self.has_suicide = bool(self.suicide.any())
+        self.enemy_healers = [u - na for u in range(na, nu) if units[u].is_healer]
+        self.regen_per_tick = SHIELD_REGEN_RATE * self.dt
+        self.regen_delay = SHIELD_REGEN_DELAY
+
+        # enemy AI: which allies each enemy may attack, its range
+        self.hit_enemy_on_ally = self.can_hit[na:, :na]
+        self.enemy_range = self.range[na:]
+        if self.enemy_healers:
+            rows = [na + h for h in self.enemy_healers]
+            self.enemy_healer_rows = torch.tensor(self.enemy_healers, dtype=torch.long, device=device)
+            self.enemy_heal_ok = heal_ok[rows][:, na:]
+            self.enemy_heal_range = self.range[rows]
+
+        # collisions (SMAX's push): pairs of living ground units, static units never pushed
+        self.collisions = bool(spec.collisions)
+        radius = vec(unit.radius for unit in units)
+        self.radius_sum = radius[:, None] + radius[None, :]
+        weight = torch.full((nu, nu), 0.5, **f32)
+        mobile = self.mobile
+        weight = torch.where(mobile[:, None] & ~mobile[None, :], torch.ones_like(weight), weight)
+        weight = torch.where(~mobile[:, None], torch.zeros_like(weight), weight)
+        ground_pair = self.ground[:, None] & self.ground[None, :]
+        weight = weight * ground_pair * (1.0 - torch.eye(nu, **f32))
+        self.push_weight = weight
+        self.eye_eps = torch.eye(nu, **f32) + 1e-12  # squared distances
+
+        self.bounds = torch.tensor([self.width, self.height], **f32)
+        self.half = self.bounds / 2.0
+        self.inv_half = 1.0 / self.half
+        self.half_x, self.half_y = self.width / 2.0, self.height / 2.0
+        self.inv_half_x, self.inv_half_y = 2.0 / self.width, 2.0 / self.height
+        walls = torch.tensor(spec.walls, **f32).reshape(-1, 4)
+        self.has_walls = bool(walls.shape[0])
+        self.walls = walls
+        self.wall_x0, self.wall_y0, self.wall_x1, self.wall_y1 = (walls[:, i].contiguous() for i in range(4))
+
+        # actions: move vectors, and the slot each attack/heal action targets
+        n_actions = self.n_actions
+        move = torch.zeros(n_actions, 2, **f32)
+        for index, direction in enumerate(_DIRECTIONS):
+            move[ACTION_MOVE_NORTH + index] = torch.tensor(direction)
+        self.action_move = move
+        self.action_move_x = move[:, 0].contiguous()
+        self.action_move_y = move[:, 1].contiguous()
+        target = torch.full((na, n_actions), -1, dtype=torch.long, device=device)
+        for i in range(na):
+            for k in range(n_actions - ACTION_ATTACK):
+                if units[i].is_healer:
+                    if k < na and k != i:
+                        target[i, ACTION_ATTACK + k] = k
+                elif k < ne:
+                    target[i, ACTION_ATTACK + k] = na + k
+        self.action_target_flat = target.reshape(-1)
+        self.action_range = torch.arange(n_actions, device=device)
+        self.agent_action_offset = torch.arange(na, device=device) * n_actions
+
+        # observation layout: move availability (4) | enemies | other allies | own; "others" of
+        # agent i = enemies then allies j != i, as slots in [0, U)
+        order = [list(range(na, nu)) + [j for j in range(na) if j != i] for i in range(na)]
+        self.obs_order = torch.tensor(order, dtype=torch.long, device=device).reshape(na, nu - 1)
+        self.obs_order_flat = self.obs_order.reshape(-1)
+        self.others_can_act = self.can_act[:na].gather(1, self.obs_order)
+        self.others_onehot = self.type_onehot[self.obs_order]  # [na, U-1, T]
+        self.others_onehot_fm = self.others_onehot.transpose(1, 2).contiguous()  # [na, T, U-1]
+        position = {(i, u): p for i in range(na) for p, u in enumerate(order[i])}
+        slots = target[:, ACTION_ATTACK:]
+        self.mask_position = torch.tensor(
+            [[position.get((i, int(u)), 0) for u in slots[i]] for i in range(na)], dtype=torch.long, device=device
+        ).reshape(na, n_actions - ACTION_ATTACK)
+        self.mask_valid = slots >= 0
+        self.ally_sight = self.sight[:na].unsqueeze(-1)
+        self.ally_inv_sight = 1.0 / self.ally_sight
+        self.ally_range = self.range[:na].unsqueeze(-1)
+        self.ally_mobile = self.mobile[:na].unsqueeze(-1)
+        self.ally_ground = self.ground[:na].unsqueeze(-1)
+        directions = torch.tensor(_DIRECTIONS, **f32)
+        probe = directions[None] * (self.speed[:na] * spec.step_seconds)[:, None, None]  # [na, 4, 2]
+        self.probe_x, self.probe_y = probe[..., 0].contiguous(), probe[..., 1].contiguous()
+        self.unit_feature_dim = _UNIT_FEATURES + 2 + self.n_types
+        self.obs_dim = 4 + (nu - 1) * self.unit_feature_dim + 2 + self.n_types
+        self.state_unit_dim = 5 + self.n_types
+        self.state_dim = nu * self.state_unit_dim
+
+        # rewards: SMAC's normalisation, max return = REWARD_SCALE_RATE
+        self.enemy_max_ehp = (self.max_hp + self.max_shield)[na:]
+        max_reward = float(self.enemy_max_ehp.sum()) + REWARD_DEATH * ne + REWARD_WIN
+        self.max_raw_return = max_reward
+        self.reward_scale = max_reward / REWARD_SCALE_RATE
+
+        ally_spawn, enemy_spawn = spec.spawn_positions()
+        self.spawn = torch.tensor(ally_spawn + enemy_spawn, **f32)
+        self.spawn_jitter = float(spec.spawn_jitter)
+
+
+@dataclass
+class StepResult:
+    """What one env step returns, per battle ``[B]``."""
+
+    reward: torch.Tensor  # float32, normalised
+    terminated: torch.Tensor  # bool
+    truncated: torch.Tensor  # bool
+    won: torch.Tensor  # bool
+    elapsed: torch.Tensor  # int64
+
+
+class BattleSim:
+    """The state of ``num_battles`` battles of one map, stepped together.
+
+    Args:
+        tables: the map's constant tensors.
+        num_battles: the batch size ``B``.
+
+    Keyword Args:
+        timeout_is_truncation: a time-out sets ``truncated`` (else ``terminated``).
+
+    State tensors (all ``[B, ...]``): ``x``, ``y`` (positions), ``hp``, ``shield``, ``cooldown``
+    (seconds left), ``since_damage`` (seconds since the last damage) ``[B, U]``; ``low``
+    ``[B, n_enemies]`` (the lowest hp + shields each enemy has had: damage is rewarded only below
+    it, so healing and shield regeneration cannot be farmed); ``elapsed`` (env steps),
+    ``last_action`` ``[B, n_allies]`` (-1 before the first step) and the outcome flags ``finished``, ``terminated``,
+    ``truncated``, ``won``. Tensors are replaced, never written in place, so earlier outputs stay
+    valid.
+    """
+
+    def __init__(self, tables: BattleTables, num_battles: int, *, timeout_is_truncation: bool = False) -> None:
+        self.tables = tables
+        self.num_battles = int(num_battles)
+        self.timeout_is_truncation = bool(timeout_is_truncation)
+        self._load_fresh(None, None)
+
+    # ------------------------------------------------------------------ state access
+    @property
+    def pos(self) -> torch.Tensor:
+        """Positions ``[B, U, 2]`` (a new tensor)."""
+        return torch.stack([self.x, self.y], -1)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Clones of every state tensor, by name."""
+        return {name: getattr(self, name).clone() for name in _STATE_FIELDS}
+
+    def load(self, state: dict[str, torch.Tensor], rows: torch.Tensor | None = None) -> None:
+        """Copies ``state`` in (batch ``len(rows)``, or ``B`` when ``rows`` is ``None``)."""
+        for name in _STATE_FIELDS:
+            current = getattr(self, name)
+            value = torch.as_tensor(state[name]).to(device=self.tables.device, dtype=current.dtype)
+            if rows is None:
+                current = value.reshape(current.shape).clone()
+            else:
+                current = current.clone()
+                current[rows] = value
+            self._set(name, current)
+
+    def _set(self, name: str, value: torch.Tensor) -> None:
+        setattr(self, name, value)
+
+    def blend(self, keep: torch.Tensor, old: dict[str, torch.Tensor]) -> None:
+        """Restores the ``old`` state (a :meth:`state_dict`) where ``keep`` (``[B]`` bool) is true."""
+        for name in _STATE_FIELDS:
+            new = getattr(self, name)
+            self._set(name, torch.where(keep.reshape(-1, *([1] * (new.dim() - 1))), old[name], new))
+
+    # ------------------------------------------------------------------ reset
+    def _load_fresh(self, rows: torch.Tensor | None, generator: torch.Generator | None) -> None:
+        t, b, device = self.tables, self.num_battles, self.tables.device
+        if generator is None:
+            pos = t.spawn.expand(b, -1, -1)
+        else:
+            noise = torch.rand(b, t.n_units, 2, generator=generator, device=device, dtype=torch.float32)
+            pos = t.spawn + (2.0 * noise - 1.0) * t.spawn_jitter
+            pos = torch.minimum(torch.maximum(pos, torch.zeros_like(t.bounds)), t.bounds)
+        fresh = {
+            "x": pos[..., 0],
+            "y": pos[..., 1],
+            "hp": t.max_hp.expand(b, -1),
+            "shield": t.max_shield.expand(b, -1),
+            "cooldown": torch.zeros(b, t.n_units, device=device),
+            "since_damage": torch.full((b, t.n_units), 1e6, device=device),
+            "low": t.enemy_max_ehp.expand(b, -1),
+            "elapsed": torch.zeros(b, dtype=torch.long, device=device),
+            "last_action": torch.full((b, t.n_allies), -1, dtype=torch.long, device=device),
+            "finished": torch.zeros(b, dtype=torch.bool, device=device),
+            "terminated": torch.zeros(b, dtype=torch.bool, device=device),
+            "truncated": torch.zeros(b, dtype=torch.bool, device=device),
+            "won": torch.zeros(b, dtype=torch.bool, device=device),
+        }
+        for name, value in fresh.items():
+            if rows is None:
+                setattr(self, name, value.contiguous().clone())
+            else:
+                current = getattr(self, name)
+                setattr(self, name, torch.where(rows.reshape(-1, *([1] * (current.dim() - 1))), value, current))
+
+    def reset(self, rows: torch.Tensor, generator: torch.Generator) -> None:
+        """Respawns the battles where ``rows`` (``[B]`` bool) is true, with jitter from ``generator``.
+
+        The jitter is drawn for every battle of the batch (and used where ``rows``), so the
+        spawns do not depend on which battles are reset.
+        """
+        self._load_fresh(None if bool(rows.all()) else rows, generator)
+
+    # ------------------------------------------------------------------ dynamics
+    def _enemy_orders(self, alive: torch.Tensor):
+        """The built-in AI, decided once per env step from the step's start positions."""
+        t = self.tables
+        na = t.n_allies
+        x, y = self.x, self.y
+        ex, ey, ax, ay = x[:, na:], y[:, na:], x[:, :na], y[:, :na]
+        dx = ax.unsqueeze(1) - ex.unsqueeze(2)  # [B, E, A]: ally - enemy
+        dy = ay.unsqueeze(1) - ey.unsqueeze(2)
+        dist = torch.sqrt(dx * dx + dy * dy)
+        dist = torch.where(alive[:, None, :na] & t.hit_enemy_on_ally, dist, t.inf)
+        closest, index = dist.min(-1)
+        in_range = closest <= t.enemy_range
+        target = torch.where(in_range, index, -1)
+        scale = torch.where(in_range | torch.isinf(closest), t.zero, 1.0 / closest.clamp_min(1e-6))
+        move_x = (ax.gather(1, index) - ex) * scale
+        move_y = (ay.gather(1, index) - ey) * scale
+        if t.enemy_healers:
+            rows = t.enemy_healer_rows
+            hx, hy = ex[:, rows], ey[:, rows]
+            fx = ex.unsqueeze(1) - hx.unsqueeze(2)  # [B, H, E]
+            fy = ey.unsqueeze(1) - hy.unsqueeze(2)
+            d = torch.sqrt(fx * fx + fy * fy)
+            friends = alive[:, None, na:] & t.enemy_heal_ok
+            damaged = friends & (self.hp[:, None, na:] < t.max_hp[na:])
+            d_damaged, i_damaged = torch.where(damaged, d, math.inf).min(-1)
+            d_friend, i_friend = torch.where(friends, d, math.inf).min(-1)
+            heal_now = d_damaged <= t.enemy_heal_range
+            some_damaged = torch.isfinite(d_damaged)
+            goal = torch.where(some_damaged, i_damaged, i_friend)
+            goal_d = torch.where(some_damaged, d_damaged, d_friend)
+            follow = ~heal_now & torch.isfinite(goal_d) & (goal_d > 2.0)
+            h_scale = torch.where(follow, 1.0 / goal_d.clamp_min(1e-6), 0.0)
+            target = target.clone()
+            target[:, rows] = torch.where(heal_now, na + i_damaged, -1)
+            move_x, move_y = move_x.clone(), move_y.clone()
+            move_x[:, rows] = (ex.gather(1, goal) - hx) * h_scale
+            move_y[:, rows] = (ey.gather(1, goal) - hy) * h_scale
+        return target, move_x, move_y
+
+    def _blocked(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        t = self.tables
+        x, y = x.unsqueeze(-1), y.unsqueeze(-1)
+        inside = (x > t.wall_x0) & (x < t.wall_x1) & (y > t.wall_y0) & (y < t.wall_y1)
+        return inside.any(-1) & t.ground
+
+    def _tick(self, slot, range_sq, raw, effective, heal, step_x, step_y, zero) -> None:
+        """One tick. ``range_sq`` is -1 for units without a target this step; ``raw``/``effective``
+        are 0 for units that do not strike their target directly (healers, splash units)."""
+        t = self.tables
+        x, y, hp, cooldown = self.x, self.y, self.hp, self.cooldown
+        alive = hp > 0
+
+        # attacks: target alive, within range, weapon ready
+        tx, ty = x.gather(1, slot), y.gather(1, slot)
+        ddx, ddy = tx - x, ty - y
+        in_range = torch.addcmul(ddx * ddx, ddy, ddy) <= range_sq
+        fire = in_range & alive & alive.gather(1, slot) & (cooldown <= 1e-6)
+        cooldown = torch.where(fire, t.max_cooldown, cooldown)
+        incoming_eff = zero.scatter_add(1, slot, torch.where(fire, effective, t.zero))
+        if t.has_shields:
+            incoming = zero.scatter_add(1, slot, torch.where(fire, raw, t.zero))
+        if t.has_splash:
+            rows = t.splash_rows
+            cx = torch.where(t.splash_on_self, x[:, rows], tx[:, rows])
+            cy = torch.where(t.splash_on_self, y[:, rows], ty[:, rows])
+            sx = x.unsqueeze(1) - cx.unsqueeze(-1)  # [B, S, U]
+            sy = y.unsqueeze(1) - cy.unsqueeze(-1)
+            struck = fire[:, rows].unsqueeze(-1) & (sx * sx + sy * sy <= t.splash_radius_sq) & alive.unsqueeze(1)
+            struck = (struck & t.splash_can_hit).to(x.dtype)
+            incoming_eff = incoming_eff + (struck * t.splash_effective).sum(1)
+            if t.has_shields:
+                incoming = incoming + (struck * t.splash_damage).sum(1)
+
+        # damage: shields absorb raw damage first; what gets through loses the armor
+        if t.has_shields:
+            shield = self.shield
+            absorbed = torch.minimum(shield, incoming)
+            broken = (incoming - absorbed - t.armor).clamp_min(0.0)
+            hp = hp - torch.where(shield > 0, broken, incoming_eff)
+            shield = shield - absorbed
+            damaged = incoming > 0
+        else:
+            hp = hp - incoming_eff
+        if t.has_suicide:
+            hp = torch.where(fire & t.suicide, t.zero, hp)
+        if t.has_heal:
+            healed = zero.scatter_add(1, slot, torch.where(fire, heal, t.zero))
+            hp = torch.where(hp > 0, torch.minimum(hp + healed, t.max_hp), t.zero)
+        else:
+            hp = hp.clamp_min(0.0)
+        alive = hp > 0
+        if t.has_shields:
+            since = torch.where(damaged, t.zero, self.since_damage + t.dt)
+            regen = alive & (since >= t.regen_delay)
+            shield = torch.where(regen, torch.minimum(shield + t.regen_per_tick, t.max_shield), shield)
+            self.shield = torch.where(alive, shield, t.zero)
+            self.since_damage = since
+
+        # movement (units alive after this tick's damage), map bounds, walls
+        self._move_to(torch.where(alive, x + step_x, x), torch.where(alive, y + step_y, y))
+        self.hp = hp
+        self.cooldown = (cooldown - t.dt).clamp_min(0.0)
+
+    def _move_to(self, new_x: torch.Tensor, new_y: torch.Tensor) -> None:
+        """Moves to the new positions, clamped to the map; a move into a wall keeps its free axis."""
+        t = self.tables
+        x, y = self.x, self.y
+        new_x = new_x.clamp(0.0, t.width)
+        new_y = new_y.clamp(0.0, t.height)
+        if t.has_walls:
+            blocked = self._blocked(new_x, new_y)
+            if bool(blocked.any()):
+                x_free = ~self._blocked(new_x, y)
+                y_free = ~self._blocked(x, new_y)
+                new_x, new_y = (
+                    torch.where(blocked, torch.where(x_free, new_x, x), new_x),
+                    torch.where(blocked, torch.where(x_free, y, torch.where(y_free, new_y, y)), new_y),
+                )
+        self.x, self.y = new_x, new_y
+
+    def _collide(self) -> None:
+        """SMAX's push: every pair of overlapping living ground units moves apart by the overlap
+        (half each; all of it for the mobile one when the other is static)."""
+        t = self.tables
+        x, y = self.x, self.y
+        alive_f = (self.hp > 0).to(x.dtype)
+        dx = x.unsqueeze(2) - x.unsqueeze(1)  # [B, U, U]: x_i - x_j
+        dy = y.unsqueeze(2) - y.unsqueeze(1)
+        overlap = torch.addcmul(dx * dx, dy, dy).add_(t.eye_eps).rsqrt_().mul_(t.radius_sum).sub_(1.0).clamp_min_(0.0)
+        overlap.mul_(t.push_weight).mul_(alive_f.unsqueeze(2)).mul_(alive_f.unsqueeze(1))
+        push_x = dx.mul_(overlap).sum(-1)
+        push_y = dy.mul_(overlap).sum(-1)
+        self._move_to(x + push_x, y + push_y)
+
+    def step(self, actions: torch.Tensor) -> StepResult:
+        """Advances every battle by one env step; ``actions`` (int64 ``[B, n_allies]``) must be legal.
+
+        Battles that had already ended report their outcome again, with zero reward.
+        """
+        t = self.tables
+        na = t.n_allies
+        alive = self.hp > 0
+        ally_target = torch.take(t.action_target_flat, t.agent_action_offset + actions)
+        enemy_target, enemy_move_x, enemy_move_y = self._enemy_orders(alive)
+        target = torch.cat([ally_target, enemy_target], 1)
+        move_x = torch.cat([torch.take(t.action_move_x, actions), enemy_move_x], 1)
+        move_y = torch.cat([torch.take(t.action_move_y, actions), enemy_move_y], 1)
+        slot = target.clamp_min(0)
+        has_target = target >= 0
+        range_sq = torch.where(has_target, t.range_sq, t.minus_one)
+        pair = t.row_offset + slot
+        direct = has_target & t.direct
+        raw = torch.where(direct, torch.take(t.damage_flat, pair), t.zero)
+        effective = torch.where(direct, torch.take(t.effective_flat, pair), t.zero)
+        heal = torch.where(has_target & t.is_healer, t.heal_per_tick, t.zero)
+        step_x, step_y = move_x * t.step_length, move_y * t.step_length
+        zero = torch.zeros_like(self.hp)
+        for _ in range(t.ticks):
+            self._tick(slot, range_sq, raw, effective, heal, step_x, step_y, zero)
+        if t.collisions:
+            self._collide()
+        self.last_action = actions.clone()
+
+        alive_after = self.hp > 0
+        enemy_ehp = self.hp[:, na:] + self.shield[:, na:]
+        damage = (self.low - enemy_ehp).clamp_min(0.0).sum(-1)
+        self.low = torch.minimum(self.low, enemy_ehp)
+        kills = (alive[:, na:] & ~alive_after[:, na:]).sum(-1)
+        fighting = alive_after & t.combat
+        allies_left = fighting[:, :na].any(-1)
+        enemies_left = fighting[:, na:].any(-1)
+        won = allies_left & ~enemies_left
+        ended = ~(allies_left & enemies_left)
+        self.elapsed = self.elapsed + 1
+        timeout = (self.elapsed >= t.episode_limit) & ~ended
+        raw_reward = damage + REWARD_DEATH * kills + REWARD_WIN * won
+        if self.timeout_is_truncation:
+            terminated, truncated = ended, timeout
+        else:
+            terminated, truncated = ended | timeout, torch.zeros_like(timeout)
+        previous = self.finished
+        reward = torch.where(previous, t.zero, raw_reward / t.reward_scale)
+        self.terminated = torch.where(previous, self.terminated, terminated)
+        self.truncated = torch.where(previous, self.truncated, truncated)
+        self.won = torch.where(previous, self.won, won)
+        self.finished = self.terminated | self.truncated
+        return StepResult(reward, self.terminated, self.truncated, self.won, self.elapsed)
+
+    # ------------------------------------------------------------------ what agents see
+    def observe(
+        self, *, last_action: bool = True, rows: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Observations ``[B, n_allies, obs_dim]``, action mask ``[B, n_allies, n_actions]``, state.
+
+        The state is ``[B, state_dim]`` (+ ``n_allies × n_actions`` last-action one-hots when
+        ``last_action``). With ``rows`` (battle indices), only those battles, in that order.
+        """
+        t = self.tables
+        na, nu = t.n_allies, t.n_units
+        x, y, hp, shield, cooldown, previous = self.x, self.y, self.hp, self.shield, self.cooldown, self.last_action
+        if rows is not None:
+            x, y, hp, shield, cooldown, previous = (
+                v.index_select(0, rows) for v in (x, y, hp, shield, cooldown, previous)
+            )
+        b = x.shape[0]
+        alive = hp > 0
+        alive_f = alive.to(x.dtype)
+        ally_alive = alive[:, :na]
+        ax, ay = x[:, :na], y[:, :na]
+        order = t.obs_order_flat
+        dx = x.index_select(1, order).view(b, na, nu - 1) - ax.unsqueeze(-1)  # [B, na, U-1]: unit - observer
+        dy = y.index_select(1, order).view(b, na, nu - 1) - ay.unsqueeze(-1)
+        dist = torch.sqrt(dx * dx + dy * dy)
+        both = ally_alive.unsqueeze(-1) & alive.index_select(1, order).view(b, na, nu - 1)
+        visible = both & (dist <= t.ally_sight)
+        actable = both & t.others_can_act & (dist <= t.ally_range)
+        visible_f = visible.to(x.dtype)
+        hp_frac = hp * t.inv_max_hp
+        shield_frac = shield * t.inv_max_shield
+        inv_sight = t.ally_inv_sight
+        width = t.unit_feature_dim
+        # built feature-major ([B, na, F, U-1], contiguous writes), then transposed into the
+        # unit-major observation layout with one copy
+        block = torch.empty(b, na, width, nu - 1, dtype=x.dtype, device=x.device)
+        block[:, :, 0] = visible_f
+        block[:, :, 1] = actable
+        torch.mul(dist, inv_sight, out=block[:, :, 2])
+        torch.mul(dx, inv_sight, out=block[:, :, 3])
+        torch.mul(dy, inv_sight, out=block[:, :, 4])
+        block[:, :, 5] = hp_frac.index_select(1, order).view(b, na, nu - 1)
+        block[:, :, 6] = shield_frac.index_select(1, order).view(b, na, nu - 1)
+        block[:, :, _UNIT_FEATURES + 2:] = t.others_onehot_fm
+        block.mul_(visible_f.unsqueeze(2))
+
+        px = ax.unsqueeze(-1) + t.probe_x  # [B, na, 4]
+        py = ay.unsqueeze(-1) + t.probe_y
+        move_ok = (px >= 0) & (px <= t.width) & (py >= 0) & (py <= t.height) & t.ally_mobile
+        move_ok = move_ok & ally_alive.unsqueeze(-1)
+        if t.has_walls:
+            qx, qy = px.unsqueeze(-1), py.unsqueeze(-1)
+            inside = ((qx > t.wall_x0) & (qx < t.wall_x1) & (qy > t.wall_y0) & (qy < t.wall_y1)).any(-1)
+            move_ok = move_ok & ~(inside & t.ally_ground)
+
+        obs = torch.empty(b, na, t.obs_dim, dtype=x.dtype, device=x.device)
+        end = 4 + (nu - 1) * width
+        obs[..., :4] = move_ok
+        obs[..., 4:end].view(b, na, nu - 1, width).copy_(block.transpose(2, 3))
+        ally_alive_f = alive_f[:, :na]
+        torch.mul(hp_frac[:, :na], ally_alive_f, out=obs[..., end])
+        torch.mul(shield_frac[:, :na], ally_alive_f, out=obs[..., end + 1])
+        torch.mul(t.type_onehot[:na], ally_alive_f.unsqueeze(-1), out=obs[..., end + 2:])
+
+        targets = actable.gather(2, t.mask_position.expand(b, -1, -1)) & t.mask_valid
+        mask = torch.cat([(~ally_alive).unsqueeze(-1), ally_alive.unsqueeze(-1), move_ok, targets], -1)
+
+        unit_width = t.state_unit_dim
+        state_width = nu * unit_width + (na * t.n_actions if last_action else 0)
+        state = torch.zeros(b, state_width, dtype=x.dtype, device=x.device)
+        units = state[:, : nu * unit_width].view(b, nu, unit_width)
+        torch.mul(hp_frac, alive_f, out=units[..., 0])
+        torch.mul(shield_frac, alive_f, out=units[..., 1])
+        torch.mul(cooldown * t.inv_max_cooldown, alive_f, out=units[..., 2])
+        torch.mul((x - t.half_x) * t.inv_half_x, alive_f, out=units[..., 3])
+        torch.mul((y - t.half_y) * t.inv_half_y, alive_f, out=units[..., 4])
+        torch.mul(t.type_onehot, alive_f.unsqueeze(-1), out=units[..., 5:])
+        if last_action:  # one-hot of the previous actions; -1 (nothing yet, after a reset) gives zeros
+            state[:, nu * unit_width:].view(b, na, t.n_actions).copy_(previous.unsqueeze(-1) == t.action_range)
+        return obs, mask, state
+
+    def to(self, device: torch.device | str) -> BattleSim:
+        """A copy of the battles on ``device``."""
+        sim = BattleSim(BattleTables(self.tables.spec, device), self.num_battles,
+                        timeout_is_truncation=self.timeout_is_truncation)
+        sim.load({name: value.to(device) for name, value in self.state_dict().items()})
+        return sim
