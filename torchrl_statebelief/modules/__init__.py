@@ -1,4 +1,5 @@
-"""Networks and distributions: WBU's WAE-MDP, relaxed-Bernoulli MADE and belief updater.
+"""Networks and distributions: LAN's advantage and value networks with a multi-agent GRU; WBU's
+WAE-MDP, relaxed-Bernoulli MADE and belief updater.
 
 Examples:
     >>> import torch
@@ -9,6 +10,8 @@ Examples:
 """
 
 from torchrl_statebelief.modules.belief import BeliefUpdater
+from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork, make_greedy_policy
+from torchrl_statebelief.modules.multi_agent_gru import MultiAgentGRU
 from torchrl_statebelief.modules.relaxed_bernoulli import (
     AutoregressiveRelaxedBernoulli,
     AutoregressiveRelaxedBernoulliDistribution,
@@ -25,9 +28,13 @@ __all__ = [
     "AutoregressiveRelaxedBernoulli",
     "AutoregressiveRelaxedBernoulliDistribution",
     "BeliefUpdater",
+    "CentralizedValue",
+    "LocalAdvantageNetwork",
+    "MultiAgentGRU",
     "LipschitzCritic",
     "StateObservationEncoder",
     "WAEMDP",
     "binary_concrete_log_prob",
     "call_with_detached_parameters",
+    "make_greedy_policy",
 ]

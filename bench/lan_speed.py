@@ -1,0 +1,216 @@
+"""Speed of LAN's update and of the trainer's collection, on one CPU core.
+
+    python bench/lan_speed.py [--repeats 30] [--frames 20000]
+
+* **Update**: one LAN gradient step (loss forward and backward, grad-norm clip, Adam, target
+  updater) on 32 episodes of 5m_vs_6m length (70 steps, 5 agents, MicroBattle's 5m_vs_6m
+  observation / state / action sizes), drawn from the trainer's episode replay (real MicroBattle
+  episodes padded to the episode limit, ``trim=False``). Target: ≤ 100 ms with
+  ``torch.set_num_threads(1)``. The same step for QMIX (and IQL, VDN) gives the ratio.
+* **Collection**: env steps per second of the trainer's TorchRL collector (LAN's recurrent policy,
+  ε-greedy over the legal actions, 16 battles of 3m) and of the bare env with random legal actions.
+
+Wall times are medians over ``--repeats`` (the machine may be shared: the process CPU time is
+reported beside them, and the load average before and after). The updates are timed with the
+trainer's allocator setting (``reuse_freed_memory``) and, for reference, without it in a child
+process. Prints a table and writes ``bench/results/lan_speed.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.objectives import HardUpdate
+
+from torchrl_statebelief.envs.microbattle import MicroBattleEnv
+from torchrl_statebelief.experiment.episodes import EpisodeAssembler, EpisodeLayout, EpisodeReplayBuffer
+from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork, make_greedy_policy
+from torchrl_statebelief.modules.multi_agent_gru import AGENT_HIDDEN
+from torchrl_statebelief.objectives.lan import LANLoss
+from torchrl_statebelief.objectives.value_decomposition import ValueDecompositionLoss, make_mixer
+
+UPDATE_TARGET_MS = 100.0
+RESULTS = Path(__file__).parent / "results"
+TRAINER = Path(__file__).resolve().parents[1] / "trainers" / "lan_smac_like.py"
+
+
+def _trainer():
+    spec = importlib.util.spec_from_file_location("lan_smac_like_speed", TRAINER)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _episode_batch(map_name: str, batch_size: int, seed: int = 0):
+    """32 real episodes of ``map_name`` padded to the episode limit (the trainer's replay layout)."""
+    base = MicroBattleEnv(map_name, num_envs=16, seed=seed)
+    net = LocalAdvantageNetwork(base.obs_dim, base.n_actions, base.n_agents)
+    env = TransformedEnv(base, Compose(InitTracker(), net.make_tensordict_primer()))
+    policy, _ = make_greedy_policy(net, env.full_action_spec, n_actions=base.n_actions)
+    layout = EpisodeLayout.from_env(env, max_steps=base.episode_limit, exclude=[AGENT_HIDDEN])
+    assembler = EpisodeAssembler(layout, num_envs=16)
+    buffer = EpisodeReplayBuffer(layout, 256, batch_size=batch_size, trim=False)
+    with torch.no_grad():
+        td = env.reset()
+        while len(buffer) < batch_size:
+            rollout = env.rollout(base.episode_limit, policy, tensordict=td, auto_reset=False,
+                                  break_when_any_done=False)
+            buffer.extend(assembler.extend(rollout))
+            td = env.reset()
+            assembler.reset()
+    return base, buffer.sample()
+
+
+def _time_update(loss, batch, repeats: int) -> dict[str, float]:
+    optim = torch.optim.Adam(loss.parameters(), lr=5e-4)
+    updater = HardUpdate(loss, value_network_update_interval=200)
+    params = [p for group in optim.param_groups for p in group["params"]]
+    walls, cpus = [], []
+    for i in range(repeats + 3):
+        wall, cpu = time.perf_counter(), time.process_time()
+        out = loss(batch)
+        optim.zero_grad(set_to_none=True)
+        out["loss_td"].backward()
+        torch.nn.utils.clip_grad_norm_(params, 10.0)
+        optim.step()
+        updater.step()
+        if i >= 3:  # warm-up
+            walls.append(1000 * (time.perf_counter() - wall))
+            cpus.append(1000 * (time.process_time() - cpu))
+    quartiles = statistics.quantiles(walls, n=4)
+    return {"wall_ms_median": statistics.median(walls), "wall_ms_q1": quartiles[0], "wall_ms_q3": quartiles[2],
+            "wall_ms_min": min(walls), "cpu_ms_median": statistics.median(cpus)}
+
+
+def _losses(base) -> dict[str, object]:
+    n, o, a, s = base.n_agents, base.obs_dim, base.n_actions, base.state_dim
+    out = {}
+    adv = LocalAdvantageNetwork(o, a, n)
+    out["lan"] = LANLoss(adv, CentralizedValue(adv.hidden_size, o, a, n, s))
+    for kind in ("qmix", "vdn", "iql"):
+        agent = LocalAdvantageNetwork(o, a, n, out_key=("agents", "action_value"))
+        out[kind] = ValueDecompositionLoss(agent, make_mixer(kind, n, s))
+    return out
+
+
+def _collection_speed(frames: int, num_envs: int = 16) -> dict[str, float]:
+    base = MicroBattleEnv("3m", num_envs=num_envs, seed=0)
+    net = LocalAdvantageNetwork(base.obs_dim, base.n_actions, base.n_agents)
+    env = TransformedEnv(base, Compose(InitTracker(), net.make_tensordict_primer()))
+    policy, egreedy = make_greedy_policy(net, env.full_action_spec, n_actions=base.n_actions)
+    layout = EpisodeLayout.from_env(env, max_steps=base.episode_limit, exclude=[AGENT_HIDDEN])
+    assembler = EpisodeAssembler(layout, num_envs=num_envs)
+    collector = Collector(env, policy, frames_per_batch=8 * num_envs, total_frames=frames)
+    start, collected = time.perf_counter(), 0
+    for batch in collector:
+        collected += batch.numel()
+        egreedy.step(batch.numel())
+        assembler.extend(batch)
+    collector_fps = collected / (time.perf_counter() - start)
+    collector.shutdown()
+    bare = MicroBattleEnv("3m", num_envs=num_envs, seed=0)
+    steps = max(1, frames // num_envs)
+    start = time.perf_counter()
+    bare.rollout(steps, break_when_any_done=False)
+    env_fps = steps * num_envs / (time.perf_counter() - start)
+    return {"num_envs": num_envs, "collector_with_lan_policy_frames_per_s": collector_fps,
+            "bare_env_random_actions_frames_per_s": env_fps}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--frames", type=int, default=20_000)
+    parser.add_argument("--map", default="5m_vs_6m")
+    parser.add_argument("--output", type=Path, default=RESULTS / "lan_speed.json")
+    parser.add_argument("--no-malloc-tuning", action="store_true", help="time without reuse_freed_memory()")
+    parser.add_argument("--updates-only", type=Path, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    tuned = False if args.no_malloc_tuning else _trainer().reuse_freed_memory()
+    load_before = os.getloadavg()
+
+    base, batch = _episode_batch(args.map, 32)
+    updates = {name: _time_update(loss, batch, args.repeats) for name, loss in _losses(base).items()}
+    if args.updates_only is not None:  # the child process of the reference timing
+        args.updates_only.write_text(json.dumps(updates))
+        return
+    with tempfile.TemporaryDirectory() as scratch:
+        reference_path = Path(scratch) / "reference.json"
+        subprocess.run([sys.executable, __file__, "--no-malloc-tuning", "--repeats", str(args.repeats),
+                        "--map", args.map, "--updates-only", str(reference_path)], check=True)
+        reference = json.loads(reference_path.read_text())
+    collection = _collection_speed(args.frames)
+    load_after = os.getloadavg()
+
+    lan, qmix = updates["lan"], updates["qmix"]
+    result = {
+        "command": f"python bench/lan_speed.py --repeats {args.repeats} --frames {args.frames} --map {args.map}",
+        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                    "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
+                    "load_average_before": load_before, "load_average_after": load_after},
+        "update_batch": {"map": args.map, "episodes": batch.shape[0], "steps": batch.shape[1],
+                         "agents": base.n_agents, "obs_dim": base.obs_dim, "state_dim": base.state_dim,
+                         "n_actions": base.n_actions},
+        "reuse_freed_memory": tuned,
+        "update_ms": updates,
+        "update_ms_without_reuse_freed_memory": reference,
+        "lan_over_qmix_wall": lan["wall_ms_median"] / qmix["wall_ms_median"],
+        "lan_over_qmix_cpu": lan["cpu_ms_median"] / qmix["cpu_ms_median"],
+        "update_target_ms": UPDATE_TARGET_MS,
+        "lan_update_meets_target": lan["wall_ms_median"] <= UPDATE_TARGET_MS,
+        "collection": collection,
+    }
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "# LAN speed",
+        "",
+        f"`{result['command']}` — {result['machine']['cores']} cores, torch {torch.__version__}, "
+        f"1 thread; load average {load_before[0]:.2f} before, {load_after[0]:.2f} after (shared machine).",
+        "",
+        f"One gradient update on {batch.shape[0]} episodes × {batch.shape[1]} steps × {base.n_agents} agents "
+        f"({args.map} sizes: obs {base.obs_dim}, state {base.state_dim}, {base.n_actions} actions):",
+        "",
+        "| loss | wall ms (median) | wall ms (q1–q3) | wall ms (min) | CPU ms (median) |",
+        "|---|---|---|---|---|",
+    ]
+    for name, row in updates.items():
+        lines.append(f"| {name} | {row['wall_ms_median']:.1f} | {row['wall_ms_q1']:.1f}–{row['wall_ms_q3']:.1f} | "
+                     f"{row['wall_ms_min']:.1f} | {row['cpu_ms_median']:.1f} |")
+    lines += ["", "Without the trainer's allocator setting (`reuse_freed_memory`, default glibc malloc):", "",
+              "| loss | wall ms (median) | CPU ms (median) |", "|---|---|---|"]
+    for name, row in reference.items():
+        lines.append(f"| {name} | {row['wall_ms_median']:.1f} | {row['cpu_ms_median']:.1f} |")
+    lines += [
+        "",
+        f"LAN / QMIX: {result['lan_over_qmix_wall']:.2f} (wall), {result['lan_over_qmix_cpu']:.2f} (CPU). "
+        f"Target ≤ {UPDATE_TARGET_MS:.0f} ms: {'met' if result['lan_update_meets_target'] else 'NOT met'}.",
+        "",
+        f"Collection on 3m, {collection['num_envs']} battles: "
+        f"{collection['collector_with_lan_policy_frames_per_s']:.0f} frames/s through the trainer's collector "
+        f"(LAN policy, ε-greedy, episode assembly); {collection['bare_env_random_actions_frames_per_s']:.0f} "
+        "frames/s for the bare env with random legal actions.",
+        "",
+    ]
+    args.output.with_suffix(".md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

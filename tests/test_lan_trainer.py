@@ -1,0 +1,104 @@
+"""The LAN trainer: every algorithm for a few hundred frames, presets, crash + resume, the doc's snippets."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from conftest import REPO_ROOT
+from torchrl_statebelief.experiment import read_scalars
+
+TRAINER = REPO_ROOT / "trainers" / "lan_smac_like.py"
+ALGORITHMS = ("lan", "iql", "vdn", "qmix", "iql_no_fog")
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    spec = importlib.util.spec_from_file_location("lan_smac_like_under_test", TRAINER)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    yield module
+    sys.modules.pop(spec.name, None)
+
+
+def _config(*overrides):
+    with initialize_config_dir(config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name="lan_smac_like"):
+        return compose("lan_smac_like", overrides=list(overrides))
+
+
+def test_default_config_and_presets(trainer):
+    default = _config()
+    assert (default.algorithm, default.env.name, default.env.map) == ("lan", "microbattle", "3m")
+    paper = _config("preset=paper")
+    assert paper.env.num_envs == 1 and paper.collector.total_frames == 2_000_000
+    assert (paper.buffer.capacity, paper.buffer.batch_size, paper.optim.updates_per_episode) == (5000, 32, 2.0)
+    assert (paper.optim.target_update_interval, paper.optim.lr, paper.optim.max_grad_norm) == (200, 5e-4, 10.0)
+    assert (paper.exploration.eps_end, paper.exploration.annealing_frames) == (0.05, 50_000)
+    assert (paper.eval.every, paper.eval.episodes) == (10_000, 32)
+    assert _config("preset=paper", "optim.lr=0.001", "env.map=5m_vs_6m").optim.lr == 0.001  # the CLI wins
+    assert _config("env=checkers").env.name == "checkers"
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_every_algorithm_trains_for_a_few_hundred_frames(trainer, tmp_path, algorithm):
+    summary = trainer.train(_config("preset=smoke", f"algorithm={algorithm}"), tmp_path)
+    assert summary["frames"] >= 320 and summary["updates"] > 0
+    assert 0.0 <= summary["final_win_rate"] <= 1.0
+    for produced in ("checkpoint.pt", "final_model.pt", "learning_curves.png", "logs/scalars/eval/win_rate.csv",
+                     "logs/scalars/train/loss_td.csv"):
+        assert (tmp_path / produced).is_file(), produced
+
+
+def test_checkers_trains_without_a_win_rate(trainer, tmp_path):
+    summary = trainer.train(_config("preset=smoke", "env=checkers", "env.max_steps=20"), tmp_path)
+    assert summary["updates"] > 0 and "final_win_rate" not in summary
+    assert "eval/return" in read_scalars(tmp_path / "logs")
+
+
+def test_unknown_algorithm_is_refused(trainer, tmp_path):
+    with pytest.raises(ValueError, match="iql_no_fog"):
+        trainer.train(_config("preset=smoke", "algorithm=qplex"), tmp_path)
+
+
+def _run(cwd, *overrides, expect_rc=0):
+    result = subprocess.run(
+        [sys.executable, str(TRAINER), "preset=smoke", *overrides],
+        cwd=cwd, capture_output=True, text=True, env={**os.environ, "CI": "true"}, timeout=300,
+    )
+    assert result.returncode == expect_rc, result.stderr[-3000:]
+    return result
+
+
+def test_a_crashed_run_resumes_in_its_run_directory(tmp_path):
+    _run(tmp_path, "crash_at_frames=160", expect_rc=3)
+    (run_dir,) = sorted((tmp_path / "runs" / "lan_smac_like").iterdir())
+    assert (run_dir / "checkpoint.pt").is_file() and not (run_dir / "final_model.pt").exists()
+    before = read_scalars(run_dir / "logs")["eval/win_rate"]
+    result = _run(tmp_path, f"resume={run_dir}")
+    assert f"RUN_DIR={run_dir}" in result.stdout
+    assert re.search(r"SUMMARY .*frames=320 ", result.stdout)
+    for other in (tmp_path / "runs" / "lan_smac_like").iterdir():  # Hydra's own directory of the resumed job
+        assert other == run_dir or not (other / "logs").exists()
+    after = read_scalars(run_dir / "logs")["eval/win_rate"]
+    assert after[: len(before)] == before and after[-1][0] == 320
+    assert (run_dir / "final_model.pt").is_file()
+
+
+def test_docs_python_snippets_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    text = (REPO_ROOT / "docs" / "lan.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.DOTALL)
+    assert len(blocks) >= 2
+    namespace: dict = {}
+    for block in blocks:  # later blocks build on the earlier ones, as a reader would run them
+        exec(compile(block, "docs/lan.md", "exec"), namespace)
+    assert namespace["out"]["loss_td"].ndim == 0

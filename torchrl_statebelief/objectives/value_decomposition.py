@@ -1,0 +1,296 @@
+"""IQL, VDN and QMIX in LAN's pipeline: same episode batches, double-Q target, legal-action argmax, masks.
+
+:class:`ValueDecompositionLoss` trains per-agent recurrent Q-networks (the same
+:class:`~torchrl_statebelief.modules.lan.LocalAdvantageNetwork`, writing ``("agents", "action_value")``)
+
+* alone — **IQL**: ``y_i = r + γ (1 − terminated) Q_i,target(τ'_i, argmax_{legal a} Q_i(τ'_i, a))``, the
+  squared TD error averaged over agents and valid steps; "IQL (no fog)" is IQL whose agents also read
+  the state (``LocalAdvantageNetwork(state_size=...)``);
+* or through a mixer — **VDN** (TorchRL's :class:`~torchrl.modules.models.multiagent.VDNMixer`, a sum)
+  or **QMIX** (:class:`~torchrl.modules.models.multiagent.QMixer`, a monotonic hyper-network on the
+  state): ``y = r + γ (1 − terminated) Q_tot,target(s', Q_i,target(τ'_i, a*_i))`` with ``a*_i`` the online
+  legal argmax, the squared error averaged over valid steps.
+
+TorchRL's own ``QMixerLoss`` has neither double-Q nor a padding mask (see FACTS.md), hence this loss.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
+from tensordict.utils import NestedKey
+from torchrl.modules.tensordict_module.rnn import set_recurrent_mode
+from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators, distance_loss
+
+from torchrl_statebelief import keys
+from torchrl_statebelief.objectives.lan import (
+    PADDING_MASK,
+    _check_action_space,
+    _check_loss_function,
+    chosen_values,
+    extended_sequence,
+    masked_argmax,
+    masked_mean,
+    next_step,
+    per_step,
+    require,
+    split_time,
+    valid_mask,
+)
+
+__all__ = ["MIXERS", "ValueDecompositionLoss", "make_mixer"]
+
+MIXERS = ("iql", "vdn", "qmix")
+AGENT_ACTION_VALUE = (keys.AGENTS, "action_value")
+AGENT_CHOSEN_VALUE = (keys.AGENTS, "chosen_action_value")
+CHOSEN_VALUE = "chosen_action_value"
+
+
+def make_mixer(
+    kind: str,
+    n_agents: int,
+    state_size: int | None = None,
+    *,
+    mixing_embed_dim: int = 32,
+    local_value_key: NestedKey = AGENT_CHOSEN_VALUE,
+    state_key: NestedKey = keys.STATE,
+    out_key: NestedKey = CHOSEN_VALUE,
+    device: torch.device | str = "cpu",
+) -> TensorDictModule | None:
+    """TorchRL's mixer for ``kind`` wrapped as a TensorDictModule (``None`` for IQL).
+
+    Args:
+        kind: ``"iql"``, ``"vdn"`` or ``"qmix"``.
+        n_agents: number of agents.
+        state_size: features of the state (QMIX only).
+
+    Keyword Args:
+        mixing_embed_dim: QMIX's mixing width. Defaults to 32 (PyMARL's).
+        local_value_key, state_key, out_key: the mixer's entries.
+        device: where the parameters live.
+
+    Examples:
+        >>> mixer = make_mixer("qmix", n_agents=3, state_size=10)
+        >>> type(mixer.module).__name__, mixer.in_keys
+        ('QMixer', [('agents', 'chosen_action_value'), 'state'])
+        >>> make_mixer("iql", n_agents=3) is None
+        True
+    """
+    from torchrl.modules.models.multiagent import QMixer, VDNMixer
+
+    if kind not in MIXERS:
+        raise ValueError(f"kind must be one of {MIXERS}; got {kind!r}.")
+    if kind == "iql":
+        return None
+    if kind == "vdn":
+        return TensorDictModule(VDNMixer(n_agents, device), in_keys=[local_value_key], out_keys=[out_key])
+    if state_size is None:
+        raise ValueError("make_mixer('qmix', ...) needs state_size.")
+    mixer = QMixer(state_shape=(state_size,), mixing_embed_dim=mixing_embed_dim, n_agents=n_agents, device=device)
+    return TensorDictModule(mixer, in_keys=[local_value_key, state_key], out_keys=[out_key])
+
+
+class ValueDecompositionLoss(LossModule):
+    """Double-Q TD loss for IQL (no mixer), VDN and QMIX on episode sequences with a padding mask.
+
+    Args:
+        local_value_network: a TensorDictModule writing per-agent Q-values ``("agents", "action_value")``
+            ``[*B, n_agents, n_actions]`` (recurrent ones follow the protocol of
+            :class:`~torchrl_statebelief.objectives.lan.LANLoss`).
+        mixer_network: ``None`` for IQL, or a TensorDictModule reading ``("agents", "chosen_action_value")``
+            ``[*B, n_agents, 1]`` (and the state) and writing ``"chosen_action_value"`` ``[*B, 1]``
+            (see :func:`make_mixer`).
+
+    Keyword Args:
+        action_space: ``"categorical"`` (default) or ``"one_hot"``.
+        double_q: online argmax, target evaluation (default ``True``).
+        loss_function: ``"l2"`` (default), ``"l1"`` or ``"smooth_l1"``.
+        delay_value: keep target networks for ``HardUpdate`` / ``SoftUpdate`` (default ``True``).
+
+    Keys (``set_keys``): ``action_value``, ``local_value``, ``global_value``, ``action``,
+    ``action_mask``, ``reward``, ``terminated``, ``mask`` — as in :class:`LANLoss`.
+
+    Returns:
+        ``loss_td`` plus the detached diagnostics ``chosen_action_value`` (mean Q_i, or Q_tot with a
+        mixer), ``target_value`` and ``td_error`` (mean |y − Q|).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_statebelief.modules.lan import LocalAdvantageNetwork
+        >>> B, T, N, O, A, S = 4, 6, 2, 5, 3, 7
+        >>> agent = LocalAdvantageNetwork(O, A, N, hidden_size=16, out_key=("agents", "action_value"))
+        >>> from torchrl.objectives import HardUpdate
+        >>> loss = ValueDecompositionLoss(agent, make_mixer("qmix", N, S))
+        >>> loss.make_value_estimator(gamma=0.99)
+        >>> updater = HardUpdate(loss, value_network_update_interval=200)
+        >>> def obs(): return {("agents", "observation"): torch.randn(B, T, N, O),
+        ...                    ("agents", "prev_action"): torch.zeros(B, T, N, A),
+        ...                    ("agents", "action_mask"): torch.ones(B, T, N, A, dtype=torch.bool),
+        ...                    "state": torch.randn(B, T, S)}
+        >>> td = TensorDict({**obs(), ("agents", "action"): torch.randint(A, (B, T, N)),
+        ...                  "next": TensorDict({**obs(), "reward": torch.randn(B, T, 1),
+        ...                                      "terminated": torch.zeros(B, T, 1, dtype=torch.bool)}, [B, T])},
+        ...                 batch_size=[B, T])
+        >>> loss(td)["loss_td"].shape
+        torch.Size([])
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (``loss.set_keys(name=key)``).
+
+        Attributes:
+            action_value: per-agent Q-values. Defaults to ``("agents", "action_value")``.
+            local_value: the chosen Q_i the mixer reads. Defaults to ``("agents", "chosen_action_value")``.
+            global_value: the mixer's output. Defaults to ``"chosen_action_value"``.
+            action, action_mask, reward, terminated, mask: as in ``LANLoss``.
+        """
+
+        action_value: NestedKey = AGENT_ACTION_VALUE
+        local_value: NestedKey = AGENT_CHOSEN_VALUE
+        global_value: NestedKey = CHOSEN_VALUE
+        action: NestedKey = keys.AGENT_ACTION
+        action_mask: NestedKey | None = keys.AGENT_ACTION_MASK
+        reward: NestedKey = keys.REWARD
+        terminated: NestedKey = keys.TERMINATED
+        mask: NestedKey | None = PADDING_MASK
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    out_keys = ["loss_td", "chosen_action_value", "target_value", "td_error"]
+
+    local_value_network: TensorDictModule
+    local_value_network_params: TensorDictParams
+    target_local_value_network_params: TensorDictParams
+    mixer_network: TensorDictModule
+    mixer_network_params: TensorDictParams
+    target_mixer_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        local_value_network: TensorDictModuleBase,
+        mixer_network: TensorDictModuleBase | None = None,
+        *,
+        action_space: str = "categorical",
+        double_q: bool = True,
+        loss_function: str = "l2",
+        delay_value: bool = True,
+    ) -> None:
+        super().__init__()
+        if not isinstance(local_value_network, TensorDictModuleBase):
+            raise TypeError("ValueDecompositionLoss: local_value_network must be a TensorDictModule.")
+        if mixer_network is not None and not isinstance(mixer_network, TensorDictModuleBase):
+            raise TypeError("ValueDecompositionLoss: mixer_network must be a TensorDictModule or None (IQL).")
+        self.action_space = _check_action_space(action_space)
+        self.loss_function = _check_loss_function(loss_function)
+        self.double_q = bool(double_q)
+        self.delay_value = bool(delay_value)
+        self.has_mixer = mixer_network is not None
+        self.convert_to_functional(local_value_network, "local_value_network", create_target_params=self.delay_value)
+        if self.has_mixer:
+            self.convert_to_functional(mixer_network, "mixer_network", create_target_params=self.delay_value)
+        self.gamma = 0.99
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
+        """Sets the discount: ``loss.make_value_estimator(gamma=0.99)`` (TD(0) only)."""
+        from torchrl_statebelief.objectives.lan import LANLoss
+
+        LANLoss.make_value_estimator(self, value_type, **hyperparams)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        k = self.tensor_keys
+        found = [k.action, keys.next_key(k.reward), keys.next_key(k.terminated)]
+        found += [key for key in self.local_value_network.in_keys if key not in found]
+        return found
+
+    def _mix(self, tensordict: TensorDictBase, chosen: torch.Tensor, params: TensorDictBase) -> torch.Tensor:
+        tensordict.set(self.tensor_keys.local_value, chosen.unsqueeze(-1))
+        for key in self.mixer_network.in_keys:  # TorchRL's QMixer views its inputs
+            tensordict.set(key, require(tensordict, key, type(self).__name__).contiguous())
+        with params.to_module(self.mixer_network):
+            self.mixer_network(tensordict)
+        return require(tensordict, self.tensor_keys.global_value, type(self).__name__)
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Computes the loss on a ``[*B, T]`` batch of sequences (or a flat batch)."""
+        name, k = type(self).__name__, self.tensor_keys
+        action = require(tensordict, k.action, name)
+        reward = require(tensordict, keys.next_key(k.reward), name)
+        terminated = require(tensordict, keys.next_key(k.terminated), name)
+        batch_ndim = tensordict.batch_dims
+        mask = valid_mask(tensordict, k.mask, tensordict.batch_size)
+        net = self.local_value_network
+
+        in_keys = list(net.in_keys) + ([k.action_mask] if k.action_mask is not None else [])
+        if self.has_mixer:
+            in_keys += [key for key in self.mixer_network.in_keys if key != k.local_value]
+        extended = extended_sequence(tensordict, in_keys)
+        if extended is not None:  # one pass over T + 1 steps gives t and t + 1
+            time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
+            online = extended.copy()
+            with self.local_value_network_params.to_module(net):
+                net(online)
+            q_values, next_online_q = split_time(require(online, k.action_value, name), time_dim, steps)
+            online = online[..., :steps]
+            with torch.no_grad():
+                target = extended.copy()
+                with self.target_local_value_network_params.to_module(net):
+                    net(target)
+                target_next = target[..., 1:]
+                next_target_q = require(target_next, k.action_value, name)
+                legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
+        else:  # sequence pass, then one step from each t's hidden state to t + 1
+            online = tensordict.copy()
+            with self.local_value_network_params.to_module(net):
+                net(online)
+            q_values = require(online, k.action_value, name)
+            with torch.no_grad():
+                target = tensordict.copy()
+                with self.target_local_value_network_params.to_module(net):
+                    net(target)
+                target_next = next_step(target, name)
+                with set_recurrent_mode(False), self.target_local_value_network_params.to_module(net):
+                    net(target_next)
+                next_target_q = require(target_next, k.action_value, name)
+                legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
+                next_online_q = None
+                if self.double_q:
+                    online_next = next_step(online, name)
+                    with set_recurrent_mode(False), self.local_value_network_params.data.to_module(net):
+                        net(online_next)
+                    next_online_q = require(online_next, k.action_value, name)
+
+        chosen = chosen_values(q_values, action, self.action_space)  # [*B, N]
+        prediction = self._mix(online, chosen, self.mixer_network_params) if self.has_mixer else chosen
+        with torch.no_grad():
+            next_action = masked_argmax(next_online_q.detach() if self.double_q else next_target_q, legal)
+            next_value = next_target_q.gather(-1, next_action.unsqueeze(-1)).squeeze(-1)
+            if self.has_mixer:
+                next_value = self._mix(target_next, next_value, self.target_mixer_network_params)
+            not_done = 1.0 - per_step(terminated, batch_ndim).to(next_value.dtype)
+            target_value = per_step(reward, batch_ndim).to(next_value.dtype) + self.gamma * not_done * next_value
+
+        if target_value.shape != prediction.shape:
+            raise ValueError(
+                f"{name}: the target has shape {tuple(target_value.shape)} but the prediction "
+                f"{tuple(prediction.shape)}; the reward and terminated entries must be [*B, 1]."
+            )
+        loss = distance_loss(prediction, target_value, self.loss_function)
+        with torch.no_grad():
+            diagnostics = {
+                "chosen_action_value": masked_mean(prediction, mask),
+                "target_value": masked_mean(target_value, mask),
+                "td_error": masked_mean((target_value - prediction).abs(), mask),
+            }
+        return TensorDict({"loss_td": masked_mean(loss, mask), **diagnostics}, batch_size=[])
