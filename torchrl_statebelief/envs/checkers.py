@@ -41,10 +41,10 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
+from torchrl.data import Bounded, Categorical, Composite
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.envs.common import GeneratorEnvBase, agent_action_spec, done_spec, team_reward_spec
 
 __all__ = ["CheckersEnv"]
 
@@ -55,7 +55,7 @@ def _positive_int(name: str, value: object) -> int:
     return value
 
 
-class CheckersEnv(EnvBase):
+class CheckersEnv(GeneratorEnvBase):
     """VDN's two-agent Checkers task, ``num_envs`` boards at a time, with a privileged ``"state"``.
 
     Keyword Args:
@@ -148,7 +148,6 @@ class CheckersEnv(EnvBase):
         self.register_buffer("_pos", self._start.expand(num_envs, 2, 2).clone())
         self.register_buffer("_elapsed", torch.zeros(num_envs, dtype=torch.int64, device=device))
         self._make_specs()
-        self._generator = torch.Generator(device=device)
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
@@ -183,41 +182,9 @@ class CheckersEnv(EnvBase):
             shape=batch,
             device=device,
         )
-        self.full_action_spec = Composite(
-            {
-                keys.AGENTS: Composite(
-                    {keys.ACTION: Categorical(self.NUM_ACTIONS, shape=(*batch, n), dtype=torch.int64, device=device)},
-                    shape=(*batch, n),
-                    device=device,
-                )
-            },
-            shape=batch,
-            device=device,
-        )
-        self.full_reward_spec = Composite(
-            {keys.REWARD: Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)}, shape=batch, device=device
-        )
-        flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
-        self.full_done_spec = Composite(
-            {keys.DONE: flag.clone(), keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()},
-            shape=batch,
-            device=device,
-        )
-
-    def to(self, device: torch.device | str) -> CheckersEnv:
-        """Moves the env; its generator is re-created on the new device, seeded from the old one."""
-        target = torch.device(device)
-        if target == self.device:
-            return self
-        seed = int(torch.randint(0, 2**62, (), generator=self._generator, device=self._generator.device))
-        super().to(target)
-        self._generator = torch.Generator(device=self.device)
-        self._generator.manual_seed(seed)
-        return self
-
-    def _set_seed(self, seed: int | None) -> None:
-        if seed is not None:
-            self._generator.manual_seed(int(seed))
+        self.full_action_spec = agent_action_spec(self.NUM_ACTIONS, n, batch, device)
+        self.full_reward_spec = team_reward_spec(batch, device)
+        self.full_done_spec = done_spec(batch, device)
 
     # -- encoding ------------------------------------------------------------------------
 

@@ -48,9 +48,9 @@ import math
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.envs.common import GeneratorEnvBase, agent_action_spec, done_spec, team_reward_spec
 
 __all__ = ["POSpreadEnv"]
 
@@ -75,7 +75,7 @@ def _real(name: str, value: object, *, allow_none: bool, strictly_positive: bool
     return value
 
 
-class POSpreadEnv(EnvBase):
+class POSpreadEnv(GeneratorEnvBase):
     """MPE's ``simple_spread`` with an observation radius and a world scaled with the team size.
 
     Keyword Args:
@@ -157,7 +157,6 @@ class POSpreadEnv(EnvBase):
         self.register_buffer("_landmarks", torch.zeros(num_envs, self.n_landmarks, 2, device=device))
         self.register_buffer("_elapsed", torch.zeros(num_envs, dtype=torch.int64, device=device))
         self._make_specs()
-        self._generator = torch.Generator(device=device)
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
@@ -192,41 +191,9 @@ class POSpreadEnv(EnvBase):
             shape=batch,
             device=device,
         )
-        self.full_action_spec = Composite(
-            {
-                keys.AGENTS: Composite(
-                    {keys.ACTION: Categorical(self.NUM_ACTIONS, shape=(*batch, n), dtype=torch.int64, device=device)},
-                    shape=(*batch, n),
-                    device=device,
-                )
-            },
-            shape=batch,
-            device=device,
-        )
-        self.full_reward_spec = Composite(
-            {keys.REWARD: Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)}, shape=batch, device=device
-        )
-        flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
-        self.full_done_spec = Composite(
-            {keys.DONE: flag.clone(), keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()},
-            shape=batch,
-            device=device,
-        )
-
-    def to(self, device: torch.device | str) -> POSpreadEnv:
-        """Moves the env; its generator is re-created on the new device, seeded from the old one."""
-        target = torch.device(device)
-        if target == self.device:
-            return self
-        seed = int(torch.randint(0, 2**62, (), generator=self._generator, device=self._generator.device))
-        super().to(target)
-        self._generator = torch.Generator(device=self.device)
-        self._generator.manual_seed(seed)
-        return self
-
-    def _set_seed(self, seed: int | None) -> None:
-        if seed is not None:
-            self._generator.manual_seed(int(seed))
+        self.full_action_spec = agent_action_spec(self.NUM_ACTIONS, n, batch, device)
+        self.full_reward_spec = team_reward_spec(batch, device)
+        self.full_done_spec = done_spec(batch, device)
 
     # -- world ---------------------------------------------------------------------------
 

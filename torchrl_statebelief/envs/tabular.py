@@ -33,9 +33,9 @@ from typing import TYPE_CHECKING, Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, OneHot, Unbounded
-from torchrl.envs import EnvBase
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.envs.common import GeneratorEnvBase, done_spec
 
 if TYPE_CHECKING:
     from torchrl_statebelief.planning import TabularPOMDP
@@ -45,7 +45,7 @@ __all__ = ["TabularPOMDPEnv"]
 _FORMATS = ("index", "one_hot")
 
 
-class TabularPOMDPEnv(EnvBase):
+class TabularPOMDPEnv(GeneratorEnvBase):
     """Samples a tabular POMDP, ``num_envs`` episodes at a time, with the privileged ``"state"``.
 
     Args:
@@ -144,7 +144,6 @@ class TabularPOMDPEnv(EnvBase):
         self.register_buffer("_elapsed", torch.zeros(num_envs, dtype=torch.int64, device=device))
 
         self._make_specs()
-        self._generator = torch.Generator(device=device)
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
@@ -168,27 +167,7 @@ class TabularPOMDPEnv(EnvBase):
         )
         self.action_spec = Categorical(self.num_actions, shape=batch, dtype=torch.int64, device=device)
         self.reward_spec = Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)
-        flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
-        self.full_done_spec = Composite(
-            {keys.DONE: flag.clone(), keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()},
-            shape=batch,
-            device=device,
-        )
-
-    def to(self, device: torch.device | str) -> TabularPOMDPEnv:
-        """Moves the env; its generator is re-created on the new device, seeded from the old one."""
-        target = torch.device(device)
-        if target == self.device:
-            return self
-        seed = int(torch.randint(0, 2**62, (), generator=self._generator, device=self._generator.device))
-        super().to(target)
-        self._generator = torch.Generator(device=self.device)
-        self._generator.manual_seed(seed)
-        return self
-
-    def _set_seed(self, seed: int | None) -> None:
-        if seed is not None:
-            self._generator.manual_seed(int(seed))
+        self.full_done_spec = done_spec(batch, device)
 
     def _format(self, index: torch.Tensor, n: int, fmt: str) -> torch.Tensor:
         if fmt == "index":

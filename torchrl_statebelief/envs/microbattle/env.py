@@ -47,6 +47,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.envs.common import agent_action_spec, done_spec, team_reward_spec
 from torchrl_statebelief.envs.microbattle.maps import MapSpec, get_map
 from torchrl_statebelief.envs.microbattle.sim import BattleSim, BattleTables
 
@@ -212,25 +213,9 @@ class MicroBattleEnv(EnvBase):
             shape=batch,
             device=device,
         )
-        self.full_action_spec = Composite(
-            {
-                keys.AGENTS: Composite(
-                    {"action": Categorical(a, shape=(*batch, n), dtype=torch.int64, device=device)},
-                    shape=(*batch, n),
-                    device=device,
-                )
-            },
-            shape=batch,
-            device=device,
-        )
-        self.full_reward_spec = Composite(
-            {keys.REWARD: Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)}, shape=batch, device=device
-        )
-        self.full_done_spec = Composite(
-            {keys.DONE: flag.clone(), keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()},
-            shape=batch,
-            device=device,
-        )
+        self.full_action_spec = agent_action_spec(a, n, batch, device)
+        self.full_reward_spec = team_reward_spec(batch, device)
+        self.full_done_spec = done_spec(batch, device)
 
     # ------------------------------------------------------------------ seeding, devices
     def _set_seed(self, seed: int | None) -> None:

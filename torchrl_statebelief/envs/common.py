@@ -1,0 +1,69 @@
+"""Pieces every env of the library shares: its own seeded generator and the standard specs."""
+
+from __future__ import annotations
+
+import torch
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_statebelief import keys
+
+__all__ = ["GeneratorEnvBase", "agent_action_spec", "done_spec", "team_reward_spec"]
+
+
+class GeneratorEnvBase(EnvBase):
+    """An ``EnvBase`` that draws every random number from its own ``torch.Generator``.
+
+    The generator lives on the env's device, is seeded by ``set_seed`` and survives ``.to()``
+    (re-created on the new device, seeded from the old one).
+    """
+
+    def __init__(self, *, device: torch.device | str, batch_size: torch.Size) -> None:
+        super().__init__(device=device, batch_size=batch_size)
+        self._generator = torch.Generator(device=self.device)
+
+    def to(self, device: torch.device | str) -> GeneratorEnvBase:
+        """Moves the env; its generator is re-created on the new device, seeded from the old one."""
+        target = torch.device(device)
+        if target == self.device:
+            return self
+        seed = int(torch.randint(0, 2**62, (), generator=self._generator, device=self._generator.device))
+        super().to(target)
+        self._generator = torch.Generator(device=self.device)
+        self._generator.manual_seed(seed)
+        return self
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self._generator.manual_seed(int(seed))
+
+
+def done_spec(batch: torch.Size, device: torch.device) -> Composite:
+    """Root ``done`` / ``terminated`` / ``truncated`` flags, bool ``[*B, 1]``."""
+    flag = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
+    return Composite(
+        {keys.DONE: flag.clone(), keys.TERMINATED: flag.clone(), keys.TRUNCATED: flag.clone()},
+        shape=batch,
+        device=device,
+    )
+
+
+def team_reward_spec(batch: torch.Size, device: torch.device) -> Composite:
+    """The shared reward at the root, float32 ``[*B, 1]``."""
+    return Composite({keys.REWARD: Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)},
+                     shape=batch, device=device)
+
+
+def agent_action_spec(num_actions: int, num_agents: int, batch: torch.Size, device: torch.device) -> Composite:
+    """``("agents", "action")``: ``Categorical(num_actions)``, int64 ``[*B, num_agents]``."""
+    return Composite(
+        {
+            keys.AGENTS: Composite(
+                {keys.ACTION: Categorical(num_actions, shape=(*batch, num_agents), dtype=torch.int64, device=device)},
+                shape=(*batch, num_agents),
+                device=device,
+            )
+        },
+        shape=batch,
+        device=device,
+    )
