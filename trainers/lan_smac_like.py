@@ -214,7 +214,6 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         reuse_freed_memory()
     run_dir = Path(run_dir) if run_dir is not None else run_directory("lan_smac_like")
     seed_everything(int(cfg.seed))
-    started = time.perf_counter()
 
     base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=int(cfg.seed))
     info = env_info(base)
