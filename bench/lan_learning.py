@@ -3,11 +3,16 @@
     python bench/lan_learning.py                         # the default run (LAN, 3m) for seeds 0 1 2
     python bench/lan_learning.py --seeds 0 1 2 3 4 --overrides algorithm=qmix
     python bench/lan_learning.py --params-only           # only the parameter table
+    python bench/lan_learning.py --name 5m_vs_6m --algorithms lan iql vdn qmix --workers 2 \
+        --overrides env.map=5m_vs_6m collector.total_frames=500000 time_limit_minutes=null
 
 Each seed runs ``trainers/lan_smac_like.py`` exactly as a user would (``seed=<s>`` plus
 ``--overrides``) in its own run directory under ``--runs``; a seed whose run directory already
 holds ``final_model.pt`` is not run again, so seeds can be run separately (in the background) and
-aggregated afterwards. Reported: the final greedy win rate (the run's last 32-episode evaluation)
+aggregated afterwards; a seed with a checkpoint but no final model resumes from it. With
+``--algorithms`` every algorithm runs the same overrides (experiments ``<name>_<algorithm>``) and a
+comparison table is written; ``--workers`` runs that many trainings at once (one CPU thread each).
+Reported: the final greedy win rate (the run's last 32-episode evaluation)
 and its median and quartiles over seeds, the median curve over evaluation steps, the wall time
 of each run, and a larger final evaluation (``--final-episodes`` greedy episodes of the saved model).
 
@@ -50,7 +55,7 @@ def _quartiles(values: list[float]) -> tuple[float, float, float]:
     return q1, median, q3
 
 
-def _load_trainer():
+def load_trainer():
     spec = importlib.util.spec_from_file_location("lan_smac_like_bench", TRAINER)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
@@ -58,23 +63,51 @@ def _load_trainer():
     return module
 
 
-def _run_seed(seed: int, run_dir: Path, overrides: list[str]) -> float | None:
+def seed_command(seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
+    """The trainer command for one seed: ``None`` when it already finished, a resume when it was cut off."""
     if (run_dir / "final_model.pt").is_file():
         return None
     command = [sys.executable, str(TRAINER), f"seed={seed}", f"hydra.run.dir={run_dir}", *overrides]
-    start = time.perf_counter()
-    subprocess.run(command, check=True, env={**os.environ, "CI": "true"}, cwd=REPO)
-    return time.perf_counter() - start
+    if (run_dir / "checkpoint.pt").is_file():
+        command.append(f"resume={run_dir}")
+    return command
 
 
-def _final_evaluation(trainer, run_dir: Path, episodes: int) -> dict[str, float]:
-    """Greedy evaluation of a finished run's saved model on ``episodes`` fresh battles."""
+def run_jobs(jobs: list[tuple[Path, list[str]]], workers: int, keep_checkpoints: bool) -> dict[Path, float]:
+    """Runs ``(run_dir, command)`` jobs, ``workers`` at a time; returns each run's wall time.
+
+    A finished run's ``checkpoint.pt`` (the replay buffer: hundreds of MB) is deleted unless
+    ``keep_checkpoints``; ``final_model.pt`` and the logs stay.
+    """
+    pending, running, walls = list(jobs), {}, {}
+    while pending or running:
+        while pending and len(running) < workers:
+            run_dir, command = pending.pop(0)
+            print("running:", " ".join(command), flush=True)
+            running[run_dir] = (subprocess.Popen(command, env={**os.environ, "CI": "true"}, cwd=REPO),
+                                time.perf_counter())
+        time.sleep(1.0)
+        for run_dir, (process, start) in list(running.items()):
+            if process.poll() is None:
+                continue
+            del running[run_dir]
+            if process.returncode != 0:
+                raise subprocess.CalledProcessError(process.returncode, process.args)
+            walls[run_dir] = time.perf_counter() - start
+            if not keep_checkpoints:
+                (run_dir / "checkpoint.pt").unlink(missing_ok=True)
+    return walls
+
+
+def load_greedy_policy(trainer, run_dir: Path, *, num_envs: int, seed_offset: int = 123_456):
+    """A finished run's saved model as a greedy policy, on fresh envs seeded apart from training.
+
+    Returns ``(env, policy, cfg)``; ``trainer`` is the loaded ``trainers/lan_smac_like.py`` module.
+    """
     from omegaconf import OmegaConf
 
-    from torchrl_statebelief.experiment.evaluation import evaluate_greedy
-
     cfg = OmegaConf.load(run_dir / "logs" / "config.yaml")
-    base = trainer.make_base_env(cfg, num_envs=min(episodes, 64), seed=int(cfg.seed) + 123_456)
+    base = trainer.make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + seed_offset)
     info = trainer.env_info(base)
     agent = trainer.make_agent_network(cfg, info)
     loss = trainer.make_loss(cfg, agent, info)
@@ -82,6 +115,14 @@ def _final_evaluation(trainer, run_dir: Path, episodes: int) -> dict[str, float]
     env = trainer.transformed(base, agent)
     value_key = ("agents", "advantage") if cfg.algorithm == "lan" else ("agents", "action_value")
     policy, _ = trainer.make_greedy_policy(agent, env.full_action_spec, n_actions=info.n_actions, value_key=value_key)
+    return env, policy, cfg
+
+
+def _final_evaluation(trainer, run_dir: Path, episodes: int) -> dict[str, float]:
+    """Greedy evaluation of a finished run's saved model on ``episodes`` fresh battles."""
+    from torchrl_statebelief.experiment.evaluation import evaluate_greedy
+
+    env, policy, _ = load_greedy_policy(trainer, run_dir, num_envs=min(episodes, 64))
     return evaluate_greedy(env, policy, num_episodes=episodes)
 
 
@@ -118,10 +159,54 @@ def _parameter_rows() -> list[dict]:
     return rows
 
 
+def _summarise(trainer, name: str, overrides: list[str], run_dirs: dict[int, Path], walls: dict[Path, float],
+               final_episodes: int) -> dict:
+    from torchrl_statebelief.experiment import read_scalars
+
+    seeds = []
+    for seed, run_dir in run_dirs.items():
+        curves = read_scalars(run_dir / "logs")
+        config = (run_dir / "logs" / "config.yaml").read_text()
+        final = _final_evaluation(trainer, run_dir, final_episodes)
+        seeds.append({"seed": seed, "run_dir": str(run_dir.relative_to(REPO) if run_dir.is_relative_to(REPO) else run_dir),
+                      "wall_s_this_invocation": walls.get(run_dir),
+                      "train_elapsed_s": curves["time/elapsed_s"][-1][1],
+                      "frames": curves["eval/win_rate"][-1][0],
+                      "final_win_rate_32": curves["eval/win_rate"][-1][1],
+                      "best_win_rate_32": max(value for _, value in curves["eval/win_rate"]),
+                      f"final_win_rate_{final_episodes}": final.get("win_rate"),
+                      "final_return": final["return"], "curve": curves["eval/win_rate"],
+                      "return_curve": curves["eval/return"],
+                      "config_excerpt": [line for line in config.splitlines() if "total_frames" in line]})
+    finals = [row["final_win_rate_32"] for row in seeds]
+    larger = [row[f"final_win_rate_{final_episodes}"] for row in seeds]
+    steps = sorted({step for row in seeds for step, _ in row["curve"]})
+    median_curve = []
+    for step in steps:
+        values = [value for row in seeds for s, value in row["curve"] if s == step]
+        if len(values) == len(seeds):
+            median_curve.append((step, *_quartiles(values)))
+    experiment = {
+        "overrides": overrides,
+        "seeds": seeds,
+        "final_win_rate_32": dict(zip(("q1", "median", "q3"), _quartiles(finals))),
+        f"final_win_rate_{final_episodes}": dict(zip(("q1", "median", "q3"), _quartiles(larger))),
+        "median_curve": median_curve,
+        "max_train_elapsed_s": max(row["train_elapsed_s"] for row in seeds),
+    }
+    if name == "default":
+        experiment.update(target=WIN_TARGET, target_met=_quartiles(finals)[1] >= WIN_TARGET)
+    return experiment
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--overrides", nargs="*", default=[], help="trainer overrides, e.g. algorithm=qmix env.map=8m")
+    parser.add_argument("--algorithms", nargs="*", default=None,
+                        help="run each of these algorithms with the same overrides and compare them")
+    parser.add_argument("--workers", type=int, default=1, help="trainings run at once")
+    parser.add_argument("--keep-checkpoints", action="store_true", help="keep finished runs' checkpoint.pt")
     parser.add_argument("--runs", type=Path, default=REPO / "runs" / "bench_lan_learning")
     parser.add_argument("--name", default=None, help="label of this experiment (default: from the overrides)")
     parser.add_argument("--final-episodes", type=int, default=128)
@@ -129,49 +214,32 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "lan_learning.json")
     args = parser.parse_args()
 
-    from torchrl_statebelief.experiment import read_scalars
-
     result: dict = {"command": "python bench/lan_learning.py " + " ".join(sys.argv[1:])}
     if args.output.is_file():  # keep other experiments' entries
         result = {**json.loads(args.output.read_text()), "command": result["command"]}
     result["parameters"] = _parameter_rows()
     if not args.params_only:
-        trainer = _load_trainer()
+        trainer = load_trainer()
         torch.set_num_threads(1)
         name = args.name or ("default" if not args.overrides else "_".join(args.overrides).replace("=", "-"))
-        seeds = []
+        experiments = {name: list(args.overrides)}
+        if args.algorithms:
+            experiments = {f"{name}_{algorithm}": [*args.overrides, f"algorithm={algorithm}"]
+                           for algorithm in args.algorithms}
+        run_dirs = {label: {seed: args.runs / label / f"seed{seed}" for seed in args.seeds} for label in experiments}
+        jobs = []  # seed-major: a cut-off grid still has every algorithm on its first seeds
         for seed in args.seeds:
-            run_dir = args.runs / name / f"seed{seed}"
-            wall = _run_seed(seed, run_dir, args.overrides)
-            curves = read_scalars(run_dir / "logs")
-            config = (run_dir / "logs" / "config.yaml").read_text()
-            elapsed = curves["time/elapsed_s"][-1][1]
-            final = _final_evaluation(trainer, run_dir, args.final_episodes)
-            seeds.append({"seed": seed, "run_dir": str(run_dir), "wall_s_this_invocation": wall,
-                          "train_elapsed_s": elapsed, "frames": curves["eval/win_rate"][-1][0],
-                          "final_win_rate_32": curves["eval/win_rate"][-1][1],
-                          "best_win_rate_32": max(value for _, value in curves["eval/win_rate"]),
-                          f"final_win_rate_{args.final_episodes}": final.get("win_rate"),
-                          "final_return": final["return"], "curve": curves["eval/win_rate"],
-                          "config_excerpt": [line for line in config.splitlines() if "total_frames" in line]})
-        finals = [row["final_win_rate_32"] for row in seeds]
-        larger = [row[f"final_win_rate_{args.final_episodes}"] for row in seeds]
-        steps = sorted({step for row in seeds for step, _ in row["curve"]})
-        median_curve = []
-        for step in steps:
-            values = [value for row in seeds for s, value in row["curve"] if s == step]
-            if len(values) == len(seeds):
-                median_curve.append((step, *_quartiles(values)))
-        result.setdefault("experiments", {})[name] = {
-            "overrides": args.overrides,
-            "seeds": seeds,
-            "final_win_rate_32": dict(zip(("q1", "median", "q3"), _quartiles(finals))),
-            f"final_win_rate_{args.final_episodes}": dict(zip(("q1", "median", "q3"), _quartiles(larger))),
-            "median_curve": median_curve,
-            "max_train_elapsed_s": max(row["train_elapsed_s"] for row in seeds),
-            "target": WIN_TARGET,
-            "target_met": _quartiles(finals)[1] >= WIN_TARGET,
-        }
+            for label, overrides in experiments.items():
+                command = seed_command(seed, run_dirs[label][seed], overrides)
+                if command is not None:
+                    jobs.append((run_dirs[label][seed], command))
+        walls = run_jobs(jobs, args.workers, args.keep_checkpoints)
+        for label, overrides in experiments.items():
+            result.setdefault("experiments", {})[label] = _summarise(
+                trainer, label, overrides, run_dirs[label], walls, args.final_episodes)
+        if args.algorithms:
+            result.setdefault("comparisons", {})[name] = {
+                "overrides": args.overrides, "experiments": {algorithm: f"{name}_{algorithm}" for algorithm in args.algorithms}}
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")
     markdown = _markdown(result, args.final_episodes)
@@ -179,16 +247,55 @@ def main() -> None:
     print(markdown)
 
 
+def _median_curves(seeds: list[dict]) -> dict[int, tuple[float, float]]:
+    """``{frames: (median win rate, median return)}`` at the evaluations every seed has."""
+    wins = [dict(row["curve"]) for row in seeds]
+    returns = [dict(row.get("return_curve", [])) for row in seeds]
+    steps = set.intersection(*(set(w) for w in wins), *(set(r) for r in returns))
+    return {step: (statistics.median(w[step] for w in wins), statistics.median(r[step] for r in returns))
+            for step in steps}
+
+
 def _markdown(result: dict, final_episodes: int) -> str:
     lines = ["# LAN learning on MicroBattle", "", f"Last command: `{result['command']}`", ""]
+    for name, comparison in result.get("comparisons", {}).items():
+        lines += [f"## Comparison `{name}` (overrides: `{' '.join(comparison['overrides'])}`)", "",
+                  f"Same trainer, hyper-parameters and budget for every algorithm; final greedy win rate over seeds "
+                  f"(last 32-episode evaluation, and {final_episodes} episodes of the saved model).", "",
+                  f"| algorithm | seeds | frames | final win, median (q1–q3) | final win {final_episodes} ep., "
+                  f"median (q1–q3) | best win (median) | final return {final_episodes} ep., median (q1–q3) "
+                  "| train time (min, max) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for algorithm, label in comparison["experiments"].items():
+            experiment = result["experiments"][label]
+            q, large = experiment["final_win_rate_32"], experiment[f"final_win_rate_{final_episodes}"]
+            best = statistics.median(row["best_win_rate_32"] for row in experiment["seeds"])
+            frames = min(row["frames"] for row in experiment["seeds"])
+            r1, r2, r3 = _quartiles([row["final_return"] for row in experiment["seeds"]])
+            lines.append(f"| {algorithm} | {len(experiment['seeds'])} | {frames} | {q['median']:.3f} "
+                         f"({q['q1']:.3f}–{q['q3']:.3f}) | {large['median']:.3f} ({large['q1']:.3f}–{large['q3']:.3f}) "
+                         f"| {best:.3f} | {r2:.2f} ({r1:.2f}–{r3:.2f}) | {experiment['max_train_elapsed_s'] / 60:.1f} |")
+        lines += ["", "Median over seeds of the 32-episode greedy evaluations during training (win rate / return):", "",
+                  "| frames | " + " | ".join(comparison["experiments"]) + " |",
+                  "|---|" + "---|" * len(comparison["experiments"])]
+        medians = {algorithm: _median_curves(result["experiments"][label]["seeds"])
+                   for algorithm, label in comparison["experiments"].items()}
+        shared = sorted(set.intersection(*(set(curve) for curve in medians.values())))
+        stride = max(1, len(shared) // 10)
+        for step in shared[::stride] + ([shared[-1]] if shared and (len(shared) - 1) % stride else []):
+            lines.append(f"| {step} | " + " | ".join(f"{medians[a][step][0]:.2f} / {medians[a][step][1]:.1f}"
+                                                      for a in comparison["experiments"]) + " |")
+        lines.append("")
     for name, experiment in result.get("experiments", {}).items():
         q = experiment["final_win_rate_32"]
         lines += [
             f"## `{name}` (trainer overrides: `{' '.join(experiment['overrides']) or 'none'}`)",
             "",
             f"Final greedy win rate (last 32-episode evaluation) over {len(experiment['seeds'])} seeds: "
-            f"median **{q['median']:.3f}** (q1 {q['q1']:.3f}, q3 {q['q3']:.3f}); target ≥ {experiment['target']}: "
-            f"{'met' if experiment['target_met'] else 'NOT met'}. Longest run: "
+            f"median **{q['median']:.3f}** (q1 {q['q1']:.3f}, q3 {q['q3']:.3f})"
+            + (f"; target ≥ {experiment['target']}: {'met' if experiment['target_met'] else 'NOT met'}"
+               if "target" in experiment else "")
+            + ". Longest run: "
             f"{experiment['max_train_elapsed_s'] / 60:.1f} min.",
             "",
             f"| seed | frames | final win (32 ep.) | best win (32 ep.) | final win ({final_episodes} ep., saved model) "

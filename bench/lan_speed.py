@@ -6,7 +6,9 @@
   updater) on 32 episodes of 5m_vs_6m length (70 steps, 5 agents, MicroBattle's 5m_vs_6m
   observation / state / action sizes), drawn from the trainer's episode replay (real MicroBattle
   episodes padded to the episode limit, ``trim=False``). Target: ≤ 100 ms with
-  ``torch.set_num_threads(1)``. The same step for QMIX (and IQL, VDN) gives the ratio.
+  ``torch.set_num_threads(1)``. The same step for QMIX (and IQL, VDN) gives the ratio. LAN's
+  centralized value runs on the real steps only, so the fraction of real steps is reported and
+  LAN and QMIX are also timed with every step marked valid (the worst case).
 * **Collection**: env steps per second of the trainer's TorchRL collector (LAN's recurrent policy,
   ε-greedy over the legal actions, 16 battles of 3m) and of the bare env with random legal actions.
 
@@ -39,7 +41,7 @@ from torchrl_statebelief.envs.microbattle import MicroBattleEnv
 from torchrl_statebelief.experiment.episodes import EpisodeAssembler, EpisodeLayout, EpisodeReplayBuffer
 from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork, make_greedy_policy
 from torchrl_statebelief.modules.multi_agent_gru import AGENT_HIDDEN
-from torchrl_statebelief.objectives.lan import LANLoss
+from torchrl_statebelief.objectives.lan import PADDING_MASK, LANLoss
 from torchrl_statebelief.objectives.value_decomposition import ValueDecompositionLoss, make_mixer
 
 UPDATE_TARGET_MS = 100.0
@@ -75,25 +77,34 @@ def _episode_batch(map_name: str, batch_size: int, seed: int = 0):
     return base, buffer.sample()
 
 
-def _time_update(loss, batch, repeats: int) -> dict[str, float]:
-    optim = torch.optim.Adam(loss.parameters(), lr=5e-4)
-    updater = HardUpdate(loss, value_network_update_interval=200)
-    params = [p for group in optim.param_groups for p in group["params"]]
-    walls, cpus = [], []
+def _time_updates(losses: dict[str, object], batch, repeats: int) -> dict[str, dict[str, float]]:
+    """Median (and quartiles) of one update per loss, the losses taking turns so drift hits all alike."""
+    steps = {}
+    for name, loss in losses.items():
+        optim = torch.optim.Adam(loss.parameters(), lr=5e-4)
+        params = [p for group in optim.param_groups for p in group["params"]]
+        steps[name] = (loss, optim, HardUpdate(loss, value_network_update_interval=200), params)
+    walls = {name: [] for name in losses}
+    cpus = {name: [] for name in losses}
     for i in range(repeats + 3):
-        wall, cpu = time.perf_counter(), time.process_time()
-        out = loss(batch)
-        optim.zero_grad(set_to_none=True)
-        out["loss_td"].backward()
-        torch.nn.utils.clip_grad_norm_(params, 10.0)
-        optim.step()
-        updater.step()
-        if i >= 3:  # warm-up
-            walls.append(1000 * (time.perf_counter() - wall))
-            cpus.append(1000 * (time.process_time() - cpu))
-    quartiles = statistics.quantiles(walls, n=4)
-    return {"wall_ms_median": statistics.median(walls), "wall_ms_q1": quartiles[0], "wall_ms_q3": quartiles[2],
-            "wall_ms_min": min(walls), "cpu_ms_median": statistics.median(cpus)}
+        for name, (loss, optim, updater, params) in steps.items():
+            wall, cpu = time.perf_counter(), time.process_time()
+            out = loss(batch)
+            optim.zero_grad(set_to_none=True)
+            out["loss_td"].backward()
+            torch.nn.utils.clip_grad_norm_(params, 10.0)
+            optim.step()
+            updater.step()
+            if i >= 3:  # warm-up
+                walls[name].append(1000 * (time.perf_counter() - wall))
+                cpus[name].append(1000 * (time.process_time() - cpu))
+    stats = {}
+    for name in losses:
+        quartiles = statistics.quantiles(walls[name], n=4)
+        stats[name] = {"wall_ms_median": statistics.median(walls[name]), "wall_ms_q1": quartiles[0],
+                       "wall_ms_q3": quartiles[2], "wall_ms_min": min(walls[name]),
+                       "cpu_ms_median": statistics.median(cpus[name])}
+    return stats
 
 
 def _losses(base) -> dict[str, object]:
@@ -146,7 +157,8 @@ def main() -> None:
     load_before = os.getloadavg()
 
     base, batch = _episode_batch(args.map, 32)
-    updates = {name: _time_update(loss, batch, args.repeats) for name, loss in _losses(base).items()}
+    losses = _losses(base)
+    updates = _time_updates(losses, batch, args.repeats)
     if args.updates_only is not None:  # the child process of the reference timing
         args.updates_only.write_text(json.dumps(updates))
         return
@@ -155,6 +167,11 @@ def main() -> None:
         subprocess.run([sys.executable, __file__, "--no-malloc-tuning", "--repeats", str(args.repeats),
                         "--map", args.map, "--updates-only", str(reference_path)], check=True)
         reference = json.loads(reference_path.read_text())
+    # the worst case: every one of the 70 steps valid (LAN's value skips padded steps)
+    all_valid = batch.copy()  # shallow: the episodes keep their shared root / "next" memory
+    all_valid.set(PADDING_MASK, torch.ones_like(batch.get(PADDING_MASK)))
+    updates_all_valid = _time_updates({name: losses[name] for name in ("lan", "qmix")}, all_valid, args.repeats)
+    valid_fraction = batch.get(PADDING_MASK).float().mean().item()
     collection = _collection_speed(args.frames)
     load_after = os.getloadavg()
 
@@ -165,11 +182,13 @@ def main() -> None:
                     "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
                     "load_average_before": load_before, "load_average_after": load_after},
         "update_batch": {"map": args.map, "episodes": batch.shape[0], "steps": batch.shape[1],
+                         "valid_step_fraction": valid_fraction,
                          "agents": base.n_agents, "obs_dim": base.obs_dim, "state_dim": base.state_dim,
                          "n_actions": base.n_actions},
         "reuse_freed_memory": tuned,
         "update_ms": updates,
         "update_ms_without_reuse_freed_memory": reference,
+        "update_ms_every_step_valid": updates_all_valid,
         "lan_over_qmix_wall": lan["wall_ms_median"] / qmix["wall_ms_median"],
         "lan_over_qmix_cpu": lan["cpu_ms_median"] / qmix["cpu_ms_median"],
         "update_target_ms": UPDATE_TARGET_MS,
@@ -185,7 +204,8 @@ def main() -> None:
         f"1 thread; load average {load_before[0]:.2f} before, {load_after[0]:.2f} after (shared machine).",
         "",
         f"One gradient update on {batch.shape[0]} episodes × {batch.shape[1]} steps × {base.n_agents} agents "
-        f"({args.map} sizes: obs {base.obs_dim}, state {base.state_dim}, {base.n_actions} actions):",
+        f"({args.map} sizes: obs {base.obs_dim}, state {base.state_dim}, {base.n_actions} actions); "
+        f"{100 * valid_fraction:.0f}% of the steps are real (random-policy episodes), the rest padding:",
         "",
         "| loss | wall ms (median) | wall ms (q1–q3) | wall ms (min) | CPU ms (median) |",
         "|---|---|---|---|---|",
@@ -196,6 +216,10 @@ def main() -> None:
     lines += ["", "Without the trainer's allocator setting (`reuse_freed_memory`, default glibc malloc):", "",
               "| loss | wall ms (median) | CPU ms (median) |", "|---|---|---|"]
     for name, row in reference.items():
+        lines.append(f"| {name} | {row['wall_ms_median']:.1f} | {row['cpu_ms_median']:.1f} |")
+    lines += ["", "The same update with every step marked valid (the worst case: 32 episodes that all last 70 steps):",
+              "", "| loss | wall ms (median) | CPU ms (median) |", "|---|---|---|"]
+    for name, row in updates_all_valid.items():
         lines.append(f"| {name} | {row['wall_ms_median']:.1f} | {row['cpu_ms_median']:.1f} |")
     lines += [
         "",

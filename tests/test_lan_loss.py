@@ -233,6 +233,37 @@ def test_the_t_plus_one_pass_equals_the_sequence_then_step_pass(monkeypatch):
         assert fast == pytest.approx(slow, rel=1e-5)
 
 
+def test_the_value_network_runs_on_valid_steps_only_with_the_same_loss_and_gradients(monkeypatch):
+    torch.manual_seed(0)
+    O, S = 5, 6
+    adv = LocalAdvantageNetwork(O, A, N, hidden_size=8)
+    value = CentralizedValue(8, O, A, N, S, hidden_size=16)
+    loss = LANLoss(adv, value)
+    td = _random_sequences(O, S, batch=4, steps=6)
+    mask = torch.ones(4, 6, dtype=torch.bool)
+    mask[0, 4:], mask[2, 1:] = False, False
+    td["collector", "mask"] = mask
+    seen = []
+    value.register_forward_pre_hook(lambda module, args: seen.append(args[0].batch_size.numel()))
+
+    def loss_and_grads():
+        loss.zero_grad()
+        out = loss(td)["loss_td"]
+        out.backward()
+        return out.item(), [param.grad.clone() for param in loss.parameters() if param.grad is not None]
+
+    fast, fast_grads = loss_and_grads()
+    assert seen == [int(mask.sum())] * 2  # online at t, target at t + 1: valid steps only
+    original = LANLoss._run
+    monkeypatch.setattr(LANLoss, "_run", lambda self, *args, valid=None, **kwargs: original(self, *args, **kwargs))
+    seen.clear()
+    slow, slow_grads = loss_and_grads()
+    assert seen == [mask.numel()] * 2
+    assert fast == pytest.approx(slow, rel=1e-6)
+    for a, b in zip(fast_grads, slow_grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+
+
 def test_target_parameters_stay_fixed_until_the_updater_runs():
     torch.manual_seed(0)
     O, S = 5, 6

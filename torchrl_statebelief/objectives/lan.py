@@ -205,7 +205,8 @@ class LANLoss(LossModule):
             hidden state under ``"next"``; a step pass (recurrent mode off) reads it.
         value_network: a TensorDictModule writing ``"state_value"`` ``[*B, 1]`` (e.g.
             :class:`~torchrl_statebelief.modules.lan.CentralizedValue`), run after the advantage network
-            on the same data.
+            on the same data. It must be per step (not recurrent): with a padding mask it runs on the
+            valid steps only, gathered into a flat batch, and the padded steps get a zero value.
 
     Keyword Args:
         action_space: ``"categorical"`` (default: indices ``[*B, n_agents]``) or ``"one_hot"``.
@@ -379,9 +380,14 @@ class LANLoss(LossModule):
         return value
 
     def _run(self, tensordict: TensorDictBase, params: TensorDictBase, value_params: TensorDictBase,
-             *, detach: bool = False, value_steps: slice | None = None) -> TensorDictBase:
+             *, detach: bool = False, value_steps: slice | None = None,
+             valid: torch.Tensor | None = None) -> TensorDictBase:
         """Advantage network, then value network (on ``value_steps`` of the time dim only); returns
-        the tensordict the value was written to."""
+        the tensordict the value was written to.
+
+        The value network is per step (it reads τ_i, not a sequence), so with a padding mask it runs
+        on the ``valid`` steps only and the padded steps get a zero value that the loss never reads.
+        """
         with params.to_module(self.advantage_network):
             self.advantage_network(tensordict)
         if detach:
@@ -389,7 +395,14 @@ class LANLoss(LossModule):
             tensordict.set(features, require(tensordict, features, type(self).__name__).detach())
         value_td = tensordict if value_steps is None else tensordict[..., value_steps]
         with value_params.to_module(self.value_network):
-            self.value_network(value_td)
+            if valid is None or bool(valid.all()):
+                self.value_network(value_td)
+            else:
+                inputs = value_td.select(*self.value_network.in_keys, strict=False)[valid]
+                computed = self._value(self.value_network(inputs))
+                value = computed.new_zeros(*value_td.batch_size, computed.shape[-1])
+                value[valid] = computed
+                value_td.set(self.tensor_keys.state_value, value)
         return value_td
 
     # ------------------------------------------------------------------ forward
@@ -416,12 +429,14 @@ class LANLoss(LossModule):
             time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
             online = extended.copy()  # V is needed at t (online) and at t + 1 (target) only
             value = self._value(self._run(online, self.advantage_network_params, self.value_network_params,
-                                          detach=self.detach_agent_features, value_steps=slice(0, steps)))
+                                          detach=self.detach_agent_features, value_steps=slice(0, steps),
+                                          valid=mask))
             advantage, next_online_adv = split_time(self._advantages(online), time_dim, steps)
             with torch.no_grad():
                 target = extended.copy()
                 next_value = self._value(self._run(target, self.target_advantage_network_params,
-                                                   self.target_value_network_params, value_steps=slice(1, None)))
+                                                   self.target_value_network_params, value_steps=slice(1, None),
+                                                   valid=mask))
                 next_target_adv = split_time(self._advantages(target), time_dim, steps)[1]
                 legal = None
                 if k.action_mask is not None:
@@ -429,7 +444,7 @@ class LANLoss(LossModule):
         else:  # sequence pass, then one step from each t's hidden state to t + 1
             online = tensordict.copy()
             self._run(online, self.advantage_network_params, self.value_network_params,
-                      detach=self.detach_agent_features)
+                      detach=self.detach_agent_features, valid=mask)
             advantage, value = self._advantages(online), self._value(online)
             with torch.no_grad():
                 target = tensordict.copy()
@@ -437,7 +452,8 @@ class LANLoss(LossModule):
                     self.advantage_network(target)
                 target_next = next_step(target, name)
                 with set_recurrent_mode(False):
-                    self._run(target_next, self.target_advantage_network_params, self.target_value_network_params)
+                    self._run(target_next, self.target_advantage_network_params, self.target_value_network_params,
+                              valid=mask)
                 next_target_adv, next_value = self._advantages(target_next), self._value(target_next)
                 legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
                 next_online_adv = None
