@@ -64,6 +64,10 @@ STATE_BELIEF = "state_belief"
 """Written by ``ExactBelief``: probability vector over the states of a tabular model."""
 SUB_BELIEF = "sub_belief"
 """Written by ``BeliefTransform``: WBU's belief parameters β (TorchRL's RSSM already uses ``"belief"``)."""
+RNN_EMBEDDING = "rnn_embedding"
+"""R-A2C's GRU output ``h_t``, the feature its A2C heads read (``("next", ...)`` for GAE)."""
+RECURRENT_STATE = "recurrent_state"
+"""R-A2C's GRU hidden state carried through collection (the state *before* the step at the root)."""
 
 
 def next_key(key: NestedKey) -> tuple[str, ...]:

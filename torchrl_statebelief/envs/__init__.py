@@ -11,6 +11,9 @@ Examples:
 from torchrl_statebelief.envs.adapters import make_mpe2_spread, make_smacv2
 from torchrl_statebelief.envs.checkers import CheckersEnv
 from torchrl_statebelief.envs.microbattle import MapSpec, MicroBattleEnv, available_maps, register_map
+from torchrl_statebelief.envs.minatar_env import POMinAtarEnv
+from torchrl_statebelief.envs.popgym_env import POPGymEnv
+from torchrl_statebelief.envs.privileged_gym import PrivilegedGymEnv
 from torchrl_statebelief.envs.spread import POSpreadEnv
 from torchrl_statebelief.envs.tabular import TabularPOMDPEnv
 
@@ -18,7 +21,10 @@ __all__ = [
     "CheckersEnv",
     "MapSpec",
     "MicroBattleEnv",
+    "POMinAtarEnv",
+    "POPGymEnv",
     "POSpreadEnv",
+    "PrivilegedGymEnv",
     "TabularPOMDPEnv",
     "available_maps",
     "make_mpe2_spread",

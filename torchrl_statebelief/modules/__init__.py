@@ -12,6 +12,7 @@ Examples:
 from torchrl_statebelief.modules.belief import BeliefUpdater
 from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork, make_greedy_policy
 from torchrl_statebelief.modules.multi_agent_gru import MultiAgentGRU
+from torchrl_statebelief.modules.recurrent_a2c import RecurrentEncoder, make_actor_critic
 from torchrl_statebelief.modules.relaxed_bernoulli import (
     AutoregressiveRelaxedBernoulli,
     AutoregressiveRelaxedBernoulliDistribution,
@@ -31,10 +32,12 @@ __all__ = [
     "CentralizedValue",
     "LocalAdvantageNetwork",
     "MultiAgentGRU",
+    "RecurrentEncoder",
     "LipschitzCritic",
     "StateObservationEncoder",
     "WAEMDP",
     "binary_concrete_log_prob",
     "call_with_detached_parameters",
+    "make_actor_critic",
     "make_greedy_policy",
 ]

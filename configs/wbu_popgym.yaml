@@ -1,0 +1,97 @@
+# WBU (thesis Algorithm 6) and the R-A2C baseline on POPGym / POMinAtar with the privileged state.
+#   python trainers/wbu_popgym.py                                # WBU on RepeatPrevious(2, 8), < 20 min on this machine
+#   python trainers/wbu_popgym.py algorithm=r_a2c                # the GRU A2C baseline
+#   python trainers/wbu_popgym.py preset=paper env=noisy_position_only_cartpole seed=2
+# Groups (configs/wbu/): env = repeat_previous | position_only_cartpole | noisy_position_only_cartpole |
+# space_invaders | noisy_space_invaders (each with the authors' settings, FACTS.md);
+# preset = default | paper | smoke. Order: this file, then the env file, then the preset, then the command line.
+defaults:
+  - common
+  - logger: csv
+  - _self_
+  - env: repeat_previous
+  - preset: default
+
+hydra:
+  searchpath:
+    # configs/wbu, wherever the trainer is launched from (resolver registered by the trainer)
+    - file://${wbu_config_dir:}
+
+algorithm: wbu          # wbu | r_a2c
+num_threads: 1          # torch intra-op threads (small networks; more threads only add contention here)
+
+env:
+  kind: popgym          # popgym | minatar
+  name: RepeatPrevious
+  num_envs: 16          # envs stepped together by the training collector (FACTS.md: 16)
+  paper_total_frames: 1000000
+
+model:
+  activation: elu       # elu | leaky_relu | relu | tanh (FACTS.md: per env)
+  hidden: [128, 128]    # every WAE-MDP MLP and MADE, the critics, the belief MADE
+
+collector:
+  total_frames: 1000000
+  steps_per_batch: 4    # steps per env per batch (FACTS.md: 2-4); a batch is [num_envs, steps_per_batch]
+
+wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
+  latent_bits: 20       # incl. the reset bit
+  encoder_temperature: 0.67
+  transition_temperature: 0.5
+  min_observation_variance: 1.0e-3
+  steady_state_coef: 100.0
+  transition_coef: 80.0
+  gradient_penalty_coef: 10.0
+  observation_gradient_penalty_coef: 100.0
+  n_critic: 5           # the model steps every n_critic-th iteration, the critics every iteration
+  batch_size: 256
+  lr_min: 3.0e-4        # the model
+  lr_max: 1.0e-3        # the critics (also the belief loss's transition critic)
+  buffer_capacity: 100000   # transitions
+  random_frames: 10000  # Algorithm 6's first phase: uniform random actions
+  pretrain_updates: 200 # WAE-MDP iterations after the random phase, before the first belief/A2C update
+  updates_per_iteration: 1  # N_MODEL: WAE-MDP iterations per collected batch
+
+belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
+  temperature: 0.67     # lambda_belief
+  sub_belief_dim: 128
+  hidden: [128]         # Phi^sub
+  num_previous_samples: 16
+  # Weight of the KL (Eq. 5.13). Algorithm 6 minimises KL + w_R L_R + w_P L_P, i.e. weight 1. FACTS.md's
+  # "belief loss factor" (1e-5 / 0.1 / 1e-4) is NOT used as this weight by default: with the belief's own
+  # Adam optimizer a factor on the whole belief loss changes nothing, and as the KL's weight 1e-5 all but
+  # switches the KL off (measured on RepeatPrevious, 40k steps: belief KL 1.3 -> 67 with 1e-5, 1.3 -> 6.7
+  # with 1.0, while the WAE-MDP's observation std fell 0.76 -> 0.14). belief.kl_coef=1e-5 restores it.
+  kl_coef: 1.0
+  reward_coef: 1.0
+  transition_coef: 1.0
+  normalizing_term: true
+  # The normalising term of Eq. 5.13 is detached (it changes the KL's value, not its gradient) and costs
+  # ~30% of a belief + A2C update: it is computed, and loss_belief / belief_kl logged, every n-th update.
+  normalizer_every: 10
+  lr: 1.0e-4            # the updater's Adam (not in FACTS.md)
+
+a2c:                    # TorchRL A2CLoss + GAE on "sub_belief" (WBU) or the GRU output (R-A2C)
+  hidden: [128]         # separate policy and value MLPs
+  lr: 1.0e-4
+  gamma: 0.99
+  gae_lambda: 1.0
+  critic_coef: 0.5
+  entropy_coef: 1.0e-3
+  loss_critic_type: l2
+  max_grad_norm: 10.0
+
+r_a2c:
+  hidden_size: 128      # GRU width
+
+eval:
+  every: 50000          # frames between greedy evaluations
+  episodes: 16
+  num_envs: 16
+  max_steps: null       # cap on the steps of an evaluation round (null: the episode limit)
+
+final_episodes: 100     # final_train_return = mean over the last this-many collected episodes
+log_every: 5000         # frames between training-metric rows
+checkpoint_every: 50000 # frames; a final checkpoint is always written
+time_limit_minutes: null  # stop training (then evaluate and save) after this much wall time
+crash_at_frames: null   # testing hook: exit right after the first checkpoint at or past this frame

@@ -1,0 +1,260 @@
+"""trainers/wbu_popgym.py: configs, every env and algorithm for a few hundred frames, gradient routing,
+crash + resume, bad configs."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from conftest import REPO_ROOT
+from torchrl_statebelief.experiment import read_scalars
+
+pytest.importorskip("popgym")
+
+TRAINER = REPO_ROOT / "trainers" / "wbu_popgym.py"
+POPGYM_ENVS = ("repeat_previous", "position_only_cartpole", "noisy_position_only_cartpole")
+MINATAR_ENVS = ("space_invaders", "noisy_space_invaders")
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning", "ignore::UserWarning")
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    spec = importlib.util.spec_from_file_location("wbu_popgym_under_test", TRAINER)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    yield module
+    sys.modules.pop(spec.name, None)
+
+
+def _config(*overrides):
+    with initialize_config_dir(config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name="wbu_popgym"):
+        return compose("wbu_popgym", overrides=list(overrides))
+
+
+def test_default_config_env_settings_and_presets(trainer):  # the trainer registers the config-dir resolver
+    default = _config()
+    assert (default.algorithm, default.env.kind, default.env.name) == ("wbu", "popgym", "RepeatPrevious")
+    assert default.collector.total_frames == 250_000 and default.time_limit_minutes == 19
+    assert (default.wae.latent_bits, default.wae.encoder_temperature, default.wae.transition_temperature) == (20, 0.67, 0.5)
+    assert (default.wae.batch_size, default.wae.lr_min, default.wae.lr_max, default.a2c.lr) == (256, 3e-4, 1e-3, 1e-4)
+    assert (default.wae.random_frames, default.wae.pretrain_updates, default.env.num_envs) == (10_000, 200, 16)
+    cartpole = _config("env=position_only_cartpole")
+    assert cartpole.env.name == "PositionOnlyCartPoleEasy" and cartpole.model.activation == "leaky_relu"
+    assert (cartpole.wae.latent_bits, cartpole.wae.encoder_temperature, cartpole.wae.steady_state_coef) == (5, 0.33, 80.0)
+    assert (cartpole.belief.kl_coef, cartpole.a2c.lr, cartpole.wae.batch_size) == (1.0, 3e-4, 128)
+    noisy = _config("env=noisy_position_only_cartpole")
+    assert (noisy.wae.latent_bits, noisy.belief.temperature, noisy.wae.transition_coef) == (6, 0.9, 80.0)
+    assert _config("env=space_invaders").wae.latent_bits == 18
+    assert _config("env=noisy_space_invaders").env.noisy and _config("env=noisy_space_invaders").wae.latent_bits == 19
+    assert _config("preset=paper").collector.total_frames == 1_000_000
+    assert _config("preset=paper", "env=space_invaders").collector.total_frames == 2_000_000
+    assert _config("env=position_only_cartpole", "wae.latent_bits=7").wae.latent_bits == 7  # the CLI wins
+
+
+def _smoke(trainer, tmp_path, *overrides):
+    summary = trainer.train(_config("preset=smoke", *overrides), tmp_path)
+    for produced in ("checkpoint.pt", "final_model.pt", "logs/scalars/eval/return.csv"):
+        assert (tmp_path / produced).is_file(), produced
+    return summary, read_scalars(tmp_path / "logs")
+
+
+@pytest.mark.parametrize("env", POPGYM_ENVS + MINATAR_ENVS)
+def test_wbu_trains_for_a_few_hundred_frames(trainer, tmp_path, env):
+    if env in MINATAR_ENVS:
+        pytest.importorskip("minatar")
+    summary, scalars = _smoke(trainer, tmp_path, f"env={env}")
+    cfg = _config("preset=smoke")
+    batches = summary["frames"] // (cfg.env.num_envs * cfg.collector.steps_per_batch)
+    warmup = cfg.wae.random_frames // (cfg.env.num_envs * cfg.collector.steps_per_batch)
+    assert summary["frames"] >= cfg.collector.total_frames and summary["a2c_updates"] == batches - warmup
+    assert summary["wae_iterations"] == cfg.wae.pretrain_updates + summary["a2c_updates"]
+    for name in ("belief/loss_belief", "belief/belief_kl", "belief/loss_transition_regularizer",
+                 "wae/loss_reconstruction", "wae/loss_critic", "a2c/loss_objective", "time/frames_per_s"):
+        assert name in scalars, name
+    assert (tmp_path / "learning_curves.png").is_file()
+
+
+@pytest.mark.parametrize("env", ["repeat_previous", "noisy_position_only_cartpole"])
+def test_r_a2c_trains_for_a_few_hundred_frames(trainer, tmp_path, env):
+    summary, scalars = _smoke(trainer, tmp_path, "algorithm=r_a2c", f"env={env}")
+    cfg = _config("preset=smoke")
+    assert summary["a2c_updates"] == summary["frames"] // (cfg.env.num_envs * cfg.collector.steps_per_batch)
+    assert summary["wae_iterations"] == 0 and not any(name.startswith(("wae/", "belief/")) for name in scalars)
+    assert "a2c/loss_critic" in scalars
+
+
+def test_repeat_previous_smoke_logs_episode_returns_in_range(trainer, tmp_path):
+    summary, scalars = _smoke(trainer, tmp_path)
+    returns = [value for _, value in scalars["train/episode_return"]]
+    assert summary["episodes"] >= 4 and all(-1.0 <= r <= 1.0 for r in returns)
+    assert -1.0 <= summary["final_train_return"] <= 1.0
+
+
+def _batch(trainer, cfg, agent, base):
+    env = trainer.transformed(base, agent)
+    policy = trainer.collection_policy(agent)
+    with torch.no_grad():
+        return env.rollout(cfg.collector.steps_per_batch, policy, break_when_any_done=False)
+
+
+@pytest.mark.parametrize("algorithm", ["wbu", "r_a2c"])
+def test_the_training_env_passes_check_env_specs(trainer, algorithm):
+    from torchrl.envs.utils import check_env_specs
+
+    cfg = _config("preset=smoke", f"algorithm={algorithm}")
+    base = trainer.make_base_env(cfg, num_envs=3, seed=0)
+    env = trainer.transformed(base, trainer.build_agent(cfg, base))
+    check_env_specs(env, seed=0)
+    carried = "sub_belief" if algorithm == "wbu" else "recurrent_state"
+    assert carried in env.observation_spec.keys() and "state" in env.observation_spec.keys()
+
+
+def test_gradients_go_where_algorithm_6_says(trainer):
+    cfg = _config("preset=smoke")
+    base = trainer.make_base_env(cfg, num_envs=4, seed=0)
+    agent = trainer.build_agent(cfg, base)
+    batch = _batch(trainer, cfg, agent, base)
+    wae_before = [p.detach().clone() for p in agent.wae_loss.wae_mdp.parameters()]
+    actor_before = [p.detach().clone() for p in agent.actor.parameters()]
+    phi_before = [p.detach().clone() for p in agent.updater.parameters()]
+    captured = {}
+    real_step = agent.optimizers["belief"].step
+
+    def step_and_capture(*args, **kwargs):  # the updater's gradients, before the step
+        captured["phi"] = [p.grad is not None and bool(p.grad.abs().sum() > 0) for p in agent.updater.parameters()]
+        return real_step(*args, **kwargs)
+
+    agent.optimizers["belief"].step = step_and_capture
+    trainer.a2c_update(agent, batch, max_grad_norm=10.0)
+    assert all(torch.equal(a, b) for a, b in zip(wae_before, agent.wae_loss.wae_mdp.parameters()))  # frozen
+    assert all(p.grad is None for p in agent.wae_loss.wae_mdp.parameters())
+    # the collector's actor is the very module A2C trains (the loss's functional params alias it)
+    assert any(not torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(phi_before, agent.updater.parameters()))
+    assert captured["phi"] and all(captured["phi"])  # Phi^sub and the belief MADE both learn (belief loss)
+    # A2C alone gives Phi nothing: sub_belief is collected without gradient
+    agent.updater.zero_grad(set_to_none=True)
+    out = agent.a2c(batch.exclude("advantage", "value_target", "state_value"))
+    sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
+    assert all(p.grad is None for p in agent.updater.parameters())
+
+
+def test_r_a2c_trains_the_gru_through_time(trainer):
+    cfg = _config("preset=smoke", "algorithm=r_a2c")
+    base = trainer.make_base_env(cfg, num_envs=4, seed=0)
+    agent = trainer.build_agent(cfg, base)
+    batch = _batch(trainer, cfg, agent, base)
+    unrolled = agent.encoder.unroll(batch.clone())
+    assert torch.allclose(unrolled["rnn_embedding"], batch["rnn_embedding"], atol=1e-6)  # same as collection
+    before = [p.detach().clone() for p in agent.encoder.parameters()]
+    trainer.a2c_update(agent, batch, max_grad_norm=10.0)
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.encoder.parameters()))
+
+
+def test_bad_configs_are_refused(trainer, tmp_path):
+    with pytest.raises(ValueError, match="r_a2c"):
+        trainer.train(_config("preset=smoke", "algorithm=dvrl"), tmp_path)
+    with pytest.raises(ValueError, match="Unknown POPGym env 'RepeatPreviouss'"):
+        trainer.train(_config("preset=smoke", "env.name=RepeatPreviouss"), tmp_path)
+    with pytest.raises(ValueError, match="env.kind"):
+        trainer.train(_config("preset=smoke", "env.kind=atari"), tmp_path)
+    with pytest.raises(ValueError, match="model.activation"):
+        trainer.train(_config("preset=smoke", "model.activation=gelu"), tmp_path)
+    with pytest.raises(ValueError, match="wae.batch_size"):
+        trainer.train(_config("preset=smoke", "wae.batch_size=0"), tmp_path)
+    with pytest.raises(FileNotFoundError, match="resume="):
+        trainer.train(_config("preset=smoke", f"resume={tmp_path / 'nowhere'}"), tmp_path)
+
+
+def _run(cwd, *overrides, expect_rc=0):
+    result = subprocess.run(
+        [sys.executable, str(TRAINER), "preset=smoke", *overrides],
+        cwd=cwd, capture_output=True, text=True, env={**os.environ, "CI": "true"}, timeout=300,
+    )
+    assert result.returncode == expect_rc, result.stderr[-3000:]
+    return result
+
+
+@pytest.mark.parametrize("algorithm", ["wbu", "r_a2c"])
+def test_a_crashed_run_resumes_in_its_run_directory(tmp_path, algorithm):
+    _run(tmp_path, f"algorithm={algorithm}", "crash_at_frames=240", expect_rc=3)
+    (run_dir,) = sorted((tmp_path / "runs" / "wbu_popgym").iterdir())
+    assert (run_dir / "checkpoint.pt").is_file() and not (run_dir / "final_model.pt").exists()
+    before = read_scalars(run_dir / "logs")["eval/return"]
+    result = _run(tmp_path, f"algorithm={algorithm}", f"resume={run_dir}")
+    assert f"RUN_DIR={run_dir}" in result.stdout
+    match = re.search(r"SUMMARY .*frames=(\d+) .*a2c_updates=(\d+) wae_iterations=(\d+)", result.stdout)
+    assert match and int(match.group(1)) == 480
+    if algorithm == "wbu":  # the schedule continues: no second random phase, no second pre-training
+        assert (int(match.group(2)), int(match.group(3))) == (26, 29)
+    for other in (tmp_path / "runs" / "wbu_popgym").iterdir():  # Hydra's own directory of the resumed job
+        assert other == run_dir or not (other / "logs").exists()
+    after = read_scalars(run_dir / "logs")["eval/return"]
+    assert after[: len(before)] == before and after[-1][0] == 480
+    assert (run_dir / "final_model.pt").is_file() and (run_dir / "learning_curves.png").is_file()
+
+
+def test_wandb_offline_run_without_login(trainer, tmp_path, isolated_wandb):
+    _smoke(trainer, tmp_path, "logger=wandb", "algorithm=r_a2c")
+    assert sorted((tmp_path / "wandb").glob("offline-run-*/run-*.wandb")), "no offline W&B run was written"
+    assert "a2c/loss_objective" in read_scalars(tmp_path / "logs")  # CSV alongside
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("wbu_learning_under_test", REPO_ROOT / "bench" / "wbu_learning.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_skips_finished_seeds_and_resumes_cut_off_ones(bench, tmp_path):
+    run_dir = bench.run_dir_for(tmp_path, "x", "repeat_previous", "wbu", 3)
+    command = bench.seed_command("repeat_previous", "wbu", 3, run_dir, ["preset=paper"])
+    assert "seed=3" in command and f"hydra.run.dir={run_dir}" in command and not any("resume=" in c for c in command)
+    run_dir.mkdir(parents=True)
+    (run_dir / "checkpoint.pt").touch()
+    assert bench.seed_command("repeat_previous", "wbu", 3, run_dir, [])[-1] == f"resume={run_dir}"
+    (run_dir / "final_model.pt").touch()
+    assert bench.seed_command("repeat_previous", "wbu", 3, run_dir, []) is None
+
+
+def test_bench_mean_and_standard_error(bench):
+    mean, se = bench.mean_se([1.0, 2.0, 3.0, None])
+    assert mean == 2.0 and abs(se - 1.0 / 3**0.5) < 1e-12
+    assert bench.mean_se([0.5]) == (0.5, None) and bench.mean_se([]) == (None, None)
+    curve = bench._curve_mean_se([[(10, 1.0), (90, 3.0)], [(15, 3.0), (95, 5.0)]], bins=2)
+    assert [(p["mean"], p["seeds"]) for p in curve] == [(2.0, 2), (4.0, 2)]
+
+
+def test_the_normalising_term_is_computed_every_nth_update_only(trainer, tmp_path):
+    _, scalars = _smoke(trainer, tmp_path, "belief.normalizer_every=1000", "log_every=16")
+    assert len(scalars["belief/belief_kl"]) == 1 and len(scalars["belief/loss_belief"]) == 1  # update 0 only
+    assert len(scalars["belief/loss_transition_regularizer"]) > 10                       # every update
+
+
+def test_warmup_policy_is_uniform_with_the_actors_keys(trainer):
+    from tensordict import TensorDict
+
+    from torchrl_statebelief.modules.recurrent_a2c import make_actor_critic
+
+    actor, _ = make_actor_critic("sub_belief", 3, 4, hidden=(8,))
+    with torch.no_grad():
+        actor.module[0].module[-1].bias.copy_(torch.tensor([50.0, 0.0, 0.0, 0.0]))  # the actor always picks 0
+    policy = trainer.WarmupPolicy(actor, 4)
+    td = TensorDict({"sub_belief": torch.zeros(4000, 3)}, [4000])
+    assert (policy(td.clone())["action"] == 0).all()
+    policy.uniform = True
+    out = policy(td.clone())
+    counts = torch.bincount(out["action"], minlength=4).float() / 4000
+    assert (counts - 0.25).abs().max() < 0.03 and set(out.keys()) == set(actor(td.clone()).keys())
+    assert torch.allclose(out["action_log_prob"], torch.full((4000,), -torch.log(torch.tensor(4.0))))

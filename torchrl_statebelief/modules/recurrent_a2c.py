@@ -1,0 +1,201 @@
+"""A2C heads on a feature key, and the GRU history encoder of the R-A2C baseline (thesis §2.3.3, §5.5).
+
+Both algorithms of ``trainers/wbu_popgym.py`` run TorchRL's ``A2CLoss`` with the same two heads,
+built by :func:`make_actor_critic`: separate policy and value MLPs (FACTS.md: [128]) that read one
+feature key.
+
+* WBU: the key is ``"sub_belief"``, written without gradient by
+  :class:`~torchrl_statebelief.transforms.belief_transform.BeliefTransform`.
+* R-A2C: the key is ``"rnn_embedding"``, the hidden state ``h_t = GRU(o_t, h_{t-1})`` of a
+  :class:`RecurrentEncoder`. During collection :meth:`RecurrentEncoder.policy_module` steps it
+  one step at a time (the hidden state travels in ``"recurrent_state"``, reset where
+  ``"is_init"`` is set; :meth:`RecurrentEncoder.make_tensordict_primer` declares it on the env).
+  For the update, :meth:`RecurrentEncoder.unroll` recomputes ``h_t`` *with* gradients over the
+  batch's time dimension from the stored hidden state before its first step (truncated BPTT over
+  the batch, the history before it detached) and also ``h'_t = GRU(o_{t+1}, h_t)`` for the value
+  of the next step, which GAE reads under ``("next", "rnn_embedding")``. The A2C losses then
+  train the GRU through BPTT, the heads through the usual paths.
+
+Examples:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> encoder = RecurrentEncoder(3, hidden_size=8)
+    >>> obs = torch.randn(2, 6, 3)                                   # o_0 .. o_5 of 2 episodes
+    >>> td = TensorDict({"observation": obs[:, :5], "recurrent_state": torch.zeros(2, 5, 8),
+    ...                  "is_init": torch.zeros(2, 5, 1, dtype=torch.bool),
+    ...                  "next": {"observation": obs[:, 1:]}}, [2, 5])
+    >>> td = encoder.unroll(td)
+    >>> td["rnn_embedding"].shape, td["rnn_embedding"].requires_grad
+    (torch.Size([2, 5, 8]), True)
+    >>> torch.allclose(td["next", "rnn_embedding"][:, :-1], td["rnn_embedding"][:, 1:])   # no episode ends here
+    True
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor, nn
+from torchrl.data import Categorical, Unbounded
+from torchrl.envs import TensorDictPrimer
+from torchrl.modules import ProbabilisticActor, ValueOperator
+
+from torchrl_statebelief import keys
+from torchrl_statebelief.keys import RECURRENT_STATE, RNN_EMBEDDING
+from torchrl_statebelief.modules.wae_mdp import mlp
+
+__all__ = ["RecurrentEncoder", "make_actor_critic"]
+
+
+
+def make_actor_critic(
+    feature_key: NestedKey,
+    feature_dim: int,
+    num_actions: int,
+    *,
+    hidden: Sequence[int] = (128,),
+    activation: type[nn.Module] = nn.ELU,
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """Separate policy (categorical) and value MLPs reading ``feature_key``.
+
+    Args:
+        feature_key: the input key (``"sub_belief"`` for WBU, ``"rnn_embedding"`` for R-A2C).
+        feature_dim: its size.
+        num_actions: number of discrete actions.
+
+    Keyword Args:
+        hidden: hidden widths of each MLP. Defaults to ``(128,)``.
+        activation: activation class. Defaults to :class:`torch.nn.ELU`.
+
+    Returns:
+        ``(actor, critic)``: a ``ProbabilisticActor`` writing ``"logits"``, ``"action"`` and its
+        log-probability, and a ``ValueOperator`` writing ``"state_value"``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> actor, critic = make_actor_critic("sub_belief", 6, 3, hidden=(8,))
+        >>> td = critic(actor(TensorDict({"sub_belief": torch.zeros(4, 6)}, [4])))
+        >>> td["action"].shape, td["state_value"].shape
+        (torch.Size([4]), torch.Size([4, 1]))
+    """
+    policy_net = TensorDictModule(
+        mlp(feature_dim, hidden, num_actions, activation=activation), in_keys=[feature_key], out_keys=["logits"]
+    )
+    actor = ProbabilisticActor(
+        policy_net,
+        in_keys=["logits"],
+        distribution_class=torch.distributions.Categorical,
+        spec=Categorical(num_actions),
+        return_log_prob=True,
+    )
+    critic = ValueOperator(mlp(feature_dim, hidden, 1, activation=activation), in_keys=[feature_key])
+    return actor, critic
+
+
+class _EncoderStep(TensorDictModuleBase):
+    """One collection step of a :class:`RecurrentEncoder` (no gradient is needed there)."""
+
+    def __init__(self, encoder: RecurrentEncoder) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.in_keys = [encoder.observation_key, RECURRENT_STATE, keys.IS_INIT]
+        self.out_keys = [RNN_EMBEDDING, (keys.NEXT, RECURRENT_STATE)]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        enc = self.encoder
+        observation = tensordict.get(enc.observation_key)
+        batch = observation.shape[:-1]
+        previous = tensordict.get(RECURRENT_STATE, None)
+        if previous is None:
+            previous = observation.new_zeros(*batch, enc.hidden_size)
+        is_init = tensordict.get(keys.IS_INIT, None)
+        hidden = enc.step(observation, previous, None if is_init is None else is_init.reshape(batch))
+        tensordict.set(RNN_EMBEDDING, hidden)
+        tensordict.set((keys.NEXT, RECURRENT_STATE), hidden)
+        return tensordict
+
+
+class RecurrentEncoder(nn.Module):
+    """R-A2C's history encoder ``h_t = GRU(o_t, h_{t-1})`` (``h_{-1} = 0`` at every episode start).
+
+    Args:
+        observation_dim: observation feature size.
+
+    Keyword Args:
+        hidden_size: GRU width. Defaults to 128.
+        observation_key: what it reads. Defaults to ``"observation"``.
+
+    Examples:
+        >>> import torch
+        >>> encoder = RecurrentEncoder(2, hidden_size=4)
+        >>> h = encoder.step(torch.ones(3, 2), torch.ones(3, 4), torch.tensor([True, False, False]))
+        >>> torch.allclose(h[0], encoder.step(torch.ones(1, 2), torch.zeros(1, 4))[0])   # reset row
+        True
+    """
+
+    def __init__(
+        self, observation_dim: int, *, hidden_size: int = 128, observation_key: NestedKey = keys.OBSERVATION
+    ) -> None:
+        super().__init__()
+        for name, value in [("observation_dim", observation_dim), ("hidden_size", hidden_size)]:
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}.")
+        self.observation_dim = observation_dim
+        self.hidden_size = hidden_size
+        self.observation_key = observation_key
+        self.cell = nn.GRUCell(observation_dim, hidden_size)
+
+    def step(self, observation: Tensor, previous: Tensor, is_init: Tensor | None = None) -> Tensor:
+        """``h_t`` from ``o_t`` ``[*B, D]`` and ``h_{t-1}`` ``[*B, H]`` (zeroed where ``is_init`` ``[*B]``)."""
+        if observation.shape[-1] != self.observation_dim:
+            raise ValueError(
+                f"RecurrentEncoder: {self.observation_key!r} must have {self.observation_dim} features, "
+                f"got shape {tuple(observation.shape)}."
+            )
+        if is_init is not None:
+            previous = torch.where(is_init[..., None], torch.zeros_like(previous), previous)
+        batch = observation.shape[:-1]
+        out = self.cell(observation.reshape(-1, self.observation_dim).float(), previous.reshape(-1, self.hidden_size))
+        return out.reshape(*batch, self.hidden_size)
+
+    def policy_module(self) -> TensorDictModuleBase:
+        """The collection-time module: writes ``"rnn_embedding"`` and ``("next", "recurrent_state")``."""
+        return _EncoderStep(self)
+
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        """Declares ``"recurrent_state"`` (zeros at reset) on the env, as TorchRL's ``GRUModule`` primer does."""
+        return TensorDictPrimer(
+            {RECURRENT_STATE: Unbounded(shape=(self.hidden_size,))}, reset_key="_reset", expand_specs=True
+        )
+
+    def unroll(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes ``"rnn_embedding"`` and ``("next", "rnn_embedding")`` with gradients, time = last batch dim.
+
+        The hidden state before the first step is the stored ``"recurrent_state"`` (detached);
+        inside the batch it is recomputed, and reset where ``"is_init"`` is set.
+
+        Raises:
+            KeyError: a key the unroll needs is missing.
+        """
+        for key in (self.observation_key, (keys.NEXT, self.observation_key), RECURRENT_STATE, keys.IS_INIT):
+            if tensordict.get(key, None) is None:
+                raise KeyError(f"RecurrentEncoder.unroll reads {key!r}, which the batch does not have.")
+        if tensordict.batch_dims < 1:
+            raise ValueError("RecurrentEncoder.unroll needs a batch with a time dimension (the last one).")
+        observation = tensordict.get(self.observation_key)
+        next_observation = tensordict.get((keys.NEXT, self.observation_key))
+        is_init = tensordict.get(keys.IS_INIT).reshape(tensordict.batch_size)
+        hidden = tensordict.get(RECURRENT_STATE)[..., 0, :].detach()
+        steps = tensordict.batch_size[-1]
+        embeddings, nexts = [], []
+        for t in range(steps):
+            hidden = self.step(observation[..., t, :], hidden, is_init[..., t])
+            embeddings.append(hidden)
+            nexts.append(self.step(next_observation[..., t, :], hidden))
+        tensordict.set(RNN_EMBEDDING, torch.stack(embeddings, -2))
+        tensordict.set((keys.NEXT, RNN_EMBEDDING), torch.stack(nexts, -2))
+        return tensordict
