@@ -269,7 +269,11 @@ class TabularPOMDP:
         support = np.flatnonzero(belief)
         weights = belief[support]
         reachable = np.flatnonzero(self._reachable[support].any(0))
-        predicted = weights @ self._transition[:, support[:, None], reachable]  # [A, R]
+        if 4 * len(support) > self.num_states:  # a wide belief: one dense product beats gathering the rows
+            # einsum, not matmul: a multi-threaded BLAS call stalls for tens of ms on a busy machine
+            predicted = np.einsum("s,ast->at", belief, self._transition)[:, reachable]  # [A, R]
+        else:
+            predicted = weights @ self._transition[:, support[:, None], reachable]  # [A, R]
         joint = predicted[:, :, None] * self._observation[:, reachable]  # [A, R, O]
         probability = joint.sum(1)  # [A, O]
         safe = np.where(probability > 0.0, probability, 1.0)

@@ -1,0 +1,192 @@
+"""Regenerates the thesis's Tables 4.1 and 4.2: POMCP, AEMS and AEMS-SR on RobotDelivery and Tag.
+
+    python bench/aems_sr_tables.py                              # the committed run (~20 CPU minutes)
+    python bench/aems_sr_tables.py --episodes 0.1=20,0.5=5,1.0=5 --workers 2 --max-steps 100
+    python bench/aems_sr_tables.py --domains robot_delivery_3 --budgets 0.1 --episodes 0.1=2   # a quick look
+
+RobotDelivery 3 / 5 / 7 with c = 0.1 and Tag with c = 1 (Tag's published protocol: the start
+belief is uniform, no first observation); budgets 0.1 / 0.5 / 1 s per decision; blind lower and
+FIB-SR upper bounds; Table 4.1 without and Table 4.2 with online bound refinement (POMCP has
+no bounds: Table 4.1 only). Every planner meets the same episodes (episode i's initial state
+and env samples depend on the seed and i only). Reports the discounted return ± standard
+error, expansions per step, error reduction ± s.e. (AEMS and AEMS-SR) and the p99 decision
+time, next to the thesis's numbers. Writes ``bench/results/aems_sr_tables.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: one core per search, no BLAS thread stalls
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from torchrl_statebelief.planning.evaluation import Evaluation, make_bounds, make_domain, run_episodes, summarize
+
+RESULTS = Path(__file__).parent / "results"
+
+# Thesis Tables 4.1 / 4.2 (4,000 episodes per cell): return, expansions per step, error reduction (%).
+THESIS = {
+    ("robot_delivery_3", 0.1): {"pomcp": 0.97, "aems": (0.98, 55, 3.8), "aems_sr": (1.38, 2525, 24.1),
+                                "aems+": (0.98, 54, 3.8), "aems_sr+": (2.33, 2170, 72.6)},
+    ("robot_delivery_3", 0.5): {"pomcp": 0.97, "aems": (0.98, 111, 4.4), "aems_sr": (2.49, 11150, 42.4),
+                                "aems+": (0.98, 111, 4.4), "aems_sr+": (2.11, 8106, 77.2)},
+    ("robot_delivery_3", 1.0): {"pomcp": 0.97, "aems": (0.98, 152, 4.6), "aems_sr": (2.50, 20035, 43.7),
+                                "aems+": (0.98, 151, 5.7), "aems_sr+": (2.03, 13279, 79.2)},
+    ("robot_delivery_5", 0.1): {"pomcp": 0.95, "aems": (0.96, 29, 3.2), "aems_sr": (1.00, 1292, 7.6),
+                                "aems+": (0.96, 29, 3.2), "aems_sr+": (2.17, 1252, 52.2)},
+    ("robot_delivery_5", 0.5): {"pomcp": 0.95, "aems": (0.96, 59, 3.7), "aems_sr": (1.01, 6668, 8.6),
+                                "aems+": (0.96, 59, 3.7), "aems_sr+": (2.25, 5853, 64.8)},
+    ("robot_delivery_5", 1.0): {"pomcp": 0.95, "aems": (0.96, 80, 4.0), "aems_sr": (1.45, 13347, 32.3),
+                                "aems+": (0.96, 80, 4.0), "aems_sr+": (2.21, 10581, 67.4)},
+    ("robot_delivery_7", 0.1): {"pomcp": 0.93, "aems": (0.93, 17, 2.5), "aems_sr": (0.93, 696, 6.2),
+                                "aems+": (0.94, 17, 2.5), "aems_sr+": (1.84, 713, 41.1)},
+    ("robot_delivery_7", 0.5): {"pomcp": 0.93, "aems": (0.94, 37, 3.4), "aems_sr": (0.94, 4024, 6.9),
+                                "aems+": (0.94, 37, 3.4), "aems_sr+": (2.14, 3729, 53.2)},
+    ("robot_delivery_7", 1.0): {"pomcp": 0.93, "aems": (0.94, 51, 3.6), "aems_sr": (0.94, 8071, 7.1),
+                                "aems+": (0.94, 52, 3.6), "aems_sr+": (2.16, 7227, 56.5)},
+    ("tag", 0.1): {"pomcp": -17.43, "aems": (-6.30, 20, 54.7), "aems_sr": (-4.66, 67, 58.8),
+                   "aems+": (-6.11, 20, 60.8), "aems_sr+": (-4.83, 68, 70.6)},
+    ("tag", 0.5): {"pomcp": -17.45, "aems": (-5.35, 56, 67.8), "aems_sr": (-4.56, 566, 64.2),
+                   "aems+": (-5.41, 55, 73.7), "aems_sr+": (-4.26, 571, 80.8)},
+    ("tag", 1.0): {"pomcp": -17.47, "aems": (-5.35, 79, 69.6), "aems_sr": (-4.50, 1124, 64.9),
+                   "aems+": (-5.23, 78, 74.6), "aems_sr+": (-4.53, 1144, 82.2)},
+}
+VARIANTS = [("pomcp", "pomcp", False), ("aems", "aems", False), ("aems_sr", "aems_sr", False),
+            ("aems+", "aems", True), ("aems_sr+", "aems_sr", True)]
+LABELS = {"pomcp": "POMCP", "aems": "AEMS", "aems_sr": "AEMS-SR", "aems+": "AEMS (refined)",
+          "aems_sr+": "AEMS-SR (refined)"}
+
+
+def _parse_episodes(text: str) -> dict[float, int]:
+    pairs = (item.split("=") for item in text.split(","))
+    return {float(budget): int(count) for budget, count in pairs}
+
+
+def _domain(name: str):
+    if name == "tag":
+        return make_domain("tag")
+    return make_domain("robot_delivery", n_corridors=int(name.rsplit("_", 1)[1]))
+
+
+def _fmt(mean: float, se: float, digits: int = 2) -> str:
+    return f"{mean:.{digits}f}" if se != se else f"{mean:.{digits}f}±{se:.{digits}f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--domains", default="robot_delivery_3,robot_delivery_5,robot_delivery_7,tag")
+    parser.add_argument("--budgets", default="0.1,0.5,1.0")
+    parser.add_argument("--episodes", default="0.1=3,0.5=1,1.0=1", help="episodes per budget, e.g. 0.1=20,0.5=5")
+    parser.add_argument("--max-steps", type=int, default=40)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", type=Path, default=RESULTS / "aems_sr_tables.json")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    budgets = [float(b) for b in args.budgets.split(",")]
+    episodes = _parse_episodes(args.episodes)
+
+    evaluations: dict[str, Evaluation] = {}
+    jobs: list[tuple[str, int]] = []
+    bound_seconds: dict[str, float] = {}
+    for domain in args.domains.split(","):
+        pomdp, cost = _domain(domain)
+        start = time.perf_counter()
+        bounds = make_bounds(pomdp, cost, upper="fib_sr")
+        bound_seconds[domain] = time.perf_counter() - start
+        for budget in budgets:
+            for variant, planner, refine in VARIANTS:
+                key = f"{domain}|{budget}|{variant}"
+                evaluations[key] = Evaluation(pomdp, cost, planner, None if planner == "pomcp" else bounds, budget,
+                                              improve_bounds=refine, seed=args.seed, max_steps=args.max_steps)
+                jobs += [(key, index) for index in range(episodes[budget])]
+    # the longest jobs first, so that the workers finish together
+    jobs.sort(key=lambda job: -evaluations[job[0]].time_budget)
+    load_before = os.getloadavg()
+    started, cpu_started = time.perf_counter(), time.process_time()
+    done = [0]
+
+    def report(job, stats) -> None:
+        done[0] += 1
+        print(f"[{done[0]}/{len(jobs)}] {job[0]} #{job[1]}: return {stats.discounted_return:.3f}, "
+              f"{stats.steps} steps, {stats.expansions:.0f} expansions/step", flush=True)
+
+    results = run_episodes(evaluations, jobs, workers=args.workers, on_episode=report)
+    wall = time.perf_counter() - started
+    rows = []
+    for key, evaluation in evaluations.items():
+        domain, budget, variant = key.split("|")
+        stats = [results[key, index] for index in range(episodes[float(budget)])]
+        rows.append({"domain": domain, "budget": float(budget), "variant": variant, **summarize(stats),
+                     "thesis": THESIS.get((domain, float(budget)), {}).get(variant)})
+    report_json = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other jobs, torch threads 1",
+        "python": platform.python_version(),
+        "workers": args.workers,
+        "episodes_per_budget": episodes,
+        "max_steps": args.max_steps,
+        "seed": args.seed,
+        "wall_seconds": wall,
+        "cpu_seconds_workers_estimate": wall * args.workers,
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
+        "bound_seconds": bound_seconds,
+        "rows": rows,
+    }
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps(report_json, indent=2))
+    markdown = _markdown(report_json, budgets)
+    args.output.with_suffix(".md").write_text(markdown)
+    print(markdown)
+
+
+def _markdown(report: dict, budgets: list[float]) -> str:
+    rows = {(r["domain"], r["budget"], r["variant"]): r for r in report["rows"]}
+    domains = list(dict.fromkeys(r["domain"] for r in report["rows"]))
+    lines = [
+        "# AEMS-SR tables (thesis Tables 4.1 and 4.2), regenerated",
+        "",
+        f"`python bench/aems_sr_tables.py` — {report['machine']}; {report['workers']} worker processes; "
+        f"load average {report['load_average_before'][0]:.2f} before, {report['load_average_after'][0]:.2f} after; "
+        f"{report['wall_seconds'] / 60:.1f} min wall. Episodes per cell by budget: "
+        + ", ".join(f"{b} s: {n}" for b, n in report["episodes_per_budget"].items())
+        + f" (the thesis: 4,000); episodes cut at {report['max_steps']} steps. Cells: ours, then (thesis).",
+        "",
+    ]
+    for title, variants in (("Table 4.1 — offline bounds (FIB-SR upper), no refinement", ["pomcp", "aems", "aems_sr"]),
+                            ("Table 4.2 — online bound refinement", ["aems+", "aems_sr+"])):
+        lines += [f"## {title}", "",
+                  "| domain | T (s) | " + " | ".join(f"return {LABELS[v]}" for v in variants) + " | "
+                  + " | ".join(f"NE {LABELS[v]}" for v in variants if v != "pomcp") + " | "
+                  + " | ".join(f"ER % {LABELS[v]}" for v in variants if v != "pomcp") + " | p99 decision (ms) |",
+                  "|" + "---|" * (3 + 3 * len([v for v in variants if v != "pomcp"]) + (1 if "pomcp" in variants else 0))]
+        for domain in domains:
+            for budget in budgets:
+                cells = [rows.get((domain, budget, v)) for v in variants]
+                if any(c is None for c in cells):
+                    continue
+                returns, expansions, reductions = [], [], []
+                for variant, row in zip(variants, cells):
+                    thesis = row["thesis"]
+                    paper_return = thesis if isinstance(thesis, float) else (thesis[0] if thesis else None)
+                    returns.append(f"{_fmt(row['return_mean'], row['return_se'])} ({paper_return})")
+                    if variant != "pomcp":
+                        expansions.append(f"{row['expansions_per_step']:.0f} ({thesis[1] if thesis else '–'})")
+                        reductions.append(f"{_fmt(100 * row['error_reduction_mean'], 100 * row['error_reduction_se'], 1)}"
+                                          f" ({thesis[2] if thesis else '–'})")
+                p99 = max(1e3 * c["decision_time_p99"] for c in cells)
+                lines.append(f"| {domain} | {budget} | " + " | ".join(returns + expansions + reductions)
+                             + f" | {p99:.0f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

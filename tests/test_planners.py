@@ -1,0 +1,178 @@
+"""AEMS-SR, AEMS and POMCP through their shared interface: exact optima, Example 4.1, anytime behaviour."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from planner_reference import HORIZON, example_4_1, exact_q, tail
+from pomdp_reference import exact_sr_value, random_pomdp
+from torchrl_statebelief.planning import AEMS, AEMSSR, POMCP, SearchResult, blind, fib, fib_sr, qmdp_sr
+from torchrl_statebelief.planning.domains import robot_delivery
+
+GAMMA = 0.3
+BOUNDED = [AEMSSR, AEMS]
+
+
+@pytest.fixture(scope="module")
+def delivery():
+    """RobotDelivery-3 and its bounds, computed once (one thread: the sparse products are tiny)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        pomdp = robot_delivery(3)
+        yield pomdp, blind(pomdp), fib_sr(pomdp, 0.1)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _planner(cls, pomdp, cost, **options):
+    options.setdefault("time_budget", 5.0)
+    return cls(pomdp, cost, lower=blind(pomdp), upper=fib_sr(pomdp, cost), **options)
+
+
+def _margin_ok(q: np.ndarray, margin: float) -> bool:
+    top = np.sort(q)
+    return top[-1] - top[-2] > margin
+
+
+@pytest.mark.parametrize("cls", BOUNDED)
+@pytest.mark.parametrize("seed, cost", [(0, 0.05), (1, 0.2), (2, 0.5), (3, 0.1), (4, 1.0)])
+def test_gap_closes_and_values_and_first_decision_are_optimal(cls, seed, cost):
+    pomdp = random_pomdp(seed, discount=GAMMA)
+    belief = pomdp.initial_belief.numpy()
+    result = _planner(cls, pomdp, cost, epsilon=1e-4, improve_bounds=False).search(belief)
+    assert isinstance(result, SearchResult)
+    assert result.upper - result.lower <= 1e-4
+    assert result.expansions > 0 or result.initial_upper - result.initial_lower <= 1e-4
+
+    slack = 1e-4 + tail(pomdp, cost)
+    value, _, declined = exact_sr_value(pomdp, cost, belief, HORIZON)
+    assert abs(result.lower - value) <= slack
+    corners = np.array([exact_sr_value(pomdp, cost, np.eye(3)[s], HORIZON)[0] for s in range(3)])
+    requested = belief @ corners - cost
+    if abs(requested - declined) > 2 * slack:
+        assert result.request_state == bool(requested > declined)
+    q_declined = exact_q(pomdp, cost, belief, HORIZON)
+    if _margin_ok(q_declined, 2 * slack):
+        assert result.action == int(np.argmax(q_declined))
+    for state in range(3):
+        q_state = exact_q(pomdp, cost, np.eye(3)[state], HORIZON)
+        if _margin_ok(q_state, 2 * slack):
+            assert result.action_for_state(state) == int(np.argmax(q_state))
+
+
+def test_most_first_decisions_are_checked():
+    """The margins above skip near-ties; make sure they skip few."""
+    checked = sum(
+        _margin_ok(exact_q(p, 0.1, p.initial_belief.numpy(), HORIZON), 2 * (1e-4 + tail(p, 0.1)))
+        for p in (random_pomdp(seed, discount=GAMMA) for seed in range(5))
+    )
+    assert checked >= 4
+
+
+@pytest.mark.parametrize("cls", BOUNDED)
+@pytest.mark.parametrize("cost", [0.5, 1.1, 1.3, 2.5, 4.3, 4.6, 6.0])
+def test_example_4_1_switches_only_inside_the_predicted_interval(cls, cost):
+    gamma = 0.9
+    pomdp = example_4_1(gamma)
+    left, right = max(5.0, 10 - cost * gamma - cost * gamma**2), max(4.5, 9 - cost * gamma)
+    assert (right > left) == (1 / gamma**2 < cost < 4 / gamma)
+    q = exact_q(pomdp, cost, np.eye(8)[0], 4)  # every episode ends within 3 steps
+    assert q[:2] == pytest.approx([left, right])
+    result = _planner(cls, pomdp, cost, epsilon=1e-6).search(pomdp.initial_belief)
+    assert not result.request_state  # the start is known
+    assert result.action == (1 if right > left else 0)
+    assert result.lower == pytest.approx(max(left, right), abs=1e-6)
+    assert result.upper == pytest.approx(max(left, right), abs=1e-6)
+
+
+@pytest.mark.parametrize("cost", [2.5, 6.0])
+def test_pomcp_follows_example_4_1(cost):
+    """POMCP finds both sides of the switch; below the interval (c < 1/γ²) its mean backups
+    undervalue the two-request branch and it keeps ``right`` even after 100k simulations — the
+    weakness of tree search on the equivalent POMDP that the thesis points at."""
+    gamma = 0.9
+    pomdp = example_4_1(gamma)
+    right_wins = 1 / gamma**2 < cost < 4 / gamma
+    planner = POMCP(pomdp, cost, time_budget=30.0, max_expansions=20_000, horizon=8, seed=1)
+    result = planner.search(pomdp.initial_belief)
+    assert result.expansions == 20_000
+    assert not result.request_state
+    assert result.action == (1 if right_wins else 0)
+    left, right = max(5.0, 10 - cost * gamma - cost * gamma**2), max(4.5, 9 - cost * gamma)
+    assert result.lower == pytest.approx(max(left, right), abs=0.5)  # a Monte-Carlo estimate
+
+
+def test_pomcp_uses_the_legal_actions_of_each_phase():
+    pomdp = random_pomdp(2, discount=0.5)
+    planner = POMCP(pomdp, 0.2, time_budget=10.0, max_expansions=500, horizon=10, seed=0)
+    planner.search(pomdp.initial_belief)
+    stack, seen = [(planner.root, 0)], 0
+    while stack:
+        node, phase = stack.pop()
+        assert len(node.counts) == (2 if phase == 0 else pomdp.num_actions)
+        seen += 1
+        for children in node.children:
+            stack.extend((child, 1 - phase) for child in children.values())
+    assert seen > 50
+
+
+def test_pomcp_is_reproducible_with_a_seed():
+    pomdp = random_pomdp(3, discount=0.5)
+    runs = [POMCP(pomdp, 0.2, max_expansions=300, time_budget=10.0, seed=7).search(pomdp.initial_belief)
+            for _ in range(2)]
+    assert runs[0].lower == runs[1].lower and runs[0].action == runs[1].action
+
+
+@pytest.mark.parametrize("cls", BOUNDED)
+def test_bounds_are_monotone_during_a_search(cls, delivery):
+    pomdp, lower, upper = delivery
+    planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=0.05, epsilon=0.0)
+    for _ in range(2):  # the second search starts from refined bounds
+        planner.search(pomdp.initial_belief)
+        low, high = np.array(planner.history).T
+        assert len(low) > 3
+        assert np.all(np.diff(low) >= -1e-12) and np.all(np.diff(high) <= 1e-12)
+        assert np.all(low <= high)
+
+
+@pytest.mark.parametrize("cls", [AEMSSR, AEMS, POMCP])
+def test_answers_within_the_time_budget(cls, delivery):
+    pomdp, lower, upper = delivery
+    if cls is POMCP:
+        planner = POMCP(pomdp, 0.1, time_budget=0.03, seed=0)
+    else:
+        planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=0.03, epsilon=0.0)
+    elapsed = [planner.search(pomdp.initial_belief).elapsed for _ in range(5)]
+    assert max(elapsed) <= 0.03 + 0.05  # tolerant: the CI machine is shared; bench/aems_sr_speed.py measures p99
+
+
+@pytest.mark.parametrize("cls", BOUNDED)
+def test_bad_input_is_refused(cls):
+    pomdp = random_pomdp(0, discount=GAMMA)
+    planner = _planner(cls, pomdp, 0.1, time_budget=0.01)
+    assert isinstance(planner.search(torch.tensor([0.2, 0.3, 0.5])).action, int)
+    with pytest.raises(ValueError, match="sum to 1"):
+        planner.search([0.2, 0.2, 0.2])
+    with pytest.raises(ValueError, match="3 states"):
+        planner.search([0.5, 0.5])
+    with pytest.raises(ValueError, match="cost"):
+        cls(pomdp, -0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1))
+    with pytest.raises(ValueError, match="request vector"):
+        cls(pomdp, 0.1, lower=blind(pomdp), upper=fib(pomdp))
+    with pytest.raises(ValueError, match="lower bound"):
+        cls(pomdp, 0.1, lower=qmdp_sr(pomdp), upper=fib_sr(pomdp, 0.1))
+    with pytest.raises(ValueError, match="time_budget"):
+        _planner(cls, pomdp, 0.1, time_budget=0.0)
+    with pytest.raises(ValueError, match="outside"):
+        planner.search([0.2, 0.3, 0.5]).action_for_state(3)
+
+
+def test_pomcp_refuses_bad_input():
+    pomdp = random_pomdp(0, discount=GAMMA)
+    with pytest.raises(ValueError, match="cost"):
+        POMCP(pomdp, 0.0)
+    with pytest.raises(ValueError, match="sum to 1"):
+        POMCP(pomdp, 0.1, time_budget=0.01).search([0.5, 0.6, 0.0])
