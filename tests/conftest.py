@@ -1,12 +1,40 @@
 from __future__ import annotations
 
+import importlib.util
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+@contextmanager
+def script_module(path: Path, module_name: str) -> Iterator[ModuleType]:
+    """A repository script (a trainer, a bench) imported as ``module_name`` for the ``with`` block.
+
+    The module is registered in ``sys.modules`` meanwhile: dataclasses look their module up there.
+    """
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = module
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop(module_name, None)
+
+
+def compose_config(config_name: str, *overrides: str):
+    """The Hydra config ``configs/<config_name>.yaml`` with ``overrides``, as the trainer would see it."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name=config_name):
+        return compose(config_name, overrides=list(overrides))
 
 
 @pytest.fixture

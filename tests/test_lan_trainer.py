@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import subprocess
 import sys
 
 import pytest
-from hydra import compose, initialize_config_dir
 
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, compose_config, script_module
 from torchrl_statebelief.experiment import read_scalars
 
 TRAINER = REPO_ROOT / "trainers" / "lan_smac_like.py"
@@ -22,17 +20,12 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::F
 
 @pytest.fixture(scope="module")
 def trainer():
-    spec = importlib.util.spec_from_file_location("lan_smac_like_under_test", TRAINER)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with script_module(TRAINER, "lan_smac_like_under_test") as module:
+        yield module
 
 
 def _config(*overrides):
-    with initialize_config_dir(config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name="lan_smac_like"):
-        return compose("lan_smac_like", overrides=list(overrides))
+    return compose_config("lan_smac_like", *overrides)
 
 
 def test_default_config_and_presets(trainer):

@@ -2,29 +2,24 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 
 import pytest
-from hydra import compose, initialize_config_dir
 
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, compose_config, script_module
 
 TRAINER = REPO_ROOT / "trainers" / "plan_state_requests.py"
 
 
 @pytest.fixture(scope="module")
 def trainer():
-    spec = importlib.util.spec_from_file_location("plan_state_requests_under_test", TRAINER)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    with script_module(TRAINER, "plan_state_requests_under_test") as module:
+        yield module
 
 
 def _config(*overrides):
-    with initialize_config_dir(config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name="plan_state_requests"):
-        return compose("plan_state_requests", overrides=list(overrides))
+    return compose_config("plan_state_requests", *overrides)
 
 
 def test_default_config():

@@ -3,7 +3,6 @@ crash + resume, bad configs."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import subprocess
@@ -11,9 +10,8 @@ import sys
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, compose_config, script_module
 from torchrl_statebelief.experiment import read_scalars
 
 pytest.importorskip("popgym")
@@ -27,17 +25,12 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::F
 
 @pytest.fixture(scope="module")
 def trainer():
-    spec = importlib.util.spec_from_file_location("wbu_popgym_under_test", TRAINER)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with script_module(TRAINER, "wbu_popgym_under_test") as module:
+        yield module
 
 
 def _config(*overrides):
-    with initialize_config_dir(config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name="wbu_popgym"):
-        return compose("wbu_popgym", overrides=list(overrides))
+    return compose_config("wbu_popgym", *overrides)
 
 
 def test_default_config_env_settings_and_presets(trainer):  # the trainer registers the config-dir resolver
@@ -211,10 +204,8 @@ def test_wandb_offline_run_without_login(trainer, tmp_path, isolated_wandb):
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("wbu_learning_under_test", REPO_ROOT / "bench" / "wbu_learning.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    with script_module(REPO_ROOT / "bench" / "wbu_learning.py", "wbu_learning_under_test") as module:
+        yield module
 
 
 def test_bench_skips_finished_seeds_and_resumes_cut_off_ones(bench, tmp_path):
