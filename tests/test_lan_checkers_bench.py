@@ -1,0 +1,47 @@
+"""bench/lan_checkers.py's episode replay: who ate what, the final board, the division-of-labour flag."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+import torch
+from torchrl.envs.utils import step_mdp
+
+from conftest import REPO_ROOT, script_module
+from torchrl_statebelief.envs import CheckersEnv
+
+S, N, E, W, STOP = CheckersEnv.SOUTH, CheckersEnv.NORTH, CheckersEnv.EAST, CheckersEnv.WEST, CheckersEnv.STOP
+
+
+@pytest.fixture(scope="module")
+def bench():
+    sys.path.insert(0, str(REPO_ROOT / "bench"))
+    try:
+        with script_module(REPO_ROOT / "bench" / "lan_checkers.py", "lan_checkers_under_test") as module:
+            yield module
+    finally:
+        sys.path.remove(str(REPO_ROOT / "bench"))
+
+
+def _episode(moves):
+    env = CheckersEnv(num_envs=1, seed=0)
+    steps, td = [], env.reset()
+    for move in moves:
+        td["agents", "action"] = torch.tensor([move])
+        td = env.step(td)
+        steps.append(td.clone())
+        td = step_mdp(td)
+    return torch.stack(steps, 0)[:, 0]
+
+
+def test_replay_credits_each_item_to_the_agent_on_its_cell(bench):
+    # agent 1: south, then west onto the apple at (1, 5); agent 2: west onto the lemon at (2, 5), then stops
+    result = bench.replay(_episode([(S, W), (W, STOP)]))
+    assert (result["agent1_apples"], result["agent1_lemons"], result["agent2_apples"], result["agent2_lemons"]) == (
+        1, 0, 0, 1)
+    assert result["steps"] == 2 and result["return"] == pytest.approx(10.0 - 1.0 - 2 * 0.01)
+    assert result["final_board"][1][5] == "1" and result["final_board"][2][5] == "2"
+    assert result["final_board"][0][5] == "L" and result["final_board"][0][4] == "A"
+    assert not result["division_of_labour"]
+    assert result["return_upper_bound"] == pytest.approx(90 - 3 - 0.02)
