@@ -55,6 +55,24 @@ def test_psi_linear_system_equals_path_sums(seed, expansions):
     assert scores[chosen] == pytest.approx(max(scores.values()), rel=1e-9)
 
 
+@pytest.mark.parametrize("seed, expansions", [(0, 3), (1, 4), (2, 4), (3, 5)])
+def test_vectorised_corner_psi_equals_the_walk(seed, expansions):
+    pomdp = revealing_pomdp(seed)
+    planner = _planner(pomdp, 0.05, max_expansions=expansions, epsilon=0.0, improve_bounds=False)
+    planner.search(pomdp.initial_belief)
+    graph = planner.graph
+    by_walk = planner.fringe_psi()
+    planner._corner_solution = None
+    order, psi, leaf_states, leaf_psi = planner._corner_psi()
+    assert order and len(leaf_states), "the test needs expanded and unexpanded corners"
+    assert all(graph.expanded[n] and graph.corner_state[n] >= 0 for n in order)
+    assert len(set(leaf_states.tolist())) == len(leaf_states)
+    for state, weight in zip(leaf_states.tolist(), leaf_psi.tolist()):
+        assert weight == pytest.approx(by_walk[int(graph.corner_of_state[state])], rel=1e-10)
+    unexpanded = {n for n in by_walk if graph.corner_state[n] >= 0}
+    assert unexpanded == set(graph.corner_of_state[leaf_states].tolist())
+
+
 def test_refined_bounds_stay_valid_and_get_tighter():
     pomdp = revealing_pomdp(5, discount=GAMMA)
     cost = 0.1

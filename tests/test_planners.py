@@ -129,7 +129,8 @@ def test_pomcp_is_reproducible_with_a_seed():
 @pytest.mark.parametrize("cls", BOUNDED)
 def test_bounds_are_monotone_during_a_search(cls, delivery):
     pomdp, lower, upper = delivery
-    planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=0.05, epsilon=0.0)
+    # a fixed number of expansions, not a time budget: the history's length must not depend on the load
+    planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=10.0, max_expansions=40, epsilon=0.0)
     for _ in range(2):  # the second search starts from refined bounds
         planner.search(pomdp.initial_belief)
         low, high = np.array(planner.history).T
@@ -146,7 +147,9 @@ def test_answers_within_the_time_budget(cls, delivery):
     else:
         planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=0.03, epsilon=0.0)
     elapsed = [planner.search(pomdp.initial_belief).elapsed for _ in range(5)]
-    assert max(elapsed) <= 0.03 + 0.05  # tolerant: the CI machine is shared; bench/aems_sr_speed.py measures p99
+    # the median, with a margin: one descheduling on a shared CI machine must not fail it (the p99 is
+    # measured by bench/aems_sr_speed.py)
+    assert sorted(elapsed)[2] <= 0.03 + 0.05
 
 
 @pytest.mark.parametrize("cls", BOUNDED)
@@ -176,3 +179,34 @@ def test_pomcp_refuses_bad_input():
         POMCP(pomdp, 0.0)
     with pytest.raises(ValueError, match="sum to 1"):
         POMCP(pomdp, 0.1, time_budget=0.01).search([0.5, 0.6, 0.0])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_successors_are_every_possible_posterior_by_action(seed):
+    from planner_reference import revealing_pomdp
+    from torchrl_statebelief.planning.search import SuccessorCache, belief_support
+
+    pomdp = revealing_pomdp(seed)
+    rng = np.random.default_rng(seed)
+    belief = rng.dirichlet(np.ones(4)) * (rng.random(4) < 0.7)
+    belief[seed % 4] += 0.1
+    belief /= belief.sum()
+    for support, probs in (belief_support(np.arange(4), belief), (np.array([seed % 4]), np.ones(1))):
+        successors = SuccessorCache(pomdp)(support, probs)
+        full = np.zeros(4)
+        full[support] = probs
+        row = 0
+        for action in range(pomdp.num_actions):
+            assert successors.splits[action] == row
+            for observation in range(pomdp.num_observations):
+                joint = full @ pomdp.arrays()[0][action] * pomdp.arrays()[1][action, :, observation]
+                if joint.sum() == 0.0:
+                    continue
+                posterior = np.zeros(4)
+                posterior[successors.reachable] = successors.posteriors[row]
+                np.testing.assert_allclose(posterior, joint / joint.sum(), atol=1e-12)
+                assert successors.weights[row] == pytest.approx(pomdp.discount * joint.sum(), rel=1e-12)
+                corner = np.flatnonzero(joint)
+                assert successors.corner_states[row] == (corner[0] if len(corner) == 1 else -1)
+                row += 1
+        assert successors.splits[-1] == row == len(successors.weights)

@@ -5,7 +5,7 @@ before the request decision) has the actions "decline" — one child, the same b
 phase 1, observation o* — and "request" — one phase-1 child per state ``s`` of the support,
 the corner belief of ``s``, observed with probability ``b(s)``; a **phase-1** node has the base
 actions, and an A × Ω fan of phase-0 children computed by the same
-:meth:`~torchrl_statebelief.planning.TabularPOMDP.expand` as AEMS-SR. Nothing is shared: each
+:meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support` as AEMS-SR. Nothing is shared: each
 request adds a new subtree per state of the support, which is the blow-up AEMS-SR avoids
 (thesis Fig. 4.1a). Like the thesis's re-implementation, it works on the base model with
 phases instead of the doubled state space, so its belief updates cost what AEMS-SR's do; the
@@ -38,10 +38,12 @@ from torchrl_statebelief.planning.search import (
     SearchResult,
     StateActions,
     SuccessorCache,
+    belief_support,
     check_belief,
     check_cost,
     check_planner_options,
     paused_garbage_collection,
+    revealable_states,
     tie_break_argmax,
 )
 
@@ -61,7 +63,7 @@ class _Tree:
         self.parent: list[int] = []
         self.phase: list[int] = []
         self.state: list[int] = []  # the revealed state of a corner node after a request, else -1
-        self.support: list[np.ndarray] = []
+        self.support: list[np.ndarray] = []  # the node's belief: probs over support, zeros included
         self.probs: list[np.ndarray] = []
         self.expanded: list[bool] = []
         self.children: dict[int, list[tuple[list[int], list[float]]]] = {}
@@ -226,11 +228,10 @@ class AEMS:
         nodes not reached yet stay fringe nodes valued by the offline bounds.
         """
         tree, tables = self.tree, self.tables
-        support, probs = tree.support[node], tree.probs[node]
+        support, probs = belief_support(tree.support[node], tree.probs[node])
         upper, lower = tables.phase1_bounds(support, probs)
         declined = tree.add([support], [probs], [float(upper)], [float(lower)], node, 1)
-        live = ~self._terminal[support]  # a terminal state is worth 0, revealed or not
-        states, weights = (support[live], probs[live]) if live.any() else (support, probs)
+        states, weights = revealable_states(support, probs, self._terminal)
         corners = tree.add([states[i:i + 1] for i in range(len(states))], [np.ones(1)] * len(states),
                            tables.corner_upper[states].tolist(), tables.corner_lower[states].tolist(), node, 1,
                            states.tolist())
@@ -247,12 +248,11 @@ class AEMS:
         tree, tables = self.tree, self.tables
         successors = self._successors(tree.support[node], tree.probs[node])
         upper, lower = tables.belief_bounds(successors.reachable, successors.posteriors)
-        ids = tree.add(successors.supports, successors.probs, upper.tolist(), lower.tolist(), node, 0)
-        children: list[tuple[list[int], list[float]]] = [([], []) for _ in range(self.pomdp.num_actions)]
-        for action, child, weight in zip(successors.actions, ids, successors.weights):
-            children[action][0].append(child)
-            children[action][1].append(weight)
-        tree.children[node] = children
+        weights, splits = successors.weights, successors.splits
+        ids = tree.add([successors.reachable] * len(weights), list(successors.posteriors), upper.tolist(),
+                       lower.tolist(), node, 0)
+        tree.children[node] = [(ids[splits[a]:splits[a + 1]], weights[splits[a]:splits[a + 1]])
+                               for a in range(self.pomdp.num_actions)]
         tree.reward[node] = successors.reward
         tree.expanded[node] = True
 

@@ -3,7 +3,7 @@
 Thesis §4.5 (Algorithms 3-5). The search space is a graph with two kinds of nodes:
 
 * **belief nodes** — beliefs before the request decision (phase 0). Expanding one computes,
-  with the model's own :meth:`~torchrl_statebelief.planning.TabularPOMDP.expand`, every
+  with the model's own :meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support`, every
   action's and observation's posterior (the "no request" branch, A × Ω children) and links
   the "request" branch to the corner beliefs of its support;
 * **corner nodes** — one per state ``s``, the belief ``b(s) = 1`` after a request (phase 1),
@@ -47,6 +47,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -58,10 +59,12 @@ from torchrl_statebelief.planning.search import (
     SearchResult,
     StateActions,
     SuccessorCache,
+    belief_support,
     check_belief,
     check_cost,
     check_planner_options,
     paused_garbage_collection,
+    revealable_states,
     tie_break_argmax,
 )
 
@@ -87,7 +90,7 @@ class _Graph:
         self.corner_state: list[int] = []  # the corner's state, -1 for belief nodes
         self.parent: list[int] = []  # belief nodes: their one parent (-1 at the root)
         self.expanded: list[bool] = []
-        self.support: list[np.ndarray | None] = []
+        self.support: list[np.ndarray | None] = []  # a belief node's belief: probs over support, zeros included
         self.probs: list[np.ndarray | None] = []
         self.corner_of_state = np.full(num_states, -1, dtype=np.int64)
         self.state_upper = np.zeros(num_states)  # the corner nodes' values, by state
@@ -97,7 +100,11 @@ class _Graph:
         self.edge_weight: list[float] = []  # belief nodes: the weight of the edge from their parent
         # expanded nodes only
         self.children: dict[int, list[tuple[list[int], list[float]]]] = {}  # per action: child ids, γ P(o | b, a)
-        self.reward: dict[int, list[float]] = {}
+        # what a backup reads, per action: (child ids, weights, R(b, a)) without self-loops; the belief children
+        # (not corners) with their weights; a corner's self-loop weights (only where it has any)
+        self.terms: dict[int, list[tuple[list[int], list[float], float]]] = {}
+        self.belief_children: dict[int, list[tuple[list[int], list[float]]]] = {}
+        self.loops: dict[int, list[float]] = {}
         # request branches: (states, b(s)), the same as Python lists of corner nodes and weights, and as a flow
         self.requests: dict[int, tuple[np.ndarray, np.ndarray, list[int], list[float], dict[int, float]]] = {}
         self.q_upper: dict[int, list[float]] = {}
@@ -131,8 +138,9 @@ class _Graph:
 
         New corners take the tables' corner bounds.
         """
-        missing = np.unique(states[self.corner_of_state[states] < 0])
-        if len(missing):
+        nodes = self.corner_of_state[states]
+        if nodes.min() < 0:
+            missing = np.unique(states[nodes < 0])
             first, count = len(self.upper), len(missing)
             upper, lower = tables.corner_upper[missing], tables.corner_lower[missing]
             self.state_upper[missing], self.state_lower[missing] = upper, lower
@@ -149,7 +157,8 @@ class _Graph:
             self.corner_of_state[missing] = np.arange(first, first + count)
             for node in range(first, first + count):
                 self.corner_parents[node] = {}
-        nodes = self.corner_of_state[states].tolist()
+            nodes = self.corner_of_state[states]
+        nodes = nodes.tolist()
         for node, weight in zip(nodes, weights):
             parents = self.corner_parents[node]
             parents[parent] = parents.get(parent, 0.0) + weight
@@ -301,14 +310,17 @@ class AEMSSR:
         if state >= 0:
             successors = self._successors(np.array([state]), np.ones(1))
         else:
-            successors = self._successors(graph.support[node], graph.probs[node])
+            support, probs = belief_support(graph.support[node], graph.probs[node])
+            successors = self._successors(support, probs)
         weights, corner_states = successors.weights, successors.corner_states
         is_corner = corner_states >= 0
         ids = [0] * len(weights)
         if not is_corner.all():
-            rows = np.flatnonzero(~is_corner).tolist()
-            upper, lower = tables.belief_bounds(successors.reachable, successors.posteriors[rows])
-            added = graph.add_beliefs([successors.supports[r] for r in rows], [successors.probs[r] for r in rows],
+            rows = np.flatnonzero(~is_corner)
+            posteriors = successors.posteriors[rows]
+            upper, lower = tables.belief_bounds(successors.reachable, posteriors)
+            rows = rows.tolist()
+            added = graph.add_beliefs([successors.reachable] * len(rows), list(posteriors),
                                       upper.tolist(), lower.tolist(), node, [weights[r] for r in rows])
             for row, child in zip(rows, added):
                 ids[row] = child
@@ -316,17 +328,19 @@ class AEMSSR:
             rows = np.flatnonzero(is_corner).tolist()
             for row, child in zip(rows, graph.corners(corner_states[rows], node, [weights[r] for r in rows], tables)):
                 ids[row] = child
-        children: list[tuple[list[int], list[float]]] = [([], []) for _ in range(self.num_actions)]
-        for action, child, weight in zip(successors.actions, ids, weights):
-            children[action][0].append(child)
-            children[action][1].append(weight)
-        graph.children[node] = children
-        graph.reward[node] = successors.reward
+        splits, reward, flags = successors.splits, successors.reward, is_corner.tolist()
+        children = graph.children[node] = [(ids[splits[a]:splits[a + 1]], weights[splits[a]:splits[a + 1]])
+                                           for a in range(self.num_actions)]
+        belief_rows = [[r for r in range(splits[a], splits[a + 1]) if not flags[r]] for a in range(self.num_actions)]
+        graph.belief_children[node] = [([ids[r] for r in rows], [weights[r] for r in rows]) for rows in belief_rows]
+        if node in ids:  # a corner's posterior can be the corner itself
+            graph.loops[node] = [sum(w for c, w in zip(*action) if c == node) for action in children]
+            graph.terms[node] = [([c for c in a_ids if c != node], [w for c, w in zip(a_ids, a_weights) if c != node], r)
+                                 for (a_ids, a_weights), r in zip(children, reward)]
+        else:
+            graph.terms[node] = [(a_ids, a_weights, r) for (a_ids, a_weights), r in zip(children, reward)]
         if state < 0:
-            support, probs = graph.support[node], graph.probs[node]
-            live = ~self._terminal[support]  # a terminal state is worth 0, revealed or not
-            if live.any():
-                support, probs = support[live], probs[live]
+            support, probs = revealable_states(support, probs, self._terminal)
             weights = probs.tolist()
             corners = graph.corners(support, node, weights, tables)
             graph.requests[node] = (support, probs, corners, weights, dict(zip(support.tolist(), weights)))
@@ -342,37 +356,37 @@ class AEMSSR:
             ``(change, summary_changed)``: how far the bounds moved; whether the greedy action,
             the best fringe score or the corner flow changed.
         """
-        graph = self.graph
+        graph, cost = self.graph, self.cost
         upper_of, lower_of, corner_state = graph.upper, graph.lower, graph.corner_state
-        children = graph.children[node]
-        q_upper, q_lower, loops = [], [], []
-        for (ids, weights), reward in zip(children, graph.reward[node]):
+        q_upper, q_lower = [], []
+        for ids, weights, reward in graph.terms[node]:
+            if len(ids) == 1:  # the common case (deterministic observations): no loop
+                weight, child = weights[0], ids[0]
+                q_upper.append(reward + weight * upper_of[child])
+                q_lower.append(reward + weight * lower_of[child])
+                continue
             upper = lower = reward
-            loop = 0.0
             for child, weight in zip(ids, weights):
-                if child == node:  # a corner's posterior can be the corner itself
-                    loop += weight
-                    continue
                 upper += weight * upper_of[child]
                 lower += weight * lower_of[child]
             q_upper.append(upper)
             q_lower.append(lower)
-            loops.append(loop)
         request = graph.requests.get(node)
         if request is not None:
             states, probs, corners, weights, request_flow = request
             if len(corners) > 32:  # wide beliefs: vectorised over the per-state mirrors
-                q_upper.append(float(probs @ graph.state_upper[states]) - self.cost)
-                q_lower.append(float(probs @ graph.state_lower[states]) - self.cost)
+                q_upper.append(float(probs @ graph.state_upper[states]) - cost)
+                q_lower.append(float(probs @ graph.state_lower[states]) - cost)
             else:
-                upper = lower = -self.cost
+                upper = lower = -cost
                 for corner, weight in zip(corners, weights):
                     upper += weight * upper_of[corner]
                     lower += weight * lower_of[corner]
                 q_upper.append(upper)
                 q_lower.append(lower)
+        loops = graph.loops.get(node)
         old_upper, old_lower = upper_of[node], lower_of[node]
-        if any(loops):
+        if loops is not None:
             # Self-loops solved exactly: the fixed point of V = max_a (q_a + w_a V) is max_a q_a / (1 - w_a),
             # what the work queue would converge to after infinitely many passes around the loop.
             upper = min(old_upper, max(q / (1.0 - w) for q, w in zip(q_upper, loops)))
@@ -395,39 +409,46 @@ class AEMSSR:
         greedy_changed = graph.greedy.get(node) != greedy
         # the corner flow depends on the greedy action and the children's flows, not on values:
         # recompute it only when one of those changed
-        flow_stale = greedy_changed or node in graph.stale_flow
-        graph.stale_flow.discard(node)
+        flow_stale = greedy_changed
+        stale_flow = graph.stale_flow
+        if node in stale_flow:
+            stale_flow.remove(node)
+            flow_stale = True
         best, best_node = 0.0, _NO_FRINGE
-        old_flow = graph.flow.get(node)
+        best_of, flow_of = graph.best, graph.flow
+        old_flow = flow_of.get(node)
         if greedy == self.num_actions:  # the greedy policy requests: only direct paths into corners
             flow = request_flow
         else:
-            flow = {} if flow_stale else old_flow
-            best_of, flow_of = graph.best, graph.flow
-            ids, weights = children[greedy]
-            for child, weight in zip(ids, weights):
-                child_state = corner_state[child]
-                if child_state >= 0:
-                    if flow_stale:
-                        flow[child_state] = flow.get(child_state, 0.0) + weight
-                    continue
+            for child, weight in zip(*graph.belief_children[node][greedy]):
                 score = weight * best_of[child]
                 if score > best:
-                    best, best_node = score, graph.best_node[child]
-                if flow_stale:
+                    best, best_node = score, child
+            if best_node != _NO_FRINGE:
+                best_node = graph.best_node[best_node]  # the child's best fringe node
+            flow = old_flow
+            if flow_stale:
+                flow = {}
+                for child, weight in zip(*graph.children[node][greedy]):
+                    child_state = corner_state[child]
+                    if child_state >= 0:
+                        flow[child_state] = flow.get(child_state, 0.0) + weight
+                        continue
                     child_flow = flow_of.get(child)
                     if child_flow:
                         for target, mass in child_flow.items():
                             flow[target] = flow.get(target, 0.0) + weight * mass
         flow_changed = flow is not old_flow and old_flow != flow
-        summary_changed = greedy_changed or flow_changed or graph.best[node] != best or graph.best_node[node] != best_node
+        best_node_of = graph.best_node
+        summary_changed = greedy_changed or flow_changed or best_of[node] != best or best_node_of[node] != best_node
         graph.greedy[node] = greedy
-        graph.best[node], graph.best_node[node] = best, best_node
-        graph.flow[node] = flow
-        if flow_changed and state < 0 and graph.parent[node] >= 0:
-            graph.stale_flow.add(graph.parent[node])
-        if summary_changed and (state >= 0 or node == self.root):
-            self._corner_solution = None  # an origin's row of Ψ̄ may have changed
+        best_of[node], best_node_of[node] = best, best_node
+        flow_of[node] = flow
+        if flow_changed:
+            if state >= 0 or node == self.root:
+                self._corner_solution = None  # an origin's row of Ψ̄ changed (the fringe scores are read afresh)
+            else:
+                stale_flow.add(graph.parent[node])
         return change, summary_changed
 
     def _update_ancestors(self, node: int, deadline: float) -> None:
@@ -445,22 +466,27 @@ class AEMSSR:
         priority = {node: math.inf}  # queued nodes -> the largest change that reached them
         heap = [(-math.inf, node)]
         backups = 0
+        heappop, heappush = heapq.heappop, heapq.heappush
         while heap:
-            _, current = heapq.heappop(heap)
+            _, current = heappop(heap)
             if current not in priority:
                 continue  # a stale entry: already backed up at a higher priority
             del priority[current]
             change, summary_changed = self._backup(current)
             backups += 1
             if corner_state[current] >= 0:
-                parents = [(p, w * change) for p, w in corner_parents[current].items() if p != current]
+                for parent, weight in corner_parents[current].items():
+                    effect = weight * change
+                    if effect > threshold and parent != current and effect > priority.get(parent, 0.0):
+                        priority[parent] = effect
+                        heappush(heap, (-effect, parent))
             else:
                 parent = parent_of[current]
-                parents = [(parent, math.inf if summary_changed else edge_weight[current] * change)] if parent >= 0 else []
-            for parent, effect in parents:
-                if effect > threshold and effect > priority.get(parent, 0.0):
-                    priority[parent] = effect
-                    heapq.heappush(heap, (-effect, parent))
+                if parent >= 0:
+                    effect = math.inf if summary_changed else edge_weight[current] * change
+                    if effect > threshold and effect > priority.get(parent, 0.0):
+                        priority[parent] = effect
+                        heappush(heap, (-effect, parent))
             if backups % 16 == 0 and time.perf_counter() > deadline:
                 return
 
@@ -475,39 +501,48 @@ class AEMSSR:
             return self._corner_solution
         graph = self.graph
         root_flow = graph.flow[self.root]
-        position: dict[int, int] = {}
         order: list[int] = []
-        frontier = list(root_flow)
+        order_states: list[int] = []
+        expanded = set(np.flatnonzero(graph.state_expanded).tolist())
+        frontier = [state for state in root_flow if state in expanded]  # a depth-first walk, in the flows' order
         seen = set(frontier)
         while frontier:
             state = frontier.pop()
-            if graph.state_expanded[state]:
-                position[state] = len(order)
-                order.append(int(graph.corner_of_state[state]))
-                for target in graph.flow[order[-1]]:
-                    if target not in seen:
-                        seen.add(target)
-                        frontier.append(target)
-        leaf_psi: dict[int, float] = {}
-        for target, mass in root_flow.items():
-            if target not in position:
-                leaf_psi[target] = leaf_psi.get(target, 0.0) + mass
+            order_states.append(state)
+            order.append(int(graph.corner_of_state[state]))
+            for target in graph.flow[order[-1]]:
+                if target in expanded and target not in seen:
+                    seen.add(target)
+                    frontier.append(target)
+        # every (origin, target) pair of direct-path weights, the root's first, then the corners' in order
+        flows = [root_flow] + [graph.flow[corner] for corner in order]
+        counts = [len(flow) for flow in flows]
+        total = sum(counts)
+        targets = np.fromiter(chain.from_iterable(flows), np.int64, total)
+        masses = np.fromiter(chain.from_iterable(flow.values() for flow in flows), np.float64, total)
+        origins = np.repeat(np.arange(-1, len(order)), counts)  # -1: the root
+        position = np.full(len(graph.state_expanded), -1)
+        position[order_states] = np.arange(len(order))
+        rows = position[targets]  # the target's row in the system, -1 for an unexpanded corner
         psi = np.zeros(len(order))
         if order:
+            is_inner = rows >= 0
+            from_corner = is_inner & (origins >= 0)
             transfer = np.zeros((len(order), len(order)))  # transfer[j, i] = Ψ̄(corner i, corner j)
-            source = np.array([root_flow.get(graph.corner_state[n], 0.0) for n in order])
-            for i, corner in enumerate(order):
-                for target, mass in graph.flow[corner].items():
-                    j = position.get(target)
-                    if j is not None:
-                        transfer[j, i] += mass
+            transfer[rows[from_corner], origins[from_corner]] = masses[from_corner]  # one entry per pair
+            source = np.zeros(len(order))
+            from_root = is_inner & (origins < 0)
+            source[rows[from_root]] = masses[from_root]
             psi = np.linalg.solve(np.eye(len(order)) - transfer, source)
-            for i, corner in enumerate(order):
-                for target, mass in graph.flow[corner].items():
-                    if target not in position:
-                        leaf_psi[target] = leaf_psi.get(target, 0.0) + psi[i] * mass
-        leaf_states = np.fromiter(leaf_psi, dtype=np.int64, count=len(leaf_psi))
-        self._corner_solution = (order, psi, leaf_states, np.fromiter(leaf_psi.values(), float, len(leaf_psi)))
+            masses = np.where(origins >= 0, psi[origins] * masses, masses)
+        leaf = rows < 0
+        targets, masses = targets[leaf], masses[leaf]
+        # the leaves in order of first appearance, their Ψ summed in the order of the pairs (as a dict would)
+        states, first = np.unique(targets, return_index=True)
+        states = states[np.argsort(first)]
+        summed = np.zeros(len(graph.state_expanded))
+        np.add.at(summed, targets, masses)
+        self._corner_solution = (order, psi, states, summed[states])
         return self._corner_solution
 
     def _node_to_expand(self) -> int:

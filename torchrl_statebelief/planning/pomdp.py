@@ -267,9 +267,22 @@ class TabularPOMDP:
         """
         belief = np.asarray(belief.detach().cpu() if isinstance(belief, torch.Tensor) else belief, np.float64)
         support = np.flatnonzero(belief)
-        weights = belief[support]
+        return self.expand_support(support, belief[support])
+
+    def expand_support(self, support: np.ndarray, weights: np.ndarray) -> Expansion:
+        """:meth:`expand` for the belief ``weights`` on the states ``support`` (what the planners store).
+
+        Examples:
+            >>> import numpy as np
+            >>> pomdp = TabularPOMDP(np.full((1, 3, 3), 1 / 3), np.ones((1, 3, 1)), np.zeros((3, 1)), 0.9,
+            ...                      [1.0, 0.0, 0.0])
+            >>> pomdp.expand_support(np.array([2]), np.array([1.0])).posterior.round(3).tolist()
+            [[[0.333, 0.333, 0.333]]]
+        """
         reachable = np.flatnonzero(self._reachable[support].any(0))
         if 4 * len(support) > self.num_states:  # a wide belief: one dense product beats gathering the rows
+            belief = np.zeros(self.num_states)
+            belief[support] = weights
             # einsum, not matmul: a multi-threaded BLAS call stalls for tens of ms on a busy machine
             predicted = np.einsum("s,ast->at", belief, self._transition)[:, reachable]  # [A, R]
         else:

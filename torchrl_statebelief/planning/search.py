@@ -21,7 +21,7 @@ state), so the lower bound is refined through a request vector instead:
 lower bound at every phase-0 belief.
 
 :class:`SuccessorCache` is the expansion code AEMS-SR and AEMS share (the model's
-:meth:`~torchrl_statebelief.planning.TabularPOMDP.expand`, corner beliefs memoised), and
+:meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support`, corner beliefs memoised), and
 :func:`paused_garbage_collection` keeps Python's collector from pausing a search.
 """
 
@@ -46,10 +46,12 @@ __all__ = [
     "StateActions",
     "SuccessorCache",
     "Successors",
+    "belief_support",
     "check_belief",
     "check_cost",
     "check_planner_options",
     "paused_garbage_collection",
+    "revealable_states",
     "tie_break_argmax",
 ]
 
@@ -154,33 +156,44 @@ def tie_break_argmax(primary: np.ndarray, secondary: np.ndarray, *, tol: float =
     return int(candidates[np.argmax(secondary[candidates])])
 
 
+def belief_support(states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The states of positive probability of the belief ``probs`` over ``states``, and their probabilities.
+
+    The planners store a child's belief as its row of :attr:`Successors.posteriors`, zeros
+    included, and compress it only if the child is expanded (few of them are).
+
+    Examples:
+        >>> import numpy as np
+        >>> belief_support(np.array([3, 5, 8]), np.array([0.25, 0.0, 0.75]))
+        (array([3, 8]), array([0.25, 0.75]))
+    """
+    positive = probs > 0.0
+    return states[positive], probs[positive]
+
+
 @dataclass(frozen=True)
 class Successors:
     """The successors of one belief with non-zero probability, as the planners build nodes from them.
 
     Attributes:
-        actions: ``[k]`` the action leading to each successor.
+        splits: ``[A + 1]`` action ``a``'s successors are ``splits[a]:splits[a + 1]``.
         weights: ``[k]`` ``γ P(o | b, a)``.
         reachable: ``[R]`` the states the posteriors live on.
-        posteriors: ``[k, R]`` the posteriors ``τ(b, a, o)``.
-        supports: the ``k`` posteriors' supports (state indices).
-        probs: the ``k`` posteriors' probabilities on their supports.
+        posteriors: ``[k, R]`` the posteriors ``τ(b, a, o)`` over ``reachable``.
         corner_states: ``[k]`` the state of a posterior that is a corner belief, else -1.
         reward: ``[A]`` ``R(b, a)``.
     """
 
-    actions: list[int]
+    splits: list[int]
     weights: list[float]
     reachable: np.ndarray
     posteriors: np.ndarray
-    supports: list[np.ndarray]
-    probs: list[np.ndarray]
     corner_states: np.ndarray
     reward: list[float]
 
 
 class SuccessorCache:
-    """:meth:`TabularPOMDP.expand` in the form :class:`Successors`, memoised for corner beliefs.
+    """:meth:`TabularPOMDP.expand_support` in the form :class:`Successors`, memoised for corner beliefs.
 
     A corner belief's successors depend on its state only, and every search meets the same
     corners again, so they are computed once per planner; other beliefs are expanded afresh
@@ -196,8 +209,8 @@ class SuccessorCache:
         >>> pomdp = TabularPOMDP(np.full((1, 2, 2), 0.5), np.array([[[1.0, 0.0], [0.5, 0.5]]]),
         ...                      np.zeros((2, 1)), 0.9, [1.0, 0.0])
         >>> successors = SuccessorCache(pomdp)(np.array([0]), np.array([1.0]))
-        >>> successors.corner_states.tolist(), [p.round(3).tolist() for p in successors.probs]
-        ([-1, 1], [[0.667, 0.333], [1.0]])
+        >>> successors.corner_states.tolist(), successors.posteriors.round(3).tolist()
+        ([-1, 1], [[0.667, 0.333], [0.0, 1.0]])
     """
 
     def __init__(self, pomdp: TabularPOMDP) -> None:
@@ -205,7 +218,7 @@ class SuccessorCache:
         self._corners: dict[int, Successors] = {}
 
     def __call__(self, support: np.ndarray, probs: np.ndarray) -> Successors:
-        """The successors of the belief ``probs`` on ``support``."""
+        """The successors of the belief ``probs`` on ``support`` (positive probabilities only)."""
         if len(support) != 1:
             return self._compute(support, probs)
         state = int(support[0])
@@ -215,25 +228,35 @@ class SuccessorCache:
         return successors
 
     def _compute(self, support: np.ndarray, probs: np.ndarray) -> Successors:
-        belief = np.zeros(self.pomdp.num_states)
-        belief[support] = probs
-        expansion = self.pomdp.expand(belief)
-        actions, observations = np.nonzero(expansion.probability > 0.0)
-        posteriors = expansion.posterior[actions, observations]
-        positive = posteriors > 0.0
-        reachable = expansion.states
-        supports = [reachable[row] for row in positive]
-        corner_states = np.array([s[0] if len(s) == 1 else -1 for s in supports], dtype=np.int64)
+        expansion = self.pomdp.expand_support(support, probs)
+        possible = expansion.probability > 0.0
+        posteriors = expansion.posterior[possible]  # [k, R], in (action, observation) order
+        # a posterior with one positive entry is a corner belief, its state at its argmax
+        corner = np.count_nonzero(posteriors, axis=1) == 1
         return Successors(
-            actions=actions.tolist(),
-            weights=(self.pomdp.discount * expansion.probability[actions, observations]).tolist(),
-            reachable=reachable,
+            splits=[0, *np.cumsum(np.count_nonzero(possible, axis=1)).tolist()],
+            weights=(self.pomdp.discount * expansion.probability[possible]).tolist(),
+            reachable=expansion.states,
             posteriors=posteriors,
-            supports=supports,
-            probs=[p[m] for p, m in zip(posteriors, positive)],
-            corner_states=corner_states,
+            corner_states=np.where(corner, expansion.states[posteriors.argmax(1)], -1),
             reward=expansion.reward.tolist(),
         )
+
+
+def revealable_states(support: np.ndarray, probs: np.ndarray, terminal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The request branch of a belief on ``support``: the states a request reveals and their probabilities.
+
+    A terminal state is worth 0, revealed or not, so it gets no corner unless every state is terminal.
+
+    Examples:
+        >>> import numpy as np
+        >>> revealable_states(np.array([0, 2]), np.array([0.5, 0.5]), np.array([False, False, True]))
+        (array([0]), array([0.5]))
+    """
+    live = ~terminal[support]
+    if live.any():
+        return support[live], probs[live]
+    return support, probs
 
 
 @contextlib.contextmanager
@@ -299,8 +322,10 @@ class BoundTables:
         action_upper = upper.action_alphas()
         if action_upper.shape[0] != num_actions:
             raise ValueError(f"upper has {action_upper.shape[0]} action vectors, the model has {num_actions} actions.")
-        self.upper_actions = action_upper.copy()  # [A, S], refined in place
-        self.upper_request = upper.alphas[upper.actions == REQUEST_VECTOR].max(0).copy()  # [S]
+        # belief_bounds takes one product per bound: the request vector is the last row of each stack
+        self._upper_stack = np.concatenate([action_upper, upper.alphas[upper.actions == REQUEST_VECTOR].max(0)[None]])
+        self.upper_actions = self._upper_stack[:-1]  # [A, S], refined in place
+        self.upper_request = self._upper_stack[-1]  # [S]
         plain_lower = lower.actions != REQUEST_VECTOR
         self.lower_vectors = lower.alphas[plain_lower].copy()  # [K, S], valid at both phases; never refined
         if np.array_equal(np.sort(lower.actions[plain_lower]), np.arange(num_actions)):
@@ -311,16 +336,15 @@ class BoundTables:
             request_lower = lower.alphas[~plain_lower].max(0)
         else:
             request_lower = self.lower_vectors.max(0) - self.cost
-        self.lower_request = request_lower.copy()  # λ_c [S], refined
+        self._lower_stack = np.concatenate([self.lower_vectors, request_lower[None]])
+        self.lower_request = self._lower_stack[-1]  # λ_c [S], refined
         self.corner_upper = self.upper_actions.max(0)  # U at corner beliefs after a request [S]
         self.corner_lower = np.maximum(self.lower_vectors.max(0), self.lower_request + self.cost)
         self.refinements = 0
 
     def belief_bounds(self, states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(U, L)`` at phase-0 beliefs given by their support ``states`` and ``probs`` ``[..., R]``."""
-        upper = np.maximum((probs @ self.upper_actions[:, states].T).max(-1), probs @ self.upper_request[states])
-        lower = np.maximum((probs @ self.lower_vectors[:, states].T).max(-1), probs @ self.lower_request[states])
-        return upper, lower
+        return (probs @ self._upper_stack[:, states].T).max(-1), (probs @ self._lower_stack[:, states].T).max(-1)
 
     def phase1_bounds(self, states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(U, L)`` at beliefs after declining the request (no request vectors)."""
