@@ -148,9 +148,7 @@ class CheckersEnv(GeneratorEnvBase):
         self.register_buffer("_pos", self._start.expand(num_envs, 2, 2).clone())
         self.register_buffer("_elapsed", torch.zeros(num_envs, dtype=torch.int64, device=device))
         self._make_specs()
-        if seed is None:
-            seed = int(torch.empty((), dtype=torch.int64).random_().item())
-        self.set_seed(seed)
+        self._seed_generator(seed)
 
     @property
     def n_agents(self) -> int:

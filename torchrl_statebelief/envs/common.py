@@ -37,6 +37,12 @@ class GeneratorEnvBase(EnvBase):
         if seed is not None:
             self._generator.manual_seed(int(seed))
 
+    def _seed_generator(self, seed: int | None) -> None:
+        """``set_seed(seed)``; ``None`` seeds from torch's global generator (reproducible under ``torch.manual_seed``)."""
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self.set_seed(seed)
+
 
 def done_spec(batch: torch.Size, device: torch.device) -> Composite:
     """Root ``done`` / ``terminated`` / ``truncated`` flags, bool ``[*B, 1]``."""

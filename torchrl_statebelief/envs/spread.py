@@ -157,9 +157,7 @@ class POSpreadEnv(GeneratorEnvBase):
         self.register_buffer("_landmarks", torch.zeros(num_envs, self.n_landmarks, 2, device=device))
         self.register_buffer("_elapsed", torch.zeros(num_envs, dtype=torch.int64, device=device))
         self._make_specs()
-        if seed is None:
-            seed = int(torch.empty((), dtype=torch.int64).random_().item())
-        self.set_seed(seed)
+        self._seed_generator(seed)
 
     @property
     def n_agents(self) -> int:

@@ -144,9 +144,7 @@ class TabularPOMDPEnv(GeneratorEnvBase):
         self.register_buffer("_elapsed", torch.zeros(num_envs, dtype=torch.int64, device=device))
 
         self._make_specs()
-        if seed is None:
-            seed = int(torch.empty((), dtype=torch.int64).random_().item())
-        self.set_seed(seed)
+        self._seed_generator(seed)
 
     def _make_specs(self) -> None:
         batch = self.batch_size
