@@ -21,7 +21,6 @@ process. Prints a table and writes ``bench/results/lan_speed.json`` and ``.md``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import platform
@@ -37,6 +36,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.objectives import HardUpdate
 
+from lan_learning import load_trainer
 from torchrl_statebelief.envs.microbattle import MicroBattleEnv
 from torchrl_statebelief.experiment.episodes import EpisodeAssembler, EpisodeLayout, EpisodeReplayBuffer
 from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork, make_greedy_policy
@@ -46,15 +46,6 @@ from torchrl_statebelief.objectives.value_decomposition import ValueDecompositio
 
 UPDATE_TARGET_MS = 100.0
 RESULTS = Path(__file__).parent / "results"
-TRAINER = Path(__file__).resolve().parents[1] / "trainers" / "lan_smac_like.py"
-
-
-def _trainer():
-    spec = importlib.util.spec_from_file_location("lan_smac_like_speed", TRAINER)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def _episode_batch(map_name: str, batch_size: int, seed: int = 0):
@@ -153,7 +144,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    tuned = False if args.no_malloc_tuning else _trainer().reuse_freed_memory()
+    tuned = False if args.no_malloc_tuning else load_trainer().reuse_freed_memory()
     load_before = os.getloadavg()
 
     base, batch = _episode_batch(args.map, 32)

@@ -13,7 +13,7 @@ from torchrl_statebelief.planning.aems_sr import AEMSSR
 from torchrl_statebelief.planning.bounds import AlphaVectors, blind, fib, fib_sr, qmdp, qmdp_sr
 from torchrl_statebelief.planning.pomcp import POMCP
 from torchrl_statebelief.planning.pomdp import SR_NO_REQUEST, SR_REQUEST, Expansion, StateRequestPOMDP, TabularPOMDP
-from torchrl_statebelief.planning.search import SearchResult
+from torchrl_statebelief.planning.search import Planner, SearchResult
 
 __all__ = [
     "AEMS",
@@ -21,6 +21,7 @@ __all__ = [
     "AlphaVectors",
     "Expansion",
     "POMCP",
+    "Planner",
     "PlannerPolicy",
     "SR_NO_REQUEST",
     "SR_REQUEST",

@@ -27,22 +27,20 @@ optional online refinement at corner beliefs are those of AEMS-SR.
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import numpy as np
 
 from torchrl_statebelief.planning.bounds import AlphaVectors
 from torchrl_statebelief.planning.pomdp import TabularPOMDP
 from torchrl_statebelief.planning.search import (
+    Planner,
     BoundTables,
     SearchResult,
     StateActions,
     SuccessorCache,
     belief_support,
-    check_belief,
     check_cost,
     check_planner_options,
-    paused_garbage_collection,
     revealable_states,
     tie_break_argmax,
 )
@@ -87,7 +85,7 @@ class _Tree:
         return list(range(first, first + count))
 
 
-class AEMS:
+class AEMS(Planner):
     """The AEMS tree planner on the equivalent POMDP of ⟨pomdp, cost⟩ (the thesis's AEMS baseline).
 
     Args:
@@ -143,17 +141,6 @@ class AEMS:
         self._successors = SuccessorCache(pomdp)
         self.tree = _Tree()
         self.history: list[tuple[float, float]] = []
-
-    def search(self, belief: Any) -> SearchResult:
-        """Searches from ``belief`` (before the request decision) for at most ``time_budget`` seconds.
-
-        Raises:
-            ValueError: ``belief`` is not a probability vector over the model's states.
-        """
-        start = time.perf_counter()
-        belief = check_belief(belief, self.pomdp.num_states)
-        with paused_garbage_collection():
-            return self._search(belief, start)
 
     def _search(self, belief: np.ndarray, start: float) -> SearchResult:
         support = np.flatnonzero(belief)

@@ -48,22 +48,20 @@ import heapq
 import math
 import time
 from itertools import chain
-from typing import Any
 
 import numpy as np
 
 from torchrl_statebelief.planning.bounds import AlphaVectors
 from torchrl_statebelief.planning.pomdp import TabularPOMDP
 from torchrl_statebelief.planning.search import (
+    Planner,
     BoundTables,
     SearchResult,
     StateActions,
     SuccessorCache,
     belief_support,
-    check_belief,
     check_cost,
     check_planner_options,
-    paused_garbage_collection,
     revealable_states,
     tie_break_argmax,
 )
@@ -165,7 +163,7 @@ class _Graph:
         return nodes
 
 
-class AEMSSR:
+class AEMSSR(Planner):
     """The AEMS-SR online planner of a POMDP-SR ⟨pomdp, cost⟩ (thesis Algorithms 3-5).
 
     Args:
@@ -234,17 +232,6 @@ class AEMSSR:
         self.history: list[tuple[float, float]] = []  # (L_G(b0), U_G(b0)) after every expansion of the last search
 
     # ---------------------------------------------------------------- search
-    def search(self, belief: Any) -> SearchResult:
-        """Searches from ``belief`` (before the request decision) for at most ``time_budget`` seconds.
-
-        Raises:
-            ValueError: ``belief`` is not a probability vector over the model's states.
-        """
-        start = time.perf_counter()
-        belief = check_belief(belief, self.pomdp.num_states)
-        with paused_garbage_collection():
-            return self._search(belief, start)
-
     def _search(self, belief: np.ndarray, start: float) -> SearchResult:
         support = np.flatnonzero(belief)
         probs = belief[support]

@@ -22,17 +22,15 @@ import bisect
 import math
 import random
 import time
-from typing import Any
 
 import numpy as np
 
 from torchrl_statebelief.planning.pomdp import TabularPOMDP
 from torchrl_statebelief.planning.search import (
+    Planner,
     SearchResult,
-    check_belief,
     check_cost,
     check_planner_options,
-    paused_garbage_collection,
 )
 
 __all__ = ["POMCP"]
@@ -79,7 +77,7 @@ class _Sampler:
         return support[min(index, len(support) - 1)]
 
 
-class POMCP:
+class POMCP(Planner):
     """The POMCP baseline on the equivalent POMDP of ⟨pomdp, cost⟩.
 
     Args:
@@ -146,17 +144,6 @@ class POMCP:
         self._rng = random.Random(seed)
         self._numpy_rng = np.random.default_rng(seed)
         self.root: _Node | None = None
-
-    def search(self, belief: Any) -> SearchResult:
-        """Runs simulations from ``belief`` (before the request decision) for ``time_budget`` seconds.
-
-        Raises:
-            ValueError: ``belief`` is not a probability vector over the model's states.
-        """
-        start = time.perf_counter()
-        belief = check_belief(belief, self.pomdp.num_states)
-        with paused_garbage_collection():
-            return self._search(belief, start)
 
     def _search(self, belief: np.ndarray, start: float) -> SearchResult:
         particles = self._numpy_rng.choice(len(belief), size=self.num_particles, p=belief).tolist()

@@ -30,6 +30,8 @@ from __future__ import annotations
 import contextlib
 import gc
 import math
+import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -41,6 +43,7 @@ from torchrl_statebelief.planning.bounds import REQUEST_VECTOR, AlphaVectors
 from torchrl_statebelief.planning.pomdp import TabularPOMDP
 
 __all__ = [
+    "Planner",
     "BoundTables",
     "SearchResult",
     "StateActions",
@@ -274,6 +277,31 @@ def paused_garbage_collection() -> Iterator[None]:
     finally:
         if enabled:
             gc.enable()
+
+
+class Planner(ABC):
+    """The interface of every planner: ``search(belief) -> SearchResult``, anytime, within its budget.
+
+    ``search`` checks the belief, starts the clock and keeps the garbage collector paused; subclasses
+    implement ``_search``. They set ``self.pomdp`` (the model the beliefs are over).
+    """
+
+    pomdp: TabularPOMDP
+
+    def search(self, belief: Any) -> SearchResult:
+        """Searches from ``belief`` (before the request decision) for at most ``time_budget`` seconds.
+
+        Raises:
+            ValueError: ``belief`` is not a probability vector over the model's states.
+        """
+        start = time.perf_counter()
+        belief = check_belief(belief, self.pomdp.num_states)
+        with paused_garbage_collection():
+            return self._search(belief, start)
+
+    @abstractmethod
+    def _search(self, belief: np.ndarray, start: float) -> SearchResult:
+        """Searches from a checked belief; ``start`` is the ``time.perf_counter()`` of the call."""
 
 
 class BoundTables:
