@@ -8,8 +8,10 @@ depend on the machine's speed) are searched ``--repeats`` times by each planner 
 the blind / FIB-SR bounds and no refinement. Reports the mean expansions per decision, the
 same normalised to 0.1 s of the search thread's own CPU time (``time.thread_time``: on a
 shared machine a search gets only part of a core, and the thesis's figures are per core), the
-p99 and maximum wall-clock decision time against ``budget + 5 ms``, and the load average.
-Writes ``bench/results/aems_sr_speed.{json,md}``.
+p99 and maximum wall-clock decision time against ``budget + 5 ms``, and the load average. Also
+the time to build the first AEMS-SR planner of the process: numba's import and the compiled kernels,
+loaded from numba's cache (or compiled, when the cache is cold). Writes
+``bench/results/aems_sr_speed.{json,md}``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: one core per search, no BLAS thread stalls
 
 import argparse
+import importlib.metadata
 import json
 import platform
 import time
@@ -56,11 +59,15 @@ def main() -> None:
     torch.set_num_threads(1)
     rows = []
     load_before = os.getloadavg()
+    first_build = None
     for domain in args.domains.split(","):
         pomdp, cost = (make_domain("tag") if domain == "tag"
                        else make_domain("robot_delivery", n_corridors=int(domain.rsplit("_", 1)[1])))
         bounds = make_bounds(pomdp, cost)
+        started = time.perf_counter()
         recorder = _Recorder(make_planner("aems_sr", pomdp, cost, bounds=bounds, time_budget=60.0, max_expansions=300))
+        if first_build is None:
+            first_build = time.perf_counter() - started
         run_episode(pomdp, cost, recorder, seed=0, episode=0, max_steps=args.steps)
         for name in ("aems", "aems_sr"):
             planner = make_planner(name, pomdp, cost, bounds=bounds, time_budget=args.budget, epsilon=0.0)
@@ -85,8 +92,9 @@ def main() -> None:
             })
             print(rows[-1], flush=True)
     report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other jobs, torch threads 1",
-              "budget": args.budget, "load_average_before": load_before, "load_average_after": os.getloadavg(),
-              "rows": rows}
+              "numba": importlib.metadata.version("numba"), "budget": args.budget,
+              "load_average_before": load_before, "load_average_after": os.getloadavg(),
+              "aems_sr_first_build_s": first_build, "rows": rows}
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2))
     lines = [
@@ -94,7 +102,8 @@ def main() -> None:
         "",
         f"`python bench/aems_sr_speed.py` — {report['machine']}; budget {args.budget} s; load average "
         f"{load_before[0]:.2f} before, {report['load_average_after'][0]:.2f} after. \"per CPU budget\" rescales the "
-        "expansions to a search that had the whole core for the budget (the thesis's setting).",
+        "expansions to a search that had the whole core for the budget (the thesis's setting). The first AEMS-SR "
+        f"planner took {first_build:.2f} s to build (numba {report['numba']}: its import and the compiled kernels).",
         "",
         "| domain | planner | expansions / decision | per CPU budget | thesis (C++) | CPU share | p50 ms | p99 ms | max ms |",
         "|---|---|---|---|---|---|---|---|---|",

@@ -1,13 +1,19 @@
-"""What only AEMS-SR has: Ψ by the corner-belief linear system (vs brute-force path sums), online refinement."""
+"""What only AEMS-SR has: Ψ by the corner-belief linear system (vs brute-force path sums), online refinement;
+the compiled search reproducing the pure-Python one."""
 
 from __future__ import annotations
 
+import functools
+import pickle
+
 import numpy as np
 import pytest
+import torch
 
 from planner_reference import HORIZON, exact_q, revealing_pomdp, tail
 from pomdp_reference import exact_sr_value
-from torchrl_statebelief.planning import AEMSSR, blind, fib_sr
+from torchrl_statebelief.planning import AEMSSR, AlphaVectors, TabularPOMDP, blind, fib_sr
+from torchrl_statebelief.planning.evaluation import make_bounds, make_domain
 
 GAMMA = 0.3
 
@@ -62,9 +68,8 @@ def test_vectorised_corner_psi_equals_the_walk(seed, expansions):
     planner.search(pomdp.initial_belief)
     graph = planner.graph
     by_walk = planner.fringe_psi()
-    planner._corner_solution = None
     order, psi, leaf_states, leaf_psi = planner._corner_psi()
-    assert order and len(leaf_states), "the test needs expanded and unexpanded corners"
+    assert len(order) and len(leaf_states), "the test needs expanded and unexpanded corners"
     assert all(graph.expanded[n] and graph.corner_state[n] >= 0 for n in order)
     assert len(set(leaf_states.tolist())) == len(leaf_states)
     for state, weight in zip(leaf_states.tolist(), leaf_psi.tolist()):
@@ -95,3 +100,127 @@ def test_refined_bounds_stay_valid_and_get_tighter():
         assert planner.tables.corner_lower[state] <= corner_value + slack + 1e-9
 
 
+# Recorded with the pure-Python implementation (before the numba kernels) on the thesis's domains and bounds, from
+# the initial belief, epsilon 0, no time limit: the history's (L, U) at the start, a quarter, half, three quarters
+# and the end of the search, its column sums, the graph size, the decision and a fingerprint of the revealed-state
+# actions (count, Σ s·A + a). "refined": improve_bounds, a search of 1000 (Tag: 200) expansions, then one of 200.
+# The Python version summed request branches wider than 32 states with a NumPy dot product, the kernels sum in
+# order: that moves Tag's values by ≤ 2e-13 (RobotDelivery's are bit-identical).
+REGRESSION = {
+    ("robot_delivery_3", "50"): dict(
+        size=390, request=False, action=0, known=(0, 0), sums=(43.51823298491766, 135.48076824460276),
+        history=[(0.0, 2.7120402768884477), (0.8703646597001866, 2.660089132477857),
+                 (0.8703646597001866, 2.6551991394173187), (0.8703646597001866, 2.64389027546705),
+                 (0.8703646597008503, 2.637450041986517)]),
+    ("robot_delivery_3", "200"): dict(
+        size=1438, request=False, action=0, known=(0, 0), sums=(174.0729319400449, 529.708277469791),
+        history=[(0.0, 2.7120402768884477), (0.8703646597008503, 2.637450041986517),
+                 (0.8703646597008503, 2.630453494731986), (0.8703646597008503, 2.6250517425702142),
+                 (0.8703646597008503, 2.6216147925427777)]),
+    ("robot_delivery_3", "1000"): dict(
+        size=6562, request=True, action=0, known=(44, 11319), sums=(1125.2626620559204, 2617.046830145275),
+        history=[(0.0, 2.7120402768884477), (0.8703646597008503, 2.619586634743919),
+                 (1.0456411993653567, 2.611295794826746), (1.4404682628269514, 2.6051103195543823),
+                 (1.472338611570529, 2.6010946055533393)]),
+    ("robot_delivery_3", "refined"): dict(
+        size=1446, request=True, action=0, known=(0, 0), sums=(295.94006092567724, 528.4645843309434),
+        history=[(1.4723386115705293, 2.6992919608719865), (1.4723386115705293, 2.6300567138191058),
+                 (1.4723386115705293, 2.6258083732880357), (1.4723386115705293, 2.6195240830293987),
+                 (1.4723386115705293, 2.6133495930030493)]),
+    ("robot_delivery_5", "50"): dict(
+        size=418, request=False, action=0, known=(0, 0), sums=(42.557595174681275, 127.76512317524336),
+        history=[(0.0, 2.555400153908542), (0.8511519034936328, 2.5076053397741367),
+                 (0.8511519034936328, 2.5019128716185923), (0.8511519034936328, 2.4975151649194496),
+                 (0.8511519034936358, 2.4874349723270477)]),
+    ("robot_delivery_5", "200"): dict(
+        size=1474, request=False, action=0, known=(0, 0), sums=(170.23038069872663, 499.4918566273987),
+        history=[(0.0, 2.555400153908542), (0.8511519034936358, 2.4874349723270477),
+                 (0.8511519034936358, 2.481469153018808), (0.8511519034936358, 2.475069859422624),
+                 (0.8511519034936358, 2.4703557006634798)]),
+    ("robot_delivery_5", "1000"): dict(
+        size=6417, request=False, action=0, known=(73, 42187), sums=(933.9458990906758, 2466.8424563667845),
+        history=[(0.0, 2.555400153908542), (0.8511519034936358, 2.468617675620342),
+                 (0.851151903493636, 2.459612962202985), (0.851151903493636, 2.4557162172567684),
+                 (1.3941070453664963, 2.453367993198416)]),
+    ("robot_delivery_5", "refined"): dict(
+        size=1475, request=False, action=0, known=(0, 0), sums=(280.0767373726958, 499.21199534376996),
+        history=[(1.3247176723817458, 2.5525147159891755), (1.3941070453664963, 2.4859019388972388),
+                 (1.3941070453664963, 2.480184167779034), (1.3941070453664963, 2.473953965591566),
+                 (1.3941070453664963, 2.4690481867967002)]),
+    ("tag", "50"): dict(
+        size=1164, request=True, action=0, known=(48, 96362), sums=(-982.7735190210122, 36.964092277007985),
+        history=[(-19.965534830519033, 0.7247861232041691), (-19.390028826651864, 0.7247861231480552),
+                 (-19.390028826651864, 0.7247861230620807), (-19.140483614597045, 0.7247861230220063),
+                 (-18.897944981352076, 0.7247861229649628)]),
+    ("tag", "200"): dict(
+        size=1866, request=True, action=0, known=(138, 279290), sums=(-3671.802126406332, 144.96196244892334),
+        history=[(-19.965534830519033, 0.7247861232041691), (-18.897944981352076, 0.7247861229649628),
+                 (-18.178200204677992, 0.722574198300415), (-17.572894706275626, 0.7189488206316688),
+                 (-17.184669841499336, 0.7124278178805104)]),
+    ("tag", "1000"): dict(
+        size=5729, request=True, action=0, known=(369, 780876), sums=(-14707.207413479144, 675.5443764749471),
+        history=[(-19.965534830519033, 0.7247861232041691), (-16.696034477069094, 0.7059131349767354),
+                 (-14.55643758119485, 0.6777238956392475), (-12.84811141341149, 0.6416054100389845),
+                 (-10.589456944403523, 0.6207887729163608)]),
+    ("tag", "refined"): dict(
+        size=1862, request=True, action=0, known=(164, 362501), sums=(-3167.2377579082968, 141.49305717529066),
+        history=[(-17.18466984041615, 0.7124278178595991), (-16.287257102755554, 0.7090242837614387),
+                 (-15.684566031150672, 0.7031070357156222), (-15.169432252513316, 0.7000476458012961),
+                 (-14.800996928489257, 0.6958132461951587)]),
+}
+
+
+@functools.cache
+def _thesis_domain(name: str) -> tuple[TabularPOMDP, float, AlphaVectors, AlphaVectors]:
+    """``(pomdp, cost, lower, upper)`` as bench/aems_sr_speed.py builds them (one thread: the products are tiny)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        pomdp, cost = (make_domain("tag") if name == "tag"
+                       else make_domain("robot_delivery", n_corridors=int(name.rsplit("_", 1)[1])))
+        return (pomdp, cost, *make_bounds(pomdp, cost))
+    finally:
+        torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("domain, case", list(REGRESSION))
+def test_search_reproduces_the_recorded_numbers(domain, case):
+    pomdp, cost, lower, upper = _thesis_domain(domain)
+    expected = REGRESSION[domain, case]
+    options = dict(lower=lower, upper=upper, time_budget=1e6, epsilon=0.0)
+    if case == "refined":
+        planner = AEMSSR(pomdp, cost, max_expansions=200 if domain == "tag" else 1000, improve_bounds=True, **options)
+        planner.search(pomdp.initial_belief)
+        planner.max_expansions = 200
+    else:
+        planner = AEMSSR(pomdp, cost, max_expansions=int(case), improve_bounds=False, **options)
+    result = planner.search(pomdp.initial_belief)
+    history = planner.history
+    steps = len(history) - 1
+    assert result.expansions == steps == planner.max_expansions
+    assert (result.lower, result.upper) == history[-1]
+    close = dict(rel=1e-11, abs=1e-9)
+    assert [history[i] for i in (0, steps // 4, steps // 2, 3 * steps // 4, steps)] == [
+        pytest.approx(point, **close) for point in expected["history"]]
+    assert np.sum(history, axis=0).tolist() == pytest.approx(expected["sums"], **close)
+    assert planner.graph.size == expected["size"]
+    assert (result.request_state, result.action) == (expected["request"], expected["action"])
+    known = result.action_for_state.actions
+    assert (len(known), sum(s * pomdp.num_actions + a for s, a in known.items())) == expected["known"]
+
+
+def test_searches_compile_nothing_and_planners_copy():
+    """The kernels are compiled once, when the first planner is built: a search never waits for numba."""
+    from torchrl_statebelief.planning import _aems_sr_kernels as kernels
+
+    pomdp = revealing_pomdp(1)
+    planner = _planner(pomdp, 0.05, max_expansions=80, epsilon=0.0)
+    compiled = {name: len(f.signatures) for name, f in vars(kernels).items() if hasattr(f, "signatures")}
+    assert compiled["update_ancestors"] == compiled["expand"] == 1
+    planner.search(pomdp.initial_belief)
+    assert planner._corner_psi()[0].size, "the search must have solved a corner system"
+    copy = pickle.loads(pickle.dumps(planner))
+    copy.search(np.full(4, 0.25))
+    planner.search(np.full(4, 0.25))
+    assert copy.history == planner.history
+    assert {name: len(f.signatures) for name, f in vars(kernels).items() if hasattr(f, "signatures")} == compiled
