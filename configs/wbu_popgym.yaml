@@ -39,6 +39,7 @@ wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   encoder_temperature: 0.67
   transition_temperature: 0.5
   min_observation_variance: 1.0e-3
+  reconstruction_coef: 1.0
   steady_state_coef: 100.0
   transition_coef: 80.0
   gradient_penalty_coef: 10.0

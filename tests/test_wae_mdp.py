@@ -134,6 +134,19 @@ def test_loss_outputs_and_gradient_routing():
     assert all(p.grad is not None for p in critics)
 
 
+def test_latent_bits_used_counts_bits_that_vary_over_the_batch():
+    torch.manual_seed(0)
+    wae = _wae(bits=5)
+    loss = WAEMDPLoss(wae, critic_hidden=(16,))
+    batch = _batch(n=64)
+    assert 0 < float(loss(batch)["latent_bits_used"]) <= 4  # 4 learned bits (the 5th is the reset bit)
+    with torch.no_grad():  # a collapsed encoder: the same code for every input
+        final = wae.encoder.fused[-1]
+        final.weight.zero_()
+        final.bias.copy_(torch.tensor([3.0, -3.0, 3.0, -3.0]))
+    assert float(loss(batch)["latent_bits_used"]) == 0.0
+
+
 def test_observation_regularizer_trains_the_variance_network_only():
     wae = _wae()
     loss = WAEMDPLoss(wae, critic_hidden=(16,))

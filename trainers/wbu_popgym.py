@@ -239,6 +239,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
         )
         wae_loss = WAEMDPLoss(
             wae,
+            reconstruction_coef=float(cfg.wae.reconstruction_coef),
             steady_state_coef=float(cfg.wae.steady_state_coef),
             transition_coef=float(cfg.wae.transition_coef),
             gradient_penalty_coef=float(cfg.wae.gradient_penalty_coef),

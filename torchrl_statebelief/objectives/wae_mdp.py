@@ -134,6 +134,16 @@ def _critic_terms(
     return for_minimiser, for_critic
 
 
+def _bits_used(latent: Tensor) -> Tensor:
+    """How many of the learned bits take both values (hard, ``> 0.5``) across the batch ``[N, bits]``.
+
+    An encoder that collapses maps every input to one latent code: 0 bits used (the authors stop a
+    run when the encoder's marginal entropy falls this low).
+    """
+    hard = latent > 0.5
+    return (hard.any(0) & ~hard.all(0)).sum().to(latent.dtype)
+
+
 class WAEMDPLoss(LossModule):
     """The WAE-MDP min-max loss (module docstring: every term and its gradient routing).
 
@@ -262,6 +272,7 @@ class WAEMDPLoss(LossModule):
             "reconstruction_observation",
             "reward_error",
             "observation_std",
+            "latent_bits_used",
         ]
 
     def minimizer_parameters(self) -> list[nn.Parameter]:
@@ -367,6 +378,7 @@ class WAEMDPLoss(LossModule):
                 "reconstruction_observation": rec_obs.mean().detach(),
                 "reward_error": reward_error.mean().detach(),
                 "observation_std": std.mean().detach(),
+                "latent_bits_used": _bits_used(z[..., :-1].detach()),
             },
             batch_size=[],
         )

@@ -1,0 +1,138 @@
+"""Does the WAE-MDP encode the state? An offline fit on random-policy data, per loss balance.
+
+    python bench/wae_mdp_fit.py                                   # RepeatPrevious, the grid below
+    python bench/wae_mdp_fit.py --env position_only_cartpole --iterations 2000
+    python bench/wae_mdp_fit.py --settings "wae.reconstruction_coef=300" "wae.steady_state_coef=0"
+
+WBU's belief can only be as good as the WAE-MDP's latent space: if the encoder ignores the state,
+no belief over latent states helps the policy. This fits the trainer's WAE-MDP (``build_agent`` of
+``trainers/wbu_popgym.py``, the env's config) on ``--frames`` transitions of the uniform random
+policy, ``--iterations`` WAE-MDP iterations (the critics every iteration, the model every
+``wae.n_critic``-th; ``wae.n_critic=1`` by default here, so that every iteration is a model step),
+once per ``--settings`` entry (space-separated Hydra overrides; ``""`` is the env's config as is).
+Reported per setting: the state and observation reconstruction errors (``‖s − Ψ^S(z)‖₂`` summed
+over ``s`` and ``s'``, as ``WAEMDPLoss`` logs them) at the start and the end, the two Wasserstein
+estimates and ``latent_bits_used`` (0 = a collapsed encoder) on a held-out batch, and the share
+of encoder logits saturated beyond ``|2x/λ| > 10`` (no gradient reaches a saturated bit).
+Writes ``bench/results/wae_mdp_fit.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_dir
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import InitTracker, TransformedEnv
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = Path(__file__).parent / "results"
+DEFAULT_SETTINGS = (
+    "",  # the env's config: α_ss = 100, α_P = 80 on RepeatPrevious
+    "wae.steady_state_coef=0 wae.transition_coef=0",  # a plain auto-encoder
+    "wae.reconstruction_coef=100",
+    "wae.reconstruction_coef=1000",
+)
+
+
+def load_trainer():
+    """``trainers/wbu_popgym.py`` as a module (its ``build_agent``, ``make_base_env``, ``wae_iteration``)."""
+    spec = importlib.util.spec_from_file_location("wbu_popgym", REPO / "trainers" / "wbu_popgym.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["wbu_popgym"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, seed: int) -> dict:
+    """One offline fit; returns the row of the table."""
+    overrides = [f"env={env_name}", "wae.n_critic=1", *setting.split()]
+    with initialize_config_dir(config_dir=str(trainer.CONFIG_DIR), version_base=None):
+        cfg = compose(config_name="wbu_popgym", overrides=overrides)
+    torch.manual_seed(seed)
+    num_envs = 16
+    env = TransformedEnv(trainer.make_base_env(cfg, num_envs=num_envs, seed=seed), InitTracker())
+    agent = trainer.build_agent(cfg, env)
+    data = env.rollout(frames // num_envs, break_when_any_done=False).reshape(-1)
+    held_out = data[-int(cfg.wae.batch_size):]
+    buffer = ReplayBuffer(storage=LazyTensorStorage(len(data)), batch_size=int(cfg.wae.batch_size))
+    buffer.extend(data[: -len(held_out)])
+    loss, wae = agent.wae_loss, agent.wae_loss.wae_mdp
+
+    def measure() -> dict:
+        with torch.no_grad():
+            out = loss(held_out)
+            logits = wae.encode_logits(held_out["state"], held_out["observation"])
+        return {
+            "reconstruction_state": float(out["reconstruction_state"]),
+            "reconstruction_observation": float(out["reconstruction_observation"]),
+            "wasserstein_steady_state": float(out["wasserstein_steady_state"]),
+            "wasserstein_transition": float(out["wasserstein_transition"]),
+            "latent_bits_used": int(out["latent_bits_used"]),
+            "saturated_logits": float(((2.0 * logits / wae.encoder_temperature).abs() > 10).float().mean()),
+        }
+
+    start = measure()
+    began = time.perf_counter()
+    for iteration in range(iterations):
+        trainer.wae_iteration(agent, buffer, iteration)
+    end = measure()
+    return {"setting": setting or "(env config)", "start": start, "end": end,
+            "seconds": time.perf_counter() - began}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="repeat_previous")
+    parser.add_argument("--settings", nargs="+", default=list(DEFAULT_SETTINGS))
+    parser.add_argument("--frames", type=int, default=20_000)
+    parser.add_argument("--iterations", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", type=Path, default=RESULTS / "wae_mdp_fit")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    trainer = load_trainer()
+    load_before = os.getloadavg()[0]
+    rows = []
+    for setting in args.settings:
+        rows.append(fit(trainer, args.env, setting, frames=args.frames, iterations=args.iterations, seed=args.seed))
+        print(json.dumps(rows[-1]), flush=True)
+    report = {"env": args.env, "frames": args.frames, "iterations": args.iterations, "seed": args.seed,
+              "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1",
+              "load_average": [load_before, os.getloadavg()[0]], "rows": rows}
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
+    lines = [
+        "# WAE-MDP offline fit: does the latent space encode the state?",
+        "",
+        f"`python bench/wae_mdp_fit.py --env {args.env} --iterations {args.iterations}` — {report['machine']}; "
+        f"load average {load_before:.2f} before, {report['load_average'][1]:.2f} after; {args.frames:,} random-policy "
+        f"transitions, seed {args.seed}, {args.iterations} iterations (every one a model step: `wae.n_critic=1`). "
+        "Errors on a held-out batch; state / observation reconstruction are `‖s − Ψ^S(z)‖₂` summed over s and s'.",
+        "",
+        "| setting | state rec. start → end | obs. rec. start → end | W steady state | W transition "
+        "| bits used | saturated logits | s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        s, e = row["start"], row["end"]
+        lines.append(
+            f"| `{row['setting']}` | {s['reconstruction_state']:.2f} → {e['reconstruction_state']:.2f} "
+            f"| {s['reconstruction_observation']:.2f} → {e['reconstruction_observation']:.2f} "
+            f"| {e['wasserstein_steady_state']:.2f} | {e['wasserstein_transition']:.2f} | {e['latent_bits_used']} "
+            f"| {e['saturated_logits']:.0%} | {row['seconds']:.0f} |"
+        )
+    args.output.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.output.with_suffix('.md')}")
+
+
+if __name__ == "__main__":
+    main()

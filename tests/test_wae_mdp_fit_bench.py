@@ -1,0 +1,31 @@
+"""bench/wae_mdp_fit.py: one offline WAE-MDP fit per loss setting, from the same start."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import REPO_ROOT, script_module
+
+pytest.importorskip("popgym")
+
+
+@pytest.fixture(scope="module")
+def bench():
+    with script_module(REPO_ROOT / "bench" / "wae_mdp_fit.py", "wae_mdp_fit_under_test") as module:
+        yield module
+
+
+def test_settings_share_their_start_and_report_every_metric(bench):
+    trainer = bench.load_trainer()
+    rows = [bench.fit(trainer, "repeat_previous", setting, frames=512, iterations=3, seed=0)
+            for setting in ("", "wae.reconstruction_coef=1000")]
+    assert rows[0]["setting"] == "(env config)"
+    metrics = {"reconstruction_state", "reconstruction_observation", "wasserstein_steady_state",
+               "wasserstein_transition", "latent_bits_used", "saturated_logits"}
+    for row in rows:
+        assert set(row["start"]) == set(row["end"]) == metrics
+        assert 0 <= row["end"]["latent_bits_used"] <= 19  # RepeatPrevious: 20 latent bits, one the reset bit
+        assert 0.0 <= row["end"]["saturated_logits"] <= 1.0
+    # the loss weights change the training, not the initial networks or data
+    assert rows[0]["start"] == rows[1]["start"]
+    assert rows[0]["end"] != rows[1]["end"]
