@@ -39,7 +39,13 @@ wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   encoder_temperature: 0.67
   transition_temperature: 0.5
   min_observation_variance: 1.0e-3
-  reconstruction_coef: 1.0
+  # Weight of the reconstruction term (Euclidean norms, FACTS.md). 1000, not 1: with our cost at weight 1 the
+  # authors' alpha_ss / alpha_P (80-100) collapse the encoder to one saturated code (RepeatPrevious: 0 latent
+  # bits used, state error at chance; bench/results/wae_mdp_fit.md), and the whole WBU run stays at the random
+  # return (-0.50 after 550k steps). The authors' reconstruction cost is not ours (per-component cross-entropies
+  # of their flattened spaces), so their alphas hold for a different scale; at 1000 the state is encoded as by
+  # a plain auto-encoder while the transition Wasserstein still falls to ~0.
+  reconstruction_coef: 1000.0
   steady_state_coef: 100.0
   transition_coef: 80.0
   gradient_penalty_coef: 10.0
@@ -58,11 +64,10 @@ belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
   sub_belief_dim: 128
   hidden: [128]         # Phi^sub
   num_previous_samples: 16
-  # Weight of the KL (Eq. 5.13). Algorithm 6 minimises KL + w_R L_R + w_P L_P, i.e. weight 1. FACTS.md's
-  # "belief loss factor" (1e-5 / 0.1 / 1e-4) is NOT used as this weight by default: with the belief's own
-  # Adam optimizer a factor on the whole belief loss changes nothing, and as the KL's weight 1e-5 all but
-  # switches the KL off (measured on RepeatPrevious, 40k steps: belief KL 1.3 -> 67 with 1e-5, 1.3 -> 6.7
-  # with 1.0, while the WAE-MDP's observation std fell 0.76 -> 0.14). belief.kl_coef=1e-5 restores it.
+  # Weights of Eq. 5.13's KL and of the reward / transition regularizers. The authors' code (belief_a2c_worker)
+  # minimises factor * (KL + w_R L_R + w_P L_P) + A2C with one Adam: FACTS.md's "belief loss factor" (1e-5 /
+  # 0.1 / 1e-4) scales the whole belief loss, which Adam undoes, so the KL's weight is 1 and w_R, w_P are the
+  # env files' (their reward_/transition_loss_scale_factor).
   kl_coef: 1.0
   reward_coef: 1.0
   transition_coef: 1.0

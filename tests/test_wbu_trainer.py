@@ -36,19 +36,25 @@ def _config(*overrides):
 def test_default_config_env_settings_and_presets(trainer):  # the trainer registers the config-dir resolver
     default = _config()
     assert (default.algorithm, default.env.kind, default.env.name) == ("wbu", "popgym", "RepeatPrevious")
-    assert default.collector.total_frames == 250_000 and default.time_limit_minutes == 19
+    assert default.collector.total_frames == 150_000 and default.time_limit_minutes == 19
     assert (default.wae.latent_bits, default.wae.encoder_temperature, default.wae.transition_temperature) == (20, 0.67, 0.5)
     assert (default.wae.batch_size, default.wae.lr_min, default.wae.lr_max, default.a2c.lr) == (256, 3e-4, 1e-3, 1e-4)
-    assert (default.wae.random_frames, default.wae.pretrain_updates, default.env.num_envs) == (10_000, 200, 16)
+    assert (default.wae.random_frames, default.wae.pretrain_updates, default.env.num_envs) == (10_000, 1000, 16)
+    # the authors' schedule (repeat_previous.toml): 2 steps per batch, 5 critic steps + 1 model step per batch
+    assert (default.collector.steps_per_batch, default.wae.n_critic, default.wae.updates_per_iteration) == (2, 5, 5)
+    assert (default.belief.kl_coef, default.belief.reward_coef, default.belief.transition_coef) == (1.0, 100.0, 50.0)
+    assert default.wae.reconstruction_coef == 1000.0
     cartpole = _config("env=position_only_cartpole")
     assert cartpole.env.name == "PositionOnlyCartPoleEasy" and cartpole.model.activation == "leaky_relu"
     assert (cartpole.wae.latent_bits, cartpole.wae.encoder_temperature, cartpole.wae.steady_state_coef) == (5, 0.33, 80.0)
     assert (cartpole.belief.kl_coef, cartpole.a2c.lr, cartpole.wae.batch_size) == (1.0, 3e-4, 128)
+    assert (cartpole.collector.steps_per_batch, cartpole.wae.updates_per_iteration, cartpole.belief.reward_coef) == (4, 10, 0.1)
     noisy = _config("env=noisy_position_only_cartpole")
     assert (noisy.wae.latent_bits, noisy.belief.temperature, noisy.wae.transition_coef) == (6, 0.9, 80.0)
     assert _config("env=space_invaders").wae.latent_bits == 18
     assert _config("env=noisy_space_invaders").env.noisy and _config("env=noisy_space_invaders").wae.latent_bits == 19
     assert _config("preset=paper").collector.total_frames == 1_000_000
+    assert _config("preset=paper").collector.steps_per_batch == 2  # the env's, not overridden by the preset
     assert _config("preset=paper", "env=space_invaders").collector.total_frames == 2_000_000
     assert _config("env=position_only_cartpole", "wae.latent_bits=7").wae.latent_bits == 7  # the CLI wins
 
@@ -65,11 +71,11 @@ def test_wbu_trains_for_a_few_hundred_frames(trainer, tmp_path, env):
     if env in MINATAR_ENVS:
         pytest.importorskip("minatar")
     summary, scalars = _smoke(trainer, tmp_path, f"env={env}")
-    cfg = _config("preset=smoke")
+    cfg = _config("preset=smoke", f"env={env}")
     batches = summary["frames"] // (cfg.env.num_envs * cfg.collector.steps_per_batch)
     warmup = cfg.wae.random_frames // (cfg.env.num_envs * cfg.collector.steps_per_batch)
     assert summary["frames"] >= cfg.collector.total_frames and summary["a2c_updates"] == batches - warmup
-    assert summary["wae_iterations"] == cfg.wae.pretrain_updates + summary["a2c_updates"]
+    assert summary["wae_iterations"] == cfg.wae.pretrain_updates + cfg.wae.updates_per_iteration * summary["a2c_updates"]
     for name in ("belief/loss_belief", "belief/belief_kl", "belief/loss_transition_regularizer",
                  "wae/loss_reconstruction", "wae/loss_critic", "a2c/loss_objective", "time/frames_per_s"):
         assert name in scalars, name
@@ -188,7 +194,8 @@ def test_a_crashed_run_resumes_in_its_run_directory(tmp_path, algorithm):
     match = re.search(r"SUMMARY .*frames=(\d+) .*a2c_updates=(\d+) wae_iterations=(\d+)", result.stdout)
     assert match and int(match.group(1)) == 480
     if algorithm == "wbu":  # the schedule continues: no second random phase, no second pre-training
-        assert (int(match.group(2)), int(match.group(3))) == (26, 29)
+        smoke = _config("preset=smoke")
+        assert (int(match.group(2)), int(match.group(3))) == (26, smoke.wae.pretrain_updates + smoke.wae.updates_per_iteration * 26)
     for other in (tmp_path / "runs" / "wbu_popgym").iterdir():  # Hydra's own directory of the resumed job
         assert other == run_dir or not (other / "logs").exists()
     after = read_scalars(run_dir / "logs")["eval/return"]

@@ -1,12 +1,19 @@
 # @package _global_
-# POPGym PositionOnlyCartPoleEasy, the thesis's StatelessCartPole (hidden velocities). Authors' settings (FACTS.md).
+# POPGym PositionOnlyCartPoleEasy, the thesis's StatelessCartPole (hidden velocities). Authors' settings (FACTS.md;
+# schedule and belief weights from their stateless_cartpole.toml).
 env:
   kind: popgym
   name: PositionOnlyCartPoleEasy
   paper_total_frames: 1000000
 model:
   activation: leaky_relu
+collector:
+  steps_per_batch: 4     # env_step_per_batch
 wae:
+  n_critic: 10
+  updates_per_iteration: 10  # one round = n_critic critic steps + 1 model step (the authors' WAE-MDP worker)
+  pretrain_updates: 2000   # start_wae = 200 rounds
+  observation_gradient_penalty_coef: 50.0
   latent_bits: 5
   encoder_temperature: 0.33
   transition_temperature: 0.75
@@ -17,6 +24,10 @@ wae:
   lr_max: 5.0e-5
 belief:
   temperature: 0.67
-  kl_coef: 1.0           # Algorithm 6 weighs the KL 1; the authors' "belief loss factor" is 0.1 (see wbu_popgym.yaml)
+  kl_coef: 1.0           # the authors' belief_loss_factor 0.1 scales the whole belief loss (see wbu_popgym.yaml)
+  reward_coef: 0.1
+  transition_coef: 50.0
+  num_previous_samples: 32   # K samples of b_t (n_state_samples)
 a2c:
+  entropy_coef: 5.0e-4
   lr: 3.0e-4
