@@ -1,0 +1,126 @@
+"""What does a WBU run's latent space, and its belief, know about the state? A probe of a checkpoint.
+
+    python bench/wbu_belief_probe.py runs/wbu_learning_paper/repeat_previous/wbu/seed0
+    python bench/wbu_belief_probe.py <run_dir> [<run_dir> ...] --steps 300 --samples 16
+
+For each run directory of ``trainers/wbu_popgym.py`` (finished: ``final_model.pt`` and
+``summary.json``; still running: ``checkpoint.pt``; both with ``logs/config.yaml``), rolls out the
+run's env (``--envs`` fresh copies, uniform random actions, ``BeliefTransform`` carrying the run's
+updater) and compares, at every step, the true state ``s`` with
+
+* the **encoder's** reading ``Ψ^S(φ(s, o))`` (hard bits): what the latent space can hold;
+* the **belief's** reading ``Ψ^S(z)``, ``z ~ b̄_t`` (``--samples`` hard samples): what the agent has.
+
+Reported: the mean Euclidean state error of each (and of the constant guess "the mean state", the
+no-information baseline), and on RepeatPrevious the accuracy of the oldest suit (the one the action
+must repeat) and of the newest one (the current observation), majority vote over the belief's
+samples, chance 0.25. A belief that matches the encoder on these is doing its job; one at chance is
+not, whatever the return. Writes ``bench/results/wbu_belief_probe.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from wae_mdp_fit import load_trainer  # noqa: E402
+
+from torchrl_statebelief.experiment import load_checkpoint  # noqa: E402
+
+RESULTS = Path(__file__).parent / "results"
+SUIT = 4  # RepeatPrevious: suits one-hot, the last k = 8 of them first in the state (oldest first)
+
+
+def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: int) -> dict:
+    """The probe's numbers for one run directory."""
+    cfg = OmegaConf.load(run_dir / "logs" / "config.yaml")
+    cfg.wae.setdefault("reconstruction_coef", 1.0)  # runs from before the key trained with WAEMDPLoss's default
+    if cfg.algorithm != "wbu":
+        raise ValueError(f"{run_dir}: algorithm={cfg.algorithm!r}; the probe reads a WBU run's latent space and belief.")
+    base = trainer.make_base_env(cfg, num_envs=envs, seed=seed)
+    agent = trainer.build_agent(cfg, base)
+    final = run_dir / "final_model.pt"
+    if final.is_file():  # the trainer's last act: the modules' state dicts (the bench deletes checkpoint.pt)
+        for name, state_dict in torch.load(final, weights_only=True).items():
+            agent.modules()[name].load_state_dict(state_dict)
+        frames = json.loads((run_dir / "summary.json").read_text())["frames"]
+    else:
+        frames = int(load_checkpoint(run_dir / "checkpoint.pt", restore_rng=False, **agent.modules())["counters"]["frames"])
+    env = trainer.transformed(base, agent)
+    wae = agent.wae_loss.wae_mdp.eval()
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        td = env.rollout(steps, break_when_any_done=False)
+        state, observation = td["next", "state"], td["next", "observation"]
+        encoded = wae.decode_state(wae.encode(state, observation, hard=True))
+        bits = agent.updater.belief(td["next", "sub_belief"]).sample_hard((samples,))
+        believed = wae.decode_state(wae.with_reset_bit(bits, 0.0))  # [samples, envs, steps, state]
+        row = {
+            "run": str(run_dir),
+            "frames": frames,
+            "env": cfg.env.name,
+            "state_error_mean_guess": float((state - state.mean((0, 1))).norm(dim=-1).mean()),
+            "state_error_encoder": float((state - encoded).norm(dim=-1).mean()),
+            "state_error_belief": float((state - believed).norm(dim=-1).mean()),
+        }
+        if cfg.env.name == "RepeatPrevious":
+            dealt = slice(10, None)  # from the 10th card on every slot holds a dealt card
+            for label, block in (("oldest", slice(0, SUIT)), ("newest", slice(wae.state_dim - 8, wae.state_dim - SUIT))):
+                truth = state[:, dealt, block].argmax(-1)
+                votes = torch.nn.functional.one_hot(believed[:, :, dealt, block].argmax(-1), SUIT).sum(0).argmax(-1)
+                row[f"{label}_suit_encoder"] = float((encoded[:, dealt, block].argmax(-1) == truth).float().mean())
+                row[f"{label}_suit_belief"] = float((votes == truth).float().mean())
+    return row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dirs", nargs="+", type=Path)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--envs", type=int, default=16)
+    parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=123)
+    parser.add_argument("--output", type=Path, default=RESULTS / "wbu_belief_probe")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    trainer = load_trainer()
+    rows = [probe(trainer, run_dir, steps=args.steps, envs=args.envs, samples=args.samples, seed=args.seed)
+            for run_dir in args.run_dirs]
+    for row in rows:
+        print(json.dumps(row))
+    report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1", "steps": args.steps,
+              "envs": args.envs, "samples": args.samples, "seed": args.seed, "rows": rows}
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
+    suits = any("oldest_suit_belief" in row for row in rows)
+    header = "| run | frames | state error: mean guess / encoder / belief |"
+    rule = "|---|---|---|"
+    if suits:
+        header += " oldest suit: encoder / belief | newest suit: encoder / belief |"
+        rule += "---|---|"
+    lines = ["# WBU belief probe: what the latent space and the belief know about the state", "",
+             f"`python bench/wbu_belief_probe.py` — {report['machine']}; {args.envs} envs × {args.steps} steps of "
+             f"uniform random actions, {args.samples} hard belief samples per step, seed {args.seed}. Errors are "
+             "Euclidean norms of state − Ψ^S(z); suit accuracies from the 10th card on (chance 0.25).", "",
+             header, rule]
+    for row in rows:
+        line = (f"| `{row['run']}` | {row['frames']:,} | {row['state_error_mean_guess']:.2f} / "
+                f"{row['state_error_encoder']:.2f} / {row['state_error_belief']:.2f} |")
+        if "oldest_suit_belief" in row:
+            line += (f" {row['oldest_suit_encoder']:.2f} / {row['oldest_suit_belief']:.2f} | "
+                     f"{row['newest_suit_encoder']:.2f} / {row['newest_suit_belief']:.2f} |")
+        lines.append(line)
+    args.output.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.output.with_suffix('.md')}")
+
+
+if __name__ == "__main__":
+    main()

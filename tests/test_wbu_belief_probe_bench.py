@@ -1,0 +1,36 @@
+"""bench/wbu_belief_probe.py on a smoke run: errors and RepeatPrevious suit accuracies in range, bad runs named."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from conftest import REPO_ROOT, compose_config, script_module
+
+pytest.importorskip("popgym")
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning", "ignore::UserWarning")
+
+
+@pytest.fixture(scope="module")
+def bench():
+    sys.path.insert(0, str(REPO_ROOT / "bench"))
+    try:
+        with script_module(REPO_ROOT / "bench" / "wbu_belief_probe.py", "wbu_belief_probe_under_test") as module:
+            yield module
+    finally:
+        sys.path.remove(str(REPO_ROOT / "bench"))
+
+
+def test_probe_of_a_smoke_run(bench, tmp_path):
+    trainer = bench.load_trainer()
+    trainer.train(compose_config("wbu_popgym", "preset=smoke"), tmp_path / "wbu")
+    row = bench.probe(trainer, tmp_path / "wbu", steps=20, envs=2, samples=4, seed=0)
+    assert row["env"] == "RepeatPrevious" and row["frames"] >= 480
+    for key in ("state_error_mean_guess", "state_error_encoder", "state_error_belief"):
+        assert row[key] > 0.0
+    for key in ("oldest_suit_encoder", "oldest_suit_belief", "newest_suit_encoder", "newest_suit_belief"):
+        assert 0.0 <= row[key] <= 1.0
+    trainer.train(compose_config("wbu_popgym", "preset=smoke", "algorithm=r_a2c"), tmp_path / "r_a2c")
+    with pytest.raises(ValueError, match="algorithm='r_a2c'"):
+        bench.probe(trainer, tmp_path / "r_a2c", steps=5, envs=2, samples=2, seed=0)
