@@ -61,6 +61,7 @@ wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
 
 belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
   temperature: 0.67     # lambda_belief
+  logit_clip: 7.0       # b's logits soft-clipped to 7 tanh(l / 7) (the authors' belief MADE); null: raw logits
   sub_belief_dim: 128
   hidden: [128]         # Phi^sub
   num_previous_samples: 16

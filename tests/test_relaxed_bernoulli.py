@@ -171,3 +171,23 @@ def test_shape_errors_are_clear():
         AutoregressiveRelaxedBernoulli(3, 2, temperature=0.0)
     with pytest.raises(ValueError, match="event_dim"):
         AutoregressiveRelaxedBernoulli(0, 2, temperature=1.0)
+
+
+def test_logit_clip_bounds_every_logit_and_keeps_the_distribution_normalised():
+    torch.manual_seed(0)
+    made = AutoregressiveRelaxedBernoulli(3, 2, hidden=(8,), temperature=0.5, logit_clip=2.0).double()
+    with torch.no_grad():
+        made.output_layer.bias.fill_(50.0)  # raw logits far beyond the clip
+    dist = made(torch.randn(4, 2, dtype=torch.float64))
+    every = torch.tensor(list(itertools.product([0.0, 1.0], repeat=3)), dtype=torch.float64)
+    logits = dist.logits(every[:, None].expand(8, 4, 3))
+    assert logits.abs().max() <= 2.0 and logits.min() > 1.9  # 2 tanh(~50 / 2): 2 in float64, never past it
+    assert torch.allclose(dist.log_prob_hard(every[:, None].expand(8, 4, 3)).exp().sum(0), torch.ones(4, dtype=torch.float64))
+    y, log_q = dist.rsample_with_log_prob((5,))
+    assert torch.allclose(log_q, dist.log_prob(y))
+    raw = AutoregressiveRelaxedBernoulli(3, 2, hidden=(8,), temperature=0.5)
+    with torch.no_grad():
+        raw.output_layer.bias.fill_(50.0)
+    assert raw(torch.randn(4, 2)).logits(torch.zeros(4, 3)).min() > 40.0
+    with pytest.raises(ValueError, match="logit_clip"):
+        AutoregressiveRelaxedBernoulli(3, 2, hidden=(8,), temperature=0.5, logit_clip=0.0)

@@ -256,6 +256,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
             hidden=tuple(cfg.belief.hidden),
             made_hidden=hidden,
             temperature=float(cfg.belief.temperature),
+            logit_clip=None if cfg.belief.logit_clip is None else float(cfg.belief.logit_clip),
             activation=activation,
         )
         belief_loss = BeliefLoss(

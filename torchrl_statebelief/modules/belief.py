@@ -55,6 +55,10 @@ class BeliefUpdater(nn.Module):
         made_hidden: hidden widths of the belief MADE. Defaults to ``(128, 128)``.
         temperature: ``λ_belief`` of ``b̄``. Defaults to 0.67 (RepeatPrevious).
         activation: activation class. Defaults to :class:`torch.nn.ELU`.
+        logit_clip: soft bound on ``b̄``'s logits (``c · tanh(l / c)``, see
+            :class:`AutoregressiveRelaxedBernoulli`). Defaults to 7, the authors' belief MADE; without it
+            a belief trained beside a still-moving WAE-MDP can saturate and stop learning (measured on
+            RepeatPrevious: docs/wbu.md). ``None`` turns it off.
 
     Examples:
         >>> import torch
@@ -77,6 +81,7 @@ class BeliefUpdater(nn.Module):
         made_hidden: Sequence[int] = (128, 128),
         temperature: float = 0.67,
         activation: type[nn.Module] = nn.ELU,
+        logit_clip: float | None = 7.0,
     ) -> None:
         super().__init__()
         for name, value in [
@@ -93,7 +98,8 @@ class BeliefUpdater(nn.Module):
         self.sub_belief_dim = sub_belief_dim
         self.update_net = mlp(observation_dim + num_actions + sub_belief_dim, hidden, sub_belief_dim, activation=activation)
         self.belief_head = AutoregressiveRelaxedBernoulli(
-            event_dim, sub_belief_dim, hidden=made_hidden, temperature=temperature, activation=activation
+            event_dim, sub_belief_dim, hidden=made_hidden, temperature=temperature, activation=activation,
+            logit_clip=logit_clip,
         )
 
     @property

@@ -145,9 +145,12 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
         hidden: hidden layer widths (at least one). Defaults to ``(128, 128)`` (the authors').
         temperature: the relaxation temperature ``λ > 0``.
         activation: the hidden activation class. Defaults to :class:`torch.nn.ELU`.
+        logit_clip: soft bound ``c`` on the logits, ``l ↦ c · tanh(l / c)`` (the authors' belief MADE
+            uses 7): no bit's probability saturates beyond ``sigmoid(±c)``, so gradients keep reaching
+            every bit. ``None`` (default): raw logits.
 
     Raises:
-        ValueError: a non-positive size or temperature, or no hidden layer.
+        ValueError: a non-positive size, temperature or logit clip, or no hidden layer.
 
     Examples:
         >>> import torch
@@ -167,6 +170,7 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
         hidden: Sequence[int] = (128, 128),
         temperature: float,
         activation: type[nn.Module] = nn.ELU,
+        logit_clip: float | None = None,
     ) -> None:
         super().__init__()
         if isinstance(event_dim, bool) or not isinstance(event_dim, int) or event_dim < 1:
@@ -178,6 +182,9 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
             raise ValueError(f"hidden must hold at least one positive width, got {hidden!r}.")
         if not float(temperature) > 0.0:
             raise ValueError(f"temperature must be > 0, got {temperature!r}.")
+        if logit_clip is not None and not float(logit_clip) > 0.0:
+            raise ValueError(f"logit_clip must be > 0 or None, got {logit_clip!r}.")
+        self.logit_clip = None if logit_clip is None else float(logit_clip)
         self.event_dim = event_dim
         self.context_dim = context_dim
         self.hidden = hidden
@@ -202,7 +209,7 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"event_dim={self.event_dim}, context_dim={self.context_dim}, hidden={self.hidden}, "
-            f"temperature={self.temperature}"
+            f"temperature={self.temperature}, logit_clip={self.logit_clip}"
         )
 
     def _tensors(self, detach: bool) -> list[tuple[Tensor, Tensor | None]]:
@@ -241,7 +248,8 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
             bias = self.first_bias.detach() if detach_parameters else self.first_bias
             context_term = bias.expand(*context.shape[:-1], bias.shape[0])
         return AutoregressiveRelaxedBernoulliDistribution(
-            context_term, self._tensors(detach_parameters), self.activation, self.temperature, self.event_dim
+            context_term, self._tensors(detach_parameters), self.activation, self.temperature, self.event_dim,
+            logit_clip=self.logit_clip,
         )
 
 
@@ -273,8 +281,11 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
         activation: nn.Module,
         temperature: float,
         event_dim: int,
+        *,
+        logit_clip: float | None = None,
     ) -> None:
         self._context_term = context_term
+        self._logit_clip = logit_clip
         self._tensors = tensors
         self._activation = activation
         self.temperature = temperature
@@ -303,6 +314,8 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
         h = self._context_term + F.linear(value, w_event)
         for weight, bias in rest:
             h = F.linear(self._activation(h), weight, bias)
+        if self._logit_clip is not None:
+            h = self._logit_clip * torch.tanh(h / self._logit_clip)
         return h
 
     def log_prob(self, value: Tensor) -> Tensor:
