@@ -295,6 +295,7 @@ def main(argv: list[str] | None = None) -> dict:
     result = aggregate(args.runs, name, args.envs, args.algorithms, args.seeds)
     command = "python bench/wbu_learning.py " + " ".join(
         [f"--envs {' '.join(args.envs)}", f"--seeds {' '.join(map(str, args.seeds))}"]
+        + ([f"--algorithms {' '.join(args.algorithms)}"] if list(args.algorithms) != list(ALGORITHMS) else [])
         + ([f"--overrides {' '.join(args.overrides)}"] if args.overrides else [])
     )
     result.update({
