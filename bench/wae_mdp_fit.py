@@ -13,7 +13,10 @@ once per ``--settings`` entry (space-separated Hydra overrides; ``""`` is the en
 Reported per setting: the state and observation reconstruction errors (``‖s − Ψ^S(z)‖₂`` summed
 over ``s`` and ``s'``, as ``WAEMDPLoss`` logs them) at the start and the end, the two Wasserstein
 estimates and ``latent_bits_used`` (0 = a collapsed encoder) on a held-out batch, and the share
-of encoder logits saturated beyond ``|2x/λ| > 10`` (no gradient reaches a saturated bit).
+of encoder logits saturated beyond ``|2x/λ| > 10`` (no gradient reaches a saturated bit), and the
+codes' softness, the mean distance of a relaxed bit to {0, 1} (0.5 at most): the belief samples
+near-binary codes, so a latent space learned on soft ones (softness ≳ 0.3) gives it decoders and a
+transition model evaluated off their training data.
 Writes ``bench/results/wae_mdp_fit.{json,md}``.
 """
 
@@ -36,10 +39,11 @@ from torchrl.envs import InitTracker, TransformedEnv
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).parent / "results"
 DEFAULT_SETTINGS = (
-    "",  # the env's config: α_ss = 100, α_P = 80 on RepeatPrevious
-    "wae.steady_state_coef=0 wae.transition_coef=0",  # a plain auto-encoder
+    "wae.reconstruction_coef=1",  # the authors' alpha_ss = 100, alpha_P = 80 against our cost at weight 1
     "wae.reconstruction_coef=100",
-    "wae.reconstruction_coef=1000",
+    "wae.reconstruction_coef=300",
+    "",  # the env's config (reconstruction_coef 1000)
+    "wae.steady_state_coef=0 wae.transition_coef=0",  # a plain auto-encoder
 )
 
 
@@ -71,6 +75,7 @@ def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, s
         with torch.no_grad():
             out = loss(held_out)
             logits = wae.encode_logits(held_out["state"], held_out["observation"])
+            codes = wae.encode(held_out["state"], held_out["observation"], hard=False)[..., :-1]
         return {
             "reconstruction_state": float(out["reconstruction_state"]),
             "reconstruction_observation": float(out["reconstruction_observation"]),
@@ -78,6 +83,7 @@ def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, s
             "wasserstein_transition": float(out["wasserstein_transition"]),
             "latent_bits_used": int(out["latent_bits_used"]),
             "saturated_logits": float(((2.0 * logits / wae.encoder_temperature).abs() > 10).float().mean()),
+            "code_softness": float(torch.minimum(codes, 1.0 - codes).mean()),
         }
 
     start = measure()
@@ -119,8 +125,8 @@ def main() -> None:
         "Errors on a held-out batch; state / observation reconstruction are `‖s − Ψ^S(z)‖₂` summed over s and s'.",
         "",
         "| setting | state rec. start → end | obs. rec. start → end | W steady state | W transition "
-        "| bits used | saturated logits | s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| bits used | saturated logits | code softness | s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         s, e = row["start"], row["end"]
@@ -128,7 +134,7 @@ def main() -> None:
             f"| `{row['setting']}` | {s['reconstruction_state']:.2f} → {e['reconstruction_state']:.2f} "
             f"| {s['reconstruction_observation']:.2f} → {e['reconstruction_observation']:.2f} "
             f"| {e['wasserstein_steady_state']:.2f} | {e['wasserstein_transition']:.2f} | {e['latent_bits_used']} "
-            f"| {e['saturated_logits']:.0%} | {row['seconds']:.0f} |"
+            f"| {e['saturated_logits']:.0%} | {e['code_softness']:.3f} | {row['seconds']:.0f} |"
         )
     args.output.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print(f"wrote {args.output.with_suffix('.md')}")

@@ -42,7 +42,9 @@ SUIT = 4  # RepeatPrevious: suits one-hot, the last k = 8 of them first in the s
 def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: int) -> dict:
     """The probe's numbers for one run directory."""
     cfg = OmegaConf.load(run_dir / "logs" / "config.yaml")
-    cfg.wae.setdefault("reconstruction_coef", 1.0)  # runs from before the key trained with WAEMDPLoss's default
+    # runs from before these keys trained with the defaults of the time: reconstruction weight 1, raw belief logits
+    cfg.wae.setdefault("reconstruction_coef", 1.0)
+    cfg.belief.setdefault("logit_clip", None)
     if cfg.algorithm != "wbu":
         raise ValueError(f"{run_dir}: algorithm={cfg.algorithm!r}; the probe reads a WBU run's latent space and belief.")
     base = trainer.make_base_env(cfg, num_envs=envs, seed=seed)

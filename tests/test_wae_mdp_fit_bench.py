@@ -18,14 +18,14 @@ def bench():
 def test_settings_share_their_start_and_report_every_metric(bench):
     trainer = bench.load_trainer()
     rows = [bench.fit(trainer, "repeat_previous", setting, frames=512, iterations=3, seed=0)
-            for setting in ("", "wae.reconstruction_coef=1000")]
+            for setting in ("", "wae.reconstruction_coef=1")]
     assert rows[0]["setting"] == "(env config)"
     metrics = {"reconstruction_state", "reconstruction_observation", "wasserstein_steady_state",
-               "wasserstein_transition", "latent_bits_used", "saturated_logits"}
+               "wasserstein_transition", "latent_bits_used", "saturated_logits", "code_softness"}
     for row in rows:
         assert set(row["start"]) == set(row["end"]) == metrics
         assert 0 <= row["end"]["latent_bits_used"] <= 19  # RepeatPrevious: 20 latent bits, one the reset bit
-        assert 0.0 <= row["end"]["saturated_logits"] <= 1.0
+        assert 0.0 <= row["end"]["saturated_logits"] <= 1.0 and 0.0 <= row["end"]["code_softness"] <= 0.5
     # the loss weights change the training, not the initial networks or data
     assert rows[0]["start"] == rows[1]["start"]
     assert rows[0]["end"] != rows[1]["end"]
