@@ -12,7 +12,7 @@ import torch
 
 from planner_reference import HORIZON, exact_q, revealing_pomdp, tail
 from pomdp_reference import exact_sr_value
-from torchrl_statebelief.planning import AEMSSR, AlphaVectors, TabularPOMDP, blind, fib_sr
+from torchrl_statebelief.planning import AEMS, AEMSSR, AlphaVectors, TabularPOMDP, blind, fib_sr
 from torchrl_statebelief.planning.evaluation import make_bounds, make_domain
 
 GAMMA = 0.3
@@ -211,16 +211,22 @@ def test_search_reproduces_the_recorded_numbers(domain, case):
 
 def test_searches_compile_nothing_and_planners_copy():
     """The kernels are compiled once, when the first planner is built: a search never waits for numba."""
-    from torchrl_statebelief.planning import _aems_sr_kernels as kernels
+    from torchrl_statebelief.planning import _aems_sr_kernels, _model_kernels
+
+    def signatures() -> dict[str, int]:
+        return {f"{module.__name__}.{name}": len(f.signatures) for module in (_aems_sr_kernels, _model_kernels)
+                for name, f in vars(module).items() if hasattr(f, "signatures")}
 
     pomdp = revealing_pomdp(1)
     planner = _planner(pomdp, 0.05, max_expansions=80, epsilon=0.0)
-    compiled = {name: len(f.signatures) for name, f in vars(kernels).items() if hasattr(f, "signatures")}
-    assert compiled["update_ancestors"] == compiled["expand"] == 1
+    compiled = signatures()
+    assert compiled["torchrl_statebelief.planning._aems_sr_kernels.expand_next"] == 1
+    assert compiled["torchrl_statebelief.planning._model_kernels.successors"] == 1
     planner.search(pomdp.initial_belief)
     assert planner._corner_psi()[0].size, "the search must have solved a corner system"
     copy = pickle.loads(pickle.dumps(planner))
     copy.search(np.full(4, 0.25))
     planner.search(np.full(4, 0.25))
     assert copy.history == planner.history
-    assert {name: len(f.signatures) for name, f in vars(kernels).items() if hasattr(f, "signatures")} == compiled
+    AEMS(pomdp, 0.05, lower=blind(pomdp), upper=fib_sr(pomdp, 0.05), max_expansions=20).search(np.full(4, 0.25))
+    assert signatures() == compiled

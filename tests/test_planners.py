@@ -210,3 +210,39 @@ def test_successors_are_every_possible_posterior_by_action(seed):
                 assert successors.corner_states[row] == (corner[0] if len(corner) == 1 else -1)
                 row += 1
         assert successors.splits[-1] == row == len(successors.weights)
+
+
+def test_corner_successors_come_from_the_memo_unchanged(delivery):
+    from torchrl_statebelief.planning.search import SuccessorCache
+
+    pomdp = delivery[0]
+    cache = SuccessorCache(pomdp)
+    fresh = [cache(np.array([state]), np.ones(1)) for state in (5, 7)]
+    again = SuccessorCache(pomdp)
+    for state, first in zip((5, 7), fresh):
+        for _ in range(2):  # computed once, then read from the memo
+            second = again(np.array([state]), np.ones(1))
+            for name in ("splits", "weights", "reachable", "posteriors", "corner_states", "reward"):
+                np.testing.assert_array_equal(getattr(second, name), getattr(first, name))
+        expansion = pomdp.expand_support(np.array([state]), np.ones(1))
+        np.testing.assert_array_equal(first.posteriors, expansion.posterior[expansion.probability > 0])
+        np.testing.assert_array_equal(first.weights, pomdp.discount * expansion.probability[expansion.probability > 0])
+
+
+def test_bound_tables_take_the_best_vector_at_every_belief(delivery):
+    from torchrl_statebelief.planning.search import BoundTables
+
+    pomdp, lower, upper = delivery
+    tables = BoundTables(pomdp, 0.1, lower=lower, upper=upper)
+    rng = np.random.default_rng(0)
+    states = np.sort(rng.choice(pomdp.num_states, 12, replace=False))
+    beliefs = rng.dirichlet(np.ones(12), size=(3, 4)) * (rng.random((3, 4, 12)) < 0.6)
+    beliefs /= beliefs.sum(-1, keepdims=True)
+    for bounds, upper_vectors, lower_vectors in (
+            (tables.belief_bounds, tables.upper_stack, tables.lower_stack),
+            (tables.phase1_bounds, tables.upper_actions, tables.lower_vectors)):
+        high, low = bounds(states, beliefs)
+        assert high.shape == low.shape == (3, 4)
+        np.testing.assert_allclose(high, (beliefs @ upper_vectors[:, states].T).max(-1), rtol=1e-13)
+        np.testing.assert_allclose(low, (beliefs @ lower_vectors[:, states].T).max(-1), rtol=1e-13)
+        assert bounds(states, beliefs[1, 2]) == (high[1, 2], low[1, 2])

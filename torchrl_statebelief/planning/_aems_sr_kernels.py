@@ -9,8 +9,9 @@ array over nodes doubles when full, so its length is a capacity and ``size`` the
   ``parent`` and ``parent_weight`` (its edge's ``γ P(o | b, a)``); ``greedy``, the action of
   the upper-bound greedy policy π̂ (``num_actions`` for a request); ``stale``, set when a
   child's corner flow changed since the node's last backup; ``priority``, its entry in the
-  ancestor work queue (0 when not queued); ``block``/``row``, where the planner keeps a
-  belief node's belief (the rows of ``Successors.posteriors`` its parent's expansion made);
+  ancestor work queue (0 when not queued); a belief node's belief: its support and their
+  probabilities, the ``belief_size[n]`` entries of the pool ``belief_states``/``belief_probs``
+  from ``belief_start[n]``, stored when the node is made (-1 and 0 for a corner node);
 * **per expanded node**, through ``slot[n]``: the rows ``action_start[slot]``, ``[A + 2]``
   offsets into the edge arrays ``edge_node``/``edge_weight`` (action ``a``'s children are
   ``action_start[slot, a]:action_start[slot, a + 1]``, a belief node's request branch is
@@ -30,11 +31,14 @@ array over nodes doubles when full, so its length is a capacity and ``size`` the
   their ``psi``, and the unexpanded corners ``leaf_states`` with their ``leaf_psi``; ``solved``
   is cleared when an origin's flow changes.
 
-The linear solve itself stays with NumPy (:func:`corner_system` builds the system, the planner
-solves it and hands Ψ back with :func:`set_corner_psi`); so do the expansions of the model and
-the deadline checks (:func:`update_ancestors` stops every 16 backups). Everything is compiled
-with ``cache=True`` on first use: the planner imports this module, and calls :func:`warm_up`,
-when it is built, never at package import.
+An expansion (:func:`expand`) computes the node's successors with the planner's compiled model
+(:mod:`~torchrl_statebelief.planning._model_kernels`, whose memo holds the corner beliefs'
+successors) and the offline bounds of the new children from the bound tables' alpha vectors
+(read in place, so the planner's refinements between searches are seen). The linear solve stays
+with NumPy (:func:`corner_system` builds the system, the planner solves it and hands Ψ back with
+:func:`set_corner_psi`); so do the deadline checks (:func:`update_ancestors` stops every 64
+backups, 0.1 ms at most). Everything is compiled with ``cache=True`` on first use: the planner
+imports this module, and calls :func:`warm_up`, when it is built, never at package import.
 """
 
 from __future__ import annotations
@@ -46,14 +50,20 @@ import numpy as np
 from numba.core import types
 from numba.experimental import structref
 
+from torchrl_statebelief.planning import _model_kernels as model
+from torchrl_statebelief.planning._model_kernels import MODEL
+
 __all__ = [
     "NEED_SOLVE",
+    "NO_FRINGE",
     "Graph",
     "arrays",
+    "capacity",
     "corner_solution",
     "corner_system",
     "drop_updates",
     "expand",
+    "expand_next",
     "history",
     "new_graph",
     "node_to_expand",
@@ -63,12 +73,14 @@ __all__ = [
     "warm_up",
 ]
 
+NO_FRINGE = -1
+"""What :func:`node_to_expand` answers once the root gap is closed, or no fringe node has a gap."""
 NEED_SOLVE = -2
 """What :func:`node_to_expand` answers when the corner system must be solved first."""
 
 _ROOT = 0
 _NO_NODE = -1
-_CHUNK = 16  # backups between two deadline checks
+_CHUNK = 64  # backups between two deadline checks
 
 
 @structref.register
@@ -91,11 +103,13 @@ _GRAPH = _GraphType([
     ("num_states", types.int64), ("num_actions", types.int64), ("cost", types.float64),
     ("threshold", types.float64), ("size", types.int64), ("slots", types.int64), ("edges", types.int64),
     ("parents", types.int64), ("flow_end", types.int64), ("heap_size", types.int64), ("stamp", types.int64),
-    ("solved", types.boolean), ("history_size", types.int64),
+    ("solved", types.boolean), ("history_size", types.int64), ("beliefs_end", types.int64), ("model", MODEL),
+    ("upper_stack", _F2), ("lower_stack", _F2),
     # per node
     ("upper", _F), ("lower", _F), ("best", _F), ("best_node", _I), ("corner_state", _I), ("parent", _I),
     ("parent_weight", _F), ("expanded", _B), ("greedy", _I), ("stale", _B), ("slot", _I), ("priority", _F),
-    ("flow_start", _I), ("flow_size", _I), ("flow_room", _I), ("parent_head", _I), ("block", _I), ("row", _I),
+    ("flow_start", _I), ("flow_size", _I), ("flow_room", _I), ("parent_head", _I), ("belief_start", _I),
+    ("belief_size", _I),
     # per state
     ("corner_of_state", _I), ("state_expanded", _B), ("corner_upper", _F), ("corner_lower", _F),
     ("mark", _I), ("scratch_mass", _F), ("scratch_state", _I), ("position", _I),
@@ -105,6 +119,7 @@ _GRAPH = _GraphType([
     ("edge_node", _I), ("edge_weight", _F), ("cp_node", _I), ("cp_weight", _F), ("cp_next", _I),
     ("flow_state", _I), ("flow_mass", _F), ("heap_key", _F), ("heap_node", _I),
     ("order", _I), ("psi", _F), ("leaf_states", _I), ("leaf_psi", _F), ("history", _F2),
+    ("belief_states", _I), ("belief_probs", _F),
 ])
 
 
@@ -140,7 +155,7 @@ def _reserve_nodes(g: Graph, count: int) -> None:
     g.slot, g.priority = _grown(g.slot, needed), _grown(g.priority, needed)
     g.flow_start, g.flow_size = _grown(g.flow_start, needed), _grown(g.flow_size, needed)
     g.flow_room, g.parent_head = _grown(g.flow_room, needed), _grown(g.parent_head, needed)
-    g.block, g.row = _grown(g.block, needed), _grown(g.row, needed)
+    g.belief_start, g.belief_size = _grown(g.belief_start, needed), _grown(g.belief_size, needed)
 
 
 @numba.njit(cache=True)
@@ -156,8 +171,8 @@ def _reserve_slot(g: Graph) -> int:
 
 
 @numba.njit(cache=True)
-def _new_node(g: Graph, upper: float, lower: float, state: int, parent: int, weight: float, block: int,
-              row: int) -> int:
+def _new_node(g: Graph, upper: float, lower: float, state: int, parent: int, weight: float, belief_start: int,
+              belief_size: int) -> int:
     """A fringe node (capacity reserved by the caller)."""
     node = g.size
     g.size = node + 1
@@ -167,30 +182,39 @@ def _new_node(g: Graph, upper: float, lower: float, state: int, parent: int, wei
     g.expanded[node], g.greedy[node], g.stale[node], g.slot[node] = False, _NO_NODE, False, _NO_NODE
     g.priority[node] = 0.0
     g.flow_start[node], g.flow_size[node], g.flow_room[node] = 0, -1, 0
-    g.parent_head[node], g.block[node], g.row[node] = _NO_NODE, block, row
+    g.parent_head[node], g.belief_start[node], g.belief_size[node] = _NO_NODE, belief_start, belief_size
     return node
 
 
 @numba.njit(cache=True)
-def new_graph(num_states: int, num_actions: int, cost: float, threshold: float, corner_upper: np.ndarray,
-              corner_lower: np.ndarray, root_upper: float, root_lower: float) -> Graph:
-    """A graph holding only its root, a fringe belief node (its belief is the planner's block 0, row 0).
+def new_graph(m: model.Model, upper_stack: np.ndarray, lower_stack: np.ndarray, cost: float, threshold: float,
+              corner_upper: np.ndarray, corner_lower: np.ndarray, root_states: np.ndarray, root_probs: np.ndarray,
+              capacity: np.ndarray) -> Graph:
+    """A graph holding only its root, a fringe belief node at the tables' bounds.
 
     Args:
-        num_states: ``S``.
-        num_actions: ``A``.
+        m: the compiled model (with its memo of corner successors).
+        upper_stack: ``[A + 1, S]`` the bound tables' upper alpha vectors, the request vector last.
+        lower_stack: ``[K + 1, S]`` their lower alpha vectors.
         cost: the request cost ``c``.
         threshold: the ancestor updates' ``update_threshold``.
         corner_upper: ``[S]`` the bound tables' corner upper bounds (new corner nodes start there).
         corner_lower: ``[S]`` their corner lower bounds.
-        root_upper: the root's upper bound.
-        root_lower: the root's lower bound.
+        root_states: the support of the root's belief.
+        root_probs: its probabilities.
+        capacity: ``[7]`` what earlier searches needed, as :func:`capacity` gives it (zeros: small
+            defaults); half as much again is reserved. The arrays grow as needed, by copying: a
+            search that fits spares itself copies of milliseconds, which could fall near its deadline.
     """
     g = structref.new(_GRAPH)
-    nodes, slots, width = 1024, 256, num_actions + 1
+    num_states, num_actions, width = m.num_states, m.num_actions, m.num_actions + 1
+    room = capacity + capacity // 2
+    nodes, slots, edges, parents = max(room[0], 1024), max(room[1], 256), max(room[2], 1024), max(room[3], 1024)
+    flows, beliefs, history_rows = max(room[4], 1024), max(room[5], 4096), max(room[6], 256)
     g.num_states, g.num_actions, g.cost, g.threshold = num_states, num_actions, cost, threshold
+    g.model, g.upper_stack, g.lower_stack = m, upper_stack, lower_stack
     g.size, g.slots, g.edges, g.parents, g.flow_end, g.heap_size, g.stamp = 0, 0, 0, 0, 0, 0, 0
-    g.solved, g.history_size = False, 0
+    g.solved, g.history_size, g.beliefs_end = False, 0, 0
     g.upper, g.lower, g.best = np.empty(nodes), np.empty(nodes), np.empty(nodes)
     g.best_node, g.corner_state = np.empty(nodes, np.int64), np.empty(nodes, np.int64)
     g.parent, g.parent_weight = np.empty(nodes, np.int64), np.empty(nodes)
@@ -198,7 +222,7 @@ def new_graph(num_states: int, num_actions: int, cost: float, threshold: float, 
     g.slot, g.priority = np.empty(nodes, np.int64), np.empty(nodes)
     g.flow_start, g.flow_size = np.empty(nodes, np.int64), np.empty(nodes, np.int64)
     g.flow_room, g.parent_head = np.empty(nodes, np.int64), np.empty(nodes, np.int64)
-    g.block, g.row = np.empty(nodes, np.int64), np.empty(nodes, np.int64)
+    g.belief_start, g.belief_size = np.empty(nodes, np.int64), np.empty(nodes, np.int64)
     g.corner_of_state, g.state_expanded = np.full(num_states, _NO_NODE, np.int64), np.zeros(num_states, np.bool_)
     g.corner_upper, g.corner_lower = corner_upper, corner_lower
     g.mark, g.scratch_mass = np.zeros(num_states, np.int64), np.zeros(num_states)
@@ -206,14 +230,16 @@ def new_graph(num_states: int, num_actions: int, cost: float, threshold: float, 
     g.action_start, g.reward = np.empty((slots, num_actions + 2), np.int64), np.empty((slots, num_actions))
     g.loop, g.has_loop = np.empty((slots, num_actions)), np.empty(slots, np.bool_)
     g.q_upper, g.q_lower = np.empty((slots, width)), np.empty((slots, width))
-    g.edge_node, g.edge_weight = np.empty(nodes, np.int64), np.empty(nodes)
-    g.cp_node, g.cp_weight, g.cp_next = np.empty(nodes, np.int64), np.empty(nodes), np.empty(nodes, np.int64)
-    g.flow_state, g.flow_mass = np.empty(nodes, np.int64), np.empty(nodes)
+    g.edge_node, g.edge_weight = np.empty(edges, np.int64), np.empty(edges)
+    g.cp_node, g.cp_weight, g.cp_next = np.empty(parents, np.int64), np.empty(parents), np.empty(parents, np.int64)
+    g.flow_state, g.flow_mass = np.empty(flows, np.int64), np.empty(flows)
     g.heap_key, g.heap_node = np.empty(64), np.empty(64, np.int64)
     g.order, g.psi = np.empty(0, np.int64), np.empty(0)
     g.leaf_states, g.leaf_psi = np.empty(0, np.int64), np.empty(0)
-    g.history = np.empty((256, 2))
-    _new_node(g, root_upper, root_lower, -1, _NO_NODE, 1.0, 0, 0)
+    g.history = np.empty((history_rows, 2))
+    g.belief_states, g.belief_probs = np.empty(beliefs, np.int64), np.empty(beliefs)
+    upper, lower = model.belief_bounds(upper_stack, lower_stack, root_states, root_probs.reshape((1, len(root_probs))))
+    _new_node(g, upper[0], lower[0], -1, _NO_NODE, 1.0, *_store_belief(g, root_states, root_probs))
     _record(g)
     return g
 
@@ -234,6 +260,21 @@ def _next_stamp(g: Graph) -> int:
     return g.stamp
 
 
+@numba.njit(cache=True)
+def _store_belief(g: Graph, states: np.ndarray, probs: np.ndarray) -> tuple[int, int]:
+    """Stores the positive entries of the belief ``probs`` over ``states``; returns ``(start, size)`` in the pool."""
+    start, size = g.beliefs_end, 0
+    if start + len(states) > len(g.belief_states):
+        g.belief_states = _grown(g.belief_states, start + len(states))
+        g.belief_probs = _grown(g.belief_probs, start + len(states))
+    for i in range(len(states)):
+        if probs[i] > 0.0:
+            g.belief_states[start + size], g.belief_probs[start + size] = states[i], probs[i]
+            size += 1
+    g.beliefs_end = start + size
+    return start, size
+
+
 # ---------------------------------------------------------------- expansion
 @numba.njit(cache=True)
 def _add_corners(g: Graph, states: np.ndarray) -> None:
@@ -251,7 +292,7 @@ def _add_corners(g: Graph, states: np.ndarray) -> None:
     _reserve_nodes(g, count)
     for state in np.sort(missing[:count]):
         g.corner_of_state[state] = _new_node(g, g.corner_upper[state], g.corner_lower[state], state, _NO_NODE, 0.0,
-                                             -1, -1)
+                                             -1, 0)
 
 
 @numba.njit(cache=True)
@@ -271,21 +312,40 @@ def _add_parent(g: Graph, corner: int, parent: int, weight: float) -> None:
 
 
 @numba.njit(cache=True)
-def expand(g: Graph, node: int, block: int, weights: np.ndarray, splits: np.ndarray, reward: np.ndarray,
-           corner_states: np.ndarray, child_upper: np.ndarray, child_lower: np.ndarray, request_states: np.ndarray,
-           request_probs: np.ndarray) -> None:
-    """Links the successors of the fringe node ``node`` (the bookkeeping of one expansion, no backup).
+def expand(g: Graph, node: int) -> None:
+    """Expands the fringe node ``node`` (no backup): A × Ω posteriors, and the request branch of a belief node."""
+    state = g.corner_state[node]
+    if state >= 0:
+        splits, weights, reachable, posteriors, corner_states, reward = model.corner_successors(g.model, state)
+        request_states, request_probs = np.empty(0, np.int64), np.empty(0)
+    else:
+        start, size = g.belief_start[node], g.belief_size[node]
+        support, probs = g.belief_states[start: start + size], g.belief_probs[start: start + size]
+        splits, weights, reachable, posteriors, corner_states, reward = model.successors(g.model, support, probs)
+        request_states, request_probs = model.revealable_states(support, probs, g.model.terminal)
+    beliefs = posteriors[corner_states < 0]
+    upper, lower = model.belief_bounds(g.upper_stack, g.lower_stack, reachable, beliefs)
+    _link(g, node, weights, splits, reward, corner_states, reachable, beliefs, upper, lower, request_states,
+          request_probs)
+
+
+@numba.njit(cache=True)
+def _link(g: Graph, node: int, weights: np.ndarray, splits: np.ndarray, reward: np.ndarray,
+          corner_states: np.ndarray, reachable: np.ndarray, beliefs: np.ndarray, child_upper: np.ndarray,
+          child_lower: np.ndarray, request_states: np.ndarray, request_probs: np.ndarray) -> None:
+    """Links the successors of the fringe node ``node`` (the bookkeeping of one expansion).
 
     Args:
         g: the graph.
         node: the node expanded.
-        block: where the planner keeps the beliefs of the new belief children (their rows in order).
         weights: ``[k]`` ``γ P(o | b, a)`` of the successors
-            (:class:`~torchrl_statebelief.planning.search.Successors`).
+            (:func:`~torchrl_statebelief.planning._model_kernels.successors`).
         splits: ``[A + 1]`` action ``a``'s successors are ``splits[a]:splits[a + 1]``.
         reward: ``[A]`` ``R(b, a)``.
         corner_states: ``[k]`` the state of a successor that is a corner belief, else -1.
-        child_upper: ``[m]`` the upper bounds of the ``m`` other successors, in order.
+        reachable: ``[R]`` the states the successors' beliefs are over.
+        beliefs: ``[m, R]`` the beliefs of the ``m`` other successors, in order.
+        child_upper: ``[m]`` their upper bounds.
         child_lower: ``[m]`` their lower bounds.
         request_states: a belief node's request branch: the revealable states (empty for a corner).
         request_probs: their probabilities.
@@ -303,8 +363,9 @@ def expand(g: Graph, node: int, block: int, weights: np.ndarray, splits: np.ndar
     for i in range(count):
         g.edge_weight[first_edge + i] = weights[i]
         if corner_states[i] < 0:
-            g.edge_node[first_edge + i] = _new_node(g, child_upper[row], child_lower[row], -1, node, weights[i],
-                                                    block, row)
+            start, size = _store_belief(g, reachable, beliefs[row])
+            g.edge_node[first_edge + i] = _new_node(g, child_upper[row], child_lower[row], -1, node, weights[i], start,
+                                                    size)
             row += 1
     if row < count:
         _add_corners(g, corner_states)
@@ -547,7 +608,7 @@ def update_ancestors(g: Graph, node: int) -> bool:
     A belief node has one parent; a corner node has many, and the graph has cycles through
     the corners, so a node can be queued again after its descendants changed. A parent is
     queued when the change times the weight of its edges to the node exceeds the threshold
-    (its own change cannot be larger). Runs at most 16 backups per call.
+    (its own change cannot be larger). Runs at most 64 backups per call.
 
     Args:
         g: the graph.
@@ -696,20 +757,19 @@ def _leaf_score(g: Graph, i: int) -> float:
 
 
 @numba.njit(cache=True)
-def node_to_expand(g: Graph, epsilon: float) -> tuple[int, int, int, int]:
+def node_to_expand(g: Graph, epsilon: float) -> int:
     """Algorithm 4: the fringe node of largest ``Ψ(b0, b)(U(b) - L(b))``.
 
     Returns:
-        ``(node, corner state, block, row)`` of that node (see :func:`new_graph`); ``node`` is
-        -1 once the root gap is at most ``epsilon`` or every gap is closed, and
-        :data:`NEED_SOLVE` when the corner system must be solved first.
+        That node; :data:`NO_FRINGE` once the root gap is at most ``epsilon`` or every gap is
+        closed, :data:`NEED_SOLVE` when the corner system must be solved first.
     """
     if g.upper[_ROOT] - g.lower[_ROOT] <= epsilon:
-        return _NO_NODE, -1, -1, -1
+        return NO_FRINGE
     if not g.expanded[_ROOT]:
-        return _ROOT, -1, g.block[_ROOT], g.row[_ROOT]
+        return _ROOT
     if prepare_corner_psi(g):
-        return NEED_SOLVE, -1, -1, -1
+        return NEED_SOLVE
     best, best_node = g.best[_ROOT], g.best_node[_ROOT]
     if len(g.order):
         top, top_score = 0, g.psi[0] * g.best[g.order[0]]
@@ -728,11 +788,35 @@ def node_to_expand(g: Graph, epsilon: float) -> tuple[int, int, int, int]:
         if top_score > best:
             best, best_node = top_score, g.corner_of_state[g.leaf_states[top]]
     if not best > 0.0:
-        return _NO_NODE, -1, -1, -1
-    return best_node, g.corner_state[best_node], g.block[best_node], g.row[best_node]
+        return NO_FRINGE
+    return best_node
+
+
+@numba.njit(cache=True)
+def expand_next(g: Graph, epsilon: float) -> int:
+    """One step of the search: Algorithm 4, the expansion of its node and the first backups of the update.
+
+    Returns:
+        :data:`NO_FRINGE` or :data:`NEED_SOLVE` as :func:`node_to_expand` (nothing was expanded);
+        else 1 if updates are left (go on with :func:`update_ancestors`), 0 if not.
+    """
+    node = node_to_expand(g, epsilon)
+    if node < 0:
+        return node
+    expand(g, node)
+    return 1 if update_ancestors(g, node) else 0
 
 
 # -------------------------------------------------------------- inspection
+@numba.njit(cache=True)
+def capacity(g: Graph) -> np.ndarray:
+    """``[7]`` what ``g``'s arrays hold, :func:`new_graph`'s ``capacity`` for a search like this one.
+
+    Nodes, expanded nodes, edges, corner parents, flow entries, belief entries, history rows.
+    """
+    return np.array([g.size, g.slots, g.edges, g.parents, g.flow_end, g.beliefs_end, g.history_size])
+
+
 @numba.njit(cache=True)
 def arrays(g: Graph) -> tuple[np.ndarray, ...]:
     """Views of the graph's arrays, trimmed to their sizes, for inspection from Python.
@@ -764,28 +848,31 @@ _warmed = False
 
 
 def warm_up() -> None:
-    """Compiles (or loads from the cache) every kernel once per process, on a two-state graph.
+    """Compiles (or loads from the cache) every kernel once per process, on a two-state model.
 
     Every call here passes the types the planner passes, so that no search compiles anything.
     """
     global _warmed
     if _warmed:
         return
-    empty_f, empty_i = np.zeros(0), np.zeros(0, np.int64)
-    g = new_graph(2, 1, 0.1, 1e-6, np.ones(2), np.zeros(2), 1.0, 0.0)
-    node_to_expand(g, 0.0)
-    # the root: one belief child and a request to corner 1; then corner 1, a self-loop
-    expand(g, 0, 1, np.array([0.5]), np.array([0, 1]), np.array([0.0]), np.array([-1]), np.array([1.0]),
-           np.array([0.0]), np.array([1]), np.array([1.0]))
-    update_ancestors(g, 0)
+    model.warm_up()
+    # two states that swap, one observation: the root is a uniform belief with a request branch, its posterior is
+    # uniform too, and the corners' posteriors are corners
+    m = model.new_model(np.array([0, 1, 2]), np.array([1, 0]), np.ones((2, 1)), np.ones((1, 2, 1)), np.zeros((2, 1)),
+                        np.zeros(2, np.bool_), 0.5)
+    stack = np.array([[1.0, 1.0], [0.5, 0.5]])
+    g = new_graph(m, stack, stack * 0.0, 0.1, 1e-6, np.ones(2), np.zeros(2), np.array([0, 1]), np.array([0.5, 0.5]),
+                  np.zeros(7, np.int64))
+    expand_next(g, 0.0)
     drop_updates(g)
-    expand(g, 2, -1, np.array([0.5]), np.array([0, 1]), np.array([0.0]), np.array([1]), empty_f, empty_f, empty_i,
-           empty_f)
-    update_ancestors(g, 2)
-    prepare_corner_psi(g)  # the root requests into corner 1, now expanded: a 1 x 1 system
-    set_corner_psi(g, np.linalg.solve(*corner_system(g)))
+    corner = int(arrays(g)[9][1])  # corner_of_state[1]
+    expand(g, corner)
+    while update_ancestors(g, corner):
+        pass
+    if prepare_corner_psi(g):
+        set_corner_psi(g, np.linalg.solve(*corner_system(g)))
     node_to_expand(g, 0.0)
-    arrays(g)
+    capacity(g)
     history(g)
     corner_solution(g)
     _warmed = True

@@ -235,12 +235,12 @@ class AEMS(Planner):
         tree, tables = self.tree, self.tables
         successors = self._successors(tree.support[node], tree.probs[node])
         upper, lower = tables.belief_bounds(successors.reachable, successors.posteriors)
-        weights, splits = successors.weights, successors.splits
+        weights, splits = successors.weights.tolist(), successors.splits.tolist()
         ids = tree.add([successors.reachable] * len(weights), list(successors.posteriors), upper.tolist(),
                        lower.tolist(), node, 0)
         tree.children[node] = [(ids[splits[a]:splits[a + 1]], weights[splits[a]:splits[a + 1]])
                                for a in range(self.pomdp.num_actions)]
-        tree.reward[node] = successors.reward
+        tree.reward[node] = successors.reward.tolist()
         tree.expanded[node] = True
 
     def _backup(self, node: int) -> bool:

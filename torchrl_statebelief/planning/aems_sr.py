@@ -3,7 +3,7 @@
 Thesis §4.5 (Algorithms 3-5). The search space is a graph with two kinds of nodes:
 
 * **belief nodes** — beliefs before the request decision (phase 0). Expanding one computes,
-  with the model's own :meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support`, every
+  as the model's :meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support` does, every
   action's and observation's posterior (the "no request" branch, A × Ω children) and links
   the "request" branch to the corner beliefs of its support;
 * **corner nodes** — one per state ``s``, the belief ``b(s) = 1`` after a request (phase 1),
@@ -41,12 +41,12 @@ the expanded corner nodes are written into the planner's bound tables
 (:class:`~torchrl_statebelief.planning.search.BoundTables`), so later searches, of this episode
 and the next ones, start from tighter bounds.
 
-**Implementation.** The graph lives in arrays handled by compiled kernels
-(:mod:`~torchrl_statebelief.planning._aems_sr_kernels`, numba): expansion bookkeeping, backups,
-the work queue and the selection. Python keeps the model's expansions
-(:class:`~torchrl_statebelief.planning.search.SuccessorCache`), the beliefs, the bounds at new
-beliefs, the linear solve of Eq. 4.17 and the clock. The kernels are compiled, or loaded from
-numba's on-disk cache, when the first planner is built, so no search pays for it.
+**Implementation.** The graph, its beliefs included, lives in arrays handled by compiled kernels
+(:mod:`~torchrl_statebelief.planning._aems_sr_kernels`, numba): the selection, the expansions
+(with the compiled model of :class:`~torchrl_statebelief.planning.search.SuccessorCache` and the
+bound tables' alpha vectors), the backups and the work queue; one kernel call makes one step of
+the search. Python keeps the linear solve of Eq. 4.17 and the clock. The kernels are compiled, or
+loaded from numba's on-disk cache, when the first planner is built, so no search pays for it.
 """
 
 from __future__ import annotations
@@ -66,10 +66,8 @@ from torchrl_statebelief.planning.search import (
     SearchResult,
     StateActions,
     SuccessorCache,
-    belief_support,
     check_cost,
     check_planner_options,
-    revealable_states,
     tie_break_argmax,
 )
 
@@ -78,8 +76,6 @@ if TYPE_CHECKING:
 
 __all__ = ["AEMSSR"]
 
-_NO_FRINGE = -1
-_EMPTY_FLOATS, _EMPTY_INTS = np.zeros(0), np.zeros(0, np.int64)
 _KERNELS: ModuleType | None = None
 
 
@@ -184,37 +180,40 @@ class AEMSSR(Planner):
         self.update_threshold = float(update_threshold)
         self.discount = pomdp.discount
         self.num_actions = pomdp.num_actions
-        self._terminal = pomdp.terminal.numpy()
         self._successors = SuccessorCache(pomdp)
         _kernels()  # compiled (or loaded from numba's cache) here, before any search's clock starts
         self._state: Graph | None = None  # the kernels' graph of the last search
-        self._beliefs: list[tuple[np.ndarray, np.ndarray]] = []  # (states, rows of beliefs over them) by block
+        self._root: tuple[np.ndarray, np.ndarray] | None = None  # the last search's belief: (support, probs)
+        self._capacity = np.zeros(7, np.int64)  # the arrays' sizes the searches so far needed, reserved for the next
+        self._history = np.zeros((0, 2))
         self.graph: _Graph | None = None  # views of the last search's graph
         self.root = 0
-        self.history: list[tuple[float, float]] = []  # (L_G(b0), U_G(b0)) after every expansion of the last search
 
     # ---------------------------------------------------------------- search
     def _search(self, belief: np.ndarray, start: float) -> SearchResult:
-        kernels = _kernels()
+        kernels, tables = _kernels(), self.tables
         support = np.flatnonzero(belief)
         probs = belief[support]
-        upper, lower = self.tables.belief_bounds(support, probs)
         offline_upper, offline_lower = self._offline.belief_bounds(support, probs)
-        self._beliefs = [(support, probs[None])]
-        self._state = state = kernels.new_graph(self.pomdp.num_states, self.num_actions, self.cost,
-                                                self.update_threshold, self.tables.corner_upper,
-                                                self.tables.corner_lower, float(upper), float(lower))
-        limit = self.max_expansions
+        self._root = support, probs
+        self._state = state = kernels.new_graph(self._successors.model, tables.upper_stack, tables.lower_stack,
+                                                self.cost, self.update_threshold, tables.corner_upper,
+                                                tables.corner_lower, support, probs, self._capacity)
+        limit, epsilon = self.max_expansions, self.epsilon
         expansions = 0
         deadline = start + self.time_budget
         while time.perf_counter() < deadline and (limit is None or expansions < limit):
-            node, corner_state, block, row = self._next_node(self.epsilon)
-            if node == _NO_FRINGE:
+            step = kernels.expand_next(state, epsilon)
+            if step == kernels.NEED_SOLVE:
+                self._solve_corner_psi()
+                step = kernels.expand_next(state, epsilon)
+            if step == kernels.NO_FRINGE:
                 break
-            self._expand(node, corner_state, block, row)
-            self._update_ancestors(node, deadline)
+            if step:
+                self._finish_updates(deadline)
             expansions += 1
-        self.history = [(low, high) for low, high in kernels.history(state).tolist()]
+        self._history = kernels.history(state)
+        self._capacity = np.maximum(self._capacity, kernels.capacity(state))
         self.graph = _Graph(*kernels.arrays(state))
         result = self._decide(expansions, start, float(offline_lower), float(offline_upper))
         if self.improve_bounds:
@@ -229,12 +228,11 @@ class AEMSSR(Planner):
             request = bool(q_lower[actions] > q_lower[:actions].max())
             action = tie_break_argmax(q_lower[:actions], q_upper[:actions])
         else:  # no time for a single expansion: the offline bounds decide
-            support, probs = self._beliefs[0]
-            request, action = tables.offline_decision(support, probs[0])
+            request, action = tables.offline_decision(*self._root)
         states = np.flatnonzero(graph.state_expanded)
         slots = graph.slot[graph.corner_of_state[states]]
-        known = {state: tie_break_argmax(graph.q_lower[corner, :actions], graph.q_upper[corner, :actions])
-                 for state, corner in zip(states.tolist(), slots.tolist())}
+        known = dict(zip(states.tolist(), tie_break_argmax(graph.q_lower[slots, :actions],
+                                                           graph.q_upper[slots, :actions]).tolist()))
         return SearchResult(
             request_state=request,
             action=action,
@@ -254,48 +252,20 @@ class AEMSSR(Planner):
             corners = graph.corner_of_state[states]
             self.tables.refine(states, graph.q_upper[graph.slot[corners], : self.num_actions], graph.lower[corners])
 
-    # ------------------------------------------------------------- expansion
-    def _expand(self, node: int, corner_state: int, block: int, row: int) -> None:
-        """Adds the successors of ``node``: A × Ω posteriors, and the request branch of a belief node.
+    # ---------------------------------------------------------------- update
+    def _finish_updates(self, deadline: float) -> None:
+        """Goes on with the ancestor updates of the last expansion (Eq. 4.4-4.5) until they end, or the deadline.
 
-        Args:
-            node: the fringe node.
-            corner_state: its state if it is a corner node, else -1.
-            block: where its belief is in ``self._beliefs`` (belief nodes).
-            row: the belief's row there.
-        """
-        if corner_state >= 0:
-            successors = self._successors(np.array([corner_state]), np.ones(1))
-            request_states, request_probs = _EMPTY_INTS, _EMPTY_FLOATS
-        else:
-            states, beliefs = self._beliefs[block]
-            support, probs = belief_support(states, beliefs[row])
-            successors = self._successors(support, probs)
-            request_states, request_probs = revealable_states(support, probs, self._terminal)
-        rows = np.flatnonzero(successors.corner_states < 0)
-        if len(rows):
-            posteriors = successors.posteriors[rows]
-            upper, lower = self.tables.belief_bounds(successors.reachable, posteriors)
-            self._beliefs.append((successors.reachable, posteriors))
-        else:
-            upper = lower = _EMPTY_FLOATS
-        _kernels().expand(self._state, node, len(self._beliefs) - 1, np.array(successors.weights),
-                          np.array(successors.splits), np.array(successors.reward), successors.corner_states,
-                          upper, lower, request_states, request_probs)
-
-    def _update_ancestors(self, node: int, deadline: float) -> None:
-        """Re-applies Eq. 4.4-4.5 from ``node`` upwards until changes fall below the threshold, or the deadline.
-
-        The kernels check back every 16 backups; at the deadline the remaining updates are
+        The kernels check back every 64 backups; at the deadline the remaining updates are
         dropped: every value is still a valid bound, only less tight.
         """
         kernels, state = _kernels(), self._state
-        pending = kernels.update_ancestors(state, node)
+        pending = True
         while pending:
             if time.perf_counter() > deadline:
                 kernels.drop_updates(state)
                 return
-            pending = kernels.update_ancestors(state, _NO_FRINGE)
+            pending = kernels.update_ancestors(state, -1)
 
     # ------------------------------------------------------------- selection
     def _solve_corner_psi(self) -> None:
@@ -313,20 +283,21 @@ class AEMSSR(Planner):
         self._solve_corner_psi()
         return _kernels().corner_solution(self._state)
 
-    def _next_node(self, epsilon: float) -> tuple[int, int, int, int]:
-        """Algorithm 4 as ``(node, corner state, block, row)``; ``node`` is -1 once the root gap is ``<= epsilon``."""
-        kernels = _kernels()
-        choice = kernels.node_to_expand(self._state, epsilon)
-        if choice[0] == kernels.NEED_SOLVE:
-            self._solve_corner_psi()
-            choice = kernels.node_to_expand(self._state, epsilon)
-        return choice
-
     def _node_to_expand(self) -> int:
         """Algorithm 4: the fringe node of largest ``Ψ(b0, b)(U(b) - L(b))``, or -1 if every gap is closed."""
-        return self._next_node(-np.inf)[0]
+        kernels = _kernels()
+        node = kernels.node_to_expand(self._state, -np.inf)
+        if node == kernels.NEED_SOLVE:
+            self._solve_corner_psi()
+            node = kernels.node_to_expand(self._state, -np.inf)
+        return node
 
     # ------------------------------------------------------------ inspection
+    @property
+    def history(self) -> list[tuple[float, float]]:
+        """``(L_G(b0), U_G(b0))`` at the start of the last search and after every expansion."""
+        return [(low, high) for low, high in self._history.tolist()]
+
     def greedy_edges(self, node: int) -> list[tuple[int, float]]:
         """The edges of ``node`` under π̂ as ``(child, weight)``: ``γ P(o | b, a)``, or ``b(s)`` for a request."""
         graph = self.graph

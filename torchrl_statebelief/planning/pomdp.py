@@ -6,22 +6,39 @@ Conventions (thesis §4.2): ``transition[a, s, s'] = P(s' | s, a)``,
 
 The model is held as float64 NumPy arrays (the planners' hot paths run on them) and exposed
 as torch tensors sharing the same memory. Belief updates and expansions work on the
-belief's support and the a one-step reachability mask, so a belief with a small support costs
-little even on models with hundreds of states.
+belief's support and the states reachable from it in one step, so a belief with a small support
+costs little even on models with hundreds of states. Expansions are compiled
+(:mod:`~torchrl_statebelief.planning._model_kernels`, numba), loaded by :func:`model_kernels` on
+first use.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 import numpy as np
 import torch
 
-__all__ = ["Expansion", "SR_NO_REQUEST", "SR_REQUEST", "StateRequestPOMDP", "TabularPOMDP"]
+__all__ = ["Expansion", "SR_NO_REQUEST", "SR_REQUEST", "StateRequestPOMDP", "TabularPOMDP", "model_kernels"]
 
 _ATOL = 1e-6
+_MODEL_KERNELS: ModuleType | None = None
+
+
+def model_kernels() -> ModuleType:
+    """:mod:`~torchrl_statebelief.planning._model_kernels`, imported (numba with it) and warmed on first use.
+
+    Not at package import: numba's import and the kernels' cache take about a second.
+    """
+    global _MODEL_KERNELS
+    if _MODEL_KERNELS is None:
+        _MODEL_KERNELS = importlib.import_module("torchrl_statebelief.planning._model_kernels")
+        _MODEL_KERNELS.warm_up()
+    return _MODEL_KERNELS
 
 
 def _as_array(name: str, value: Any, ndim: int) -> np.ndarray:
@@ -67,7 +84,7 @@ class Expansion:
 
 
 class TabularPOMDP:
-    """A finite POMDP with validated arrays, exact belief updates and a one-step reachability mask.
+    """A finite POMDP with validated arrays, exact belief updates and its transitions in sparse form.
 
     Args:
         transition: ``[A, S, S]``, ``transition[a, s, s'] = P(s' | s, a)``; rows sum to 1.
@@ -161,7 +178,10 @@ class TabularPOMDP:
         self._terminal = terminal_mask
         self._legal = legal
         self.discount = float(discount)
-        self._reachable = (transition > 0).any(0)
+        sources, targets = np.nonzero((transition > 0).any(0))
+        self._next_start = np.searchsorted(sources, np.arange(num_states + 1))
+        self._next_state = np.ascontiguousarray(targets)
+        self._next_prob = np.ascontiguousarray(transition[:, sources, targets].T)
 
     @property
     def num_states(self) -> int:
@@ -208,6 +228,22 @@ class TabularPOMDP:
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(transition, observation, reward)`` as the model's own NumPy arrays (read-only use)."""
         return self._transition, self._observation, self._reward
+
+    def sparse_transition(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The transitions as ``(start, states, probs)``, what the planners' expansions read.
+
+        ``states[start[s]:start[s + 1]]`` are the states reachable from ``s`` in one step under
+        some action, in increasing order, and ``probs[i, a] = P(states[i] | s, a)``.
+
+        Examples:
+            >>> import numpy as np
+            >>> T = np.array([[[0.5, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]])
+            >>> pomdp = TabularPOMDP(T, np.ones((1, 3, 1)), np.zeros((3, 1)), 0.9, [1, 0, 0])
+            >>> start, states, probs = pomdp.sparse_transition()
+            >>> start.tolist(), states.tolist(), probs[:, 0].tolist()
+            ([0, 2, 3, 4], [0, 1, 1, 2], [0.5, 0.5, 1.0, 1.0])
+        """
+        return self._next_start, self._next_state, self._next_prob
 
     def reward_bounds(self) -> tuple[float, float]:
         """``(R_min, R_max)`` over legal, non-terminal state-action pairs."""
@@ -279,19 +315,9 @@ class TabularPOMDP:
             >>> pomdp.expand_support(np.array([2]), np.array([1.0])).posterior.round(3).tolist()
             [[[0.333, 0.333, 0.333]]]
         """
-        reachable = np.flatnonzero(self._reachable[support].any(0))
-        if 4 * len(support) > self.num_states:  # a wide belief: one dense product beats gathering the rows
-            belief = np.zeros(self.num_states)
-            belief[support] = weights
-            # einsum, not matmul: a multi-threaded BLAS call stalls for tens of ms on a busy machine
-            predicted = np.einsum("s,ast->at", belief, self._transition)[:, reachable]  # [A, R]
-        else:
-            predicted = weights @ self._transition[:, support[:, None], reachable]  # [A, R]
-        joint = predicted[:, :, None] * self._observation[:, reachable]  # [A, R, O]
-        probability = joint.sum(1)  # [A, O]
-        safe = np.where(probability > 0.0, probability, 1.0)
-        posterior = np.swapaxes(joint, 1, 2) / safe[:, :, None]
-        return Expansion(reachable, probability, posterior, weights @ self._reward[support])
+        return Expansion(*model_kernels().expand_support(
+            self._next_start, self._next_state, self._next_prob, self._observation, self._reward,
+            np.asarray(support, np.int64), np.asarray(weights, np.float64)))
 
     def with_state_requests(self, cost: float) -> StateRequestPOMDP:
         """The equivalent two-phase POMDP of Definition 4.2 for this model and request ``cost``."""

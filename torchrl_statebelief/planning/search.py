@@ -20,8 +20,8 @@ state), so the lower bound is refined through a request vector instead:
 ``λ_c(s) = -c + L_G(s)``, whose value ``Σ_s b(s) λ_c(s)`` is that of requesting and is a valid
 lower bound at every phase-0 belief.
 
-:class:`SuccessorCache` is the expansion code AEMS-SR and AEMS share (the model's
-:meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support`, corner beliefs memoised), and
+:class:`SuccessorCache` is the expansion code AEMS-SR and AEMS share (compiled, in
+:mod:`~torchrl_statebelief.planning._model_kernels`, corner beliefs memoised), and
 :func:`paused_garbage_collection` keeps Python's collector from pausing a search.
 """
 
@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from torchrl_statebelief.planning.bounds import REQUEST_VECTOR, AlphaVectors
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
+from torchrl_statebelief.planning.pomdp import TabularPOMDP, model_kernels
 
 __all__ = [
     "Planner",
@@ -152,26 +152,35 @@ def check_belief(belief: Any, num_states: int) -> np.ndarray:
     return array / array.sum()
 
 
-def tie_break_argmax(primary: np.ndarray, secondary: np.ndarray, *, tol: float = 1e-12) -> int:
-    """``argmax primary``, ties (within ``tol``) broken by the largest ``secondary``."""
-    best = primary.max()
-    candidates = np.flatnonzero(primary >= best - tol)
-    return int(candidates[np.argmax(secondary[candidates])])
+def tie_break_argmax(primary: np.ndarray, secondary: np.ndarray, *, tol: float = 1e-12) -> int | np.ndarray:
+    """``argmax primary`` over the last axis, ties (within ``tol``) broken by the largest ``secondary``.
+
+    An int for vectors, an array of them for a batch ``[..., n]`` (the vectors must be finite).
+
+    Examples:
+        >>> import numpy as np
+        >>> tie_break_argmax(np.array([1.0, 2.0, 2.0]), np.array([0.0, 1.0, 3.0]))
+        2
+        >>> tie_break_argmax(np.array([[1.0, 2.0, 2.0], [3.0, 2.0, 2.0]]), np.array([[0.0, 1.0, 3.0]] * 2))
+        array([2, 0])
+    """
+    near_best = primary >= primary.max(-1, keepdims=True) - tol
+    choice = np.where(near_best, secondary, -np.inf).argmax(-1)
+    return int(choice) if primary.ndim == 1 else choice
 
 
 def belief_support(states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The states of positive probability of the belief ``probs`` over ``states``, and their probabilities.
 
-    The planners store a child's belief as its row of :attr:`Successors.posteriors`, zeros
-    included, and compress it only if the child is expanded (few of them are).
+    AEMS stores a child's belief as its row of :attr:`Successors.posteriors`, zeros included,
+    and compresses it only if the child is expanded (few of them are).
 
     Examples:
         >>> import numpy as np
         >>> belief_support(np.array([3, 5, 8]), np.array([0.25, 0.0, 0.75]))
         (array([3, 8]), array([0.25, 0.75]))
     """
-    positive = probs > 0.0
-    return states[positive], probs[positive]
+    return model_kernels().belief_support(states, probs)
 
 
 @dataclass(frozen=True)
@@ -187,24 +196,29 @@ class Successors:
         reward: ``[A]`` ``R(b, a)``.
     """
 
-    splits: list[int]
-    weights: list[float]
+    splits: np.ndarray
+    weights: np.ndarray
     reachable: np.ndarray
     posteriors: np.ndarray
     corner_states: np.ndarray
-    reward: list[float]
+    reward: np.ndarray
 
 
 class SuccessorCache:
-    """:meth:`TabularPOMDP.expand_support` in the form :class:`Successors`, memoised for corner beliefs.
+    """The successors of beliefs (:class:`Successors`), compiled, memoised for corner beliefs.
 
     A corner belief's successors depend on its state only, and every search meets the same
     corners again, so they are computed once per planner; other beliefs are expanded afresh
     (memoising them too would spare AEMS its repeated subtrees, the redundancy the graph of
-    AEMS-SR removes by construction). AEMS-SR and AEMS share this code.
+    AEMS-SR removes by construction). AEMS-SR and AEMS share this code: AEMS calls it, AEMS-SR's
+    compiled expansion reads :attr:`model` directly.
 
     Args:
         pomdp: the model.
+
+    Attributes:
+        model: the compiled model and its memo
+            (a :class:`~torchrl_statebelief.planning._model_kernels.Model`, rebuilt when unpickled).
 
     Examples:
         >>> import numpy as np
@@ -218,32 +232,32 @@ class SuccessorCache:
 
     def __init__(self, pomdp: TabularPOMDP) -> None:
         self.pomdp = pomdp
-        self._corners: dict[int, Successors] = {}
+        self._corners: dict[int, Successors] = {}  # the memo's results as Python objects, for Python callers
+        self.model = self._new_model()
+
+    def _new_model(self) -> Any:
+        """:attr:`model` with an empty memo."""
+        _, observation, reward = self.pomdp.arrays()
+        return model_kernels().new_model(*self.pomdp.sparse_transition(), observation, reward,
+                                         self.pomdp.terminal.numpy(), self.pomdp.discount)
 
     def __call__(self, support: np.ndarray, probs: np.ndarray) -> Successors:
         """The successors of the belief ``probs`` on ``support`` (positive probabilities only)."""
         if len(support) != 1:
-            return self._compute(support, probs)
+            return Successors(*model_kernels().successors(self.model, support, probs))
         state = int(support[0])
         successors = self._corners.get(state)
         if successors is None:
-            successors = self._corners[state] = self._compute(support, np.ones(1))
+            successors = self._corners[state] = Successors(*model_kernels().successors(self.model, support, probs))
         return successors
 
-    def _compute(self, support: np.ndarray, probs: np.ndarray) -> Successors:
-        expansion = self.pomdp.expand_support(support, probs)
-        possible = expansion.probability > 0.0
-        posteriors = expansion.posterior[possible]  # [k, R], in (action, observation) order
-        # a posterior with one positive entry is a corner belief, its state at its argmax
-        corner = np.count_nonzero(posteriors, axis=1) == 1
-        return Successors(
-            splits=[0, *np.cumsum(np.count_nonzero(possible, axis=1)).tolist()],
-            weights=(self.pomdp.discount * expansion.probability[possible]).tolist(),
-            reachable=expansion.states,
-            posteriors=posteriors,
-            corner_states=np.where(corner, expansion.states[posteriors.argmax(1)], -1),
-            reward=expansion.reward.tolist(),
-        )
+    def __getstate__(self) -> dict:
+        """Pickles without the compiled model (rebuilt, with an empty memo, on unpickling)."""
+        return {key: value for key, value in self.__dict__.items() if key != "model"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.model = self._new_model()
 
 
 def revealable_states(support: np.ndarray, probs: np.ndarray, terminal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -256,10 +270,7 @@ def revealable_states(support: np.ndarray, probs: np.ndarray, terminal: np.ndarr
         >>> revealable_states(np.array([0, 2]), np.array([0.5, 0.5]), np.array([False, False, True]))
         (array([0]), array([0.5]))
     """
-    live = ~terminal[support]
-    if live.any():
-        return support[live], probs[live]
-    return support, probs
+    return model_kernels().revealable_states(support, probs, terminal)
 
 
 @contextlib.contextmanager
@@ -350,10 +361,10 @@ class BoundTables:
         action_upper = upper.action_alphas()
         if action_upper.shape[0] != num_actions:
             raise ValueError(f"upper has {action_upper.shape[0]} action vectors, the model has {num_actions} actions.")
-        # belief_bounds takes one product per bound: the request vector is the last row of each stack
-        self._upper_stack = np.concatenate([action_upper, upper.alphas[upper.actions == REQUEST_VECTOR].max(0)[None]])
-        self.upper_actions = self._upper_stack[:-1]  # [A, S], refined in place
-        self.upper_request = self._upper_stack[-1]  # [S]
+        # the vectors belief_bounds maximises over, the request vector last: [A + 1, S] and [K + 1, S]
+        self.upper_stack = np.concatenate([action_upper, upper.alphas[upper.actions == REQUEST_VECTOR].max(0)[None]])
+        self.upper_actions = self.upper_stack[:-1]  # [A, S], refined in place
+        self.upper_request = self.upper_stack[-1]  # [S]
         plain_lower = lower.actions != REQUEST_VECTOR
         self.lower_vectors = lower.alphas[plain_lower].copy()  # [K, S], valid at both phases; never refined
         if np.array_equal(np.sort(lower.actions[plain_lower]), np.arange(num_actions)):
@@ -364,21 +375,19 @@ class BoundTables:
             request_lower = lower.alphas[~plain_lower].max(0)
         else:
             request_lower = self.lower_vectors.max(0) - self.cost
-        self._lower_stack = np.concatenate([self.lower_vectors, request_lower[None]])
-        self.lower_request = self._lower_stack[-1]  # λ_c [S], refined
+        self.lower_stack = np.concatenate([self.lower_vectors, request_lower[None]])
+        self.lower_request = self.lower_stack[-1]  # λ_c [S], refined
         self.corner_upper = self.upper_actions.max(0)  # U at corner beliefs after a request [S]
         self.corner_lower = np.maximum(self.lower_vectors.max(0), self.lower_request + self.cost)
         self.refinements = 0
 
     def belief_bounds(self, states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(U, L)`` at phase-0 beliefs given by their support ``states`` and ``probs`` ``[..., R]``."""
-        return (probs @ self._upper_stack[:, states].T).max(-1), (probs @ self._lower_stack[:, states].T).max(-1)
+        return _bounds(self.upper_stack, self.lower_stack, states, probs)
 
     def phase1_bounds(self, states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(U, L)`` at beliefs after declining the request (no request vectors)."""
-        upper = (probs @ self.upper_actions[:, states].T).max(-1)
-        lower = (probs @ self.lower_vectors[:, states].T).max(-1)
-        return upper, lower
+        return _bounds(self.upper_actions, self.lower_vectors, states, probs)
 
     def offline_decision(self, states: np.ndarray, probs: np.ndarray) -> tuple[bool, int]:
         """``(request, action)`` from the bounds alone, for a search that had no time to expand its root."""
@@ -403,3 +412,15 @@ class BoundTables:
         self.corner_lower[states] = np.maximum(self.corner_lower[states], lower_values)
         self.lower_request[states] = np.maximum(self.lower_request[states], self.corner_lower[states] - self.cost)
         self.refinements += 1
+
+
+def _bounds(upper: np.ndarray, lower: np.ndarray, states: np.ndarray, probs: np.ndarray) -> tuple[Any, Any]:
+    """``(max_v ⟨b, upper_v⟩, max_v ⟨b, lower_v⟩)`` at the beliefs ``probs`` ``[..., R]`` over ``states``.
+
+    Scalars for one belief, arrays of shape ``probs.shape[:-1]`` otherwise.
+    """
+    probs = np.asarray(probs, np.float64)
+    upper_values, lower_values = model_kernels().belief_bounds(
+        upper, lower, np.asarray(states, np.int64), np.ascontiguousarray(probs.reshape(-1, len(states))))
+    shape = probs.shape[:-1]
+    return upper_values.reshape(shape)[()], lower_values.reshape(shape)[()]  # [()]: a 0-d array's scalar
