@@ -29,6 +29,18 @@ def script_module(path: Path, module_name: str) -> Iterator[ModuleType]:
         sys.modules.pop(module_name, None)
 
 
+@contextmanager
+def bench_module(filename: str) -> Iterator[ModuleType]:
+    """``bench/<filename>`` imported for the ``with`` block, with ``bench/`` on ``sys.path`` (benches import each other)."""
+    bench_dir = str(REPO_ROOT / "bench")
+    sys.path.insert(0, bench_dir)
+    try:
+        with script_module(REPO_ROOT / "bench" / filename, f"{Path(filename).stem}_under_test") as module:
+            yield module
+    finally:
+        sys.path.remove(bench_dir)
+
+
 def compose_config(config_name: str, *overrides: str):
     """The Hydra config ``configs/<config_name>.yaml`` with ``overrides``, as the trainer would see it."""
     from hydra import compose, initialize_config_dir

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
-from conftest import REPO_ROOT, script_module
+from conftest import bench_module
 from torchrl_statebelief.envs import CheckersEnv
 
 S, N, E, W, STOP = CheckersEnv.SOUTH, CheckersEnv.NORTH, CheckersEnv.EAST, CheckersEnv.WEST, CheckersEnv.STOP
@@ -16,12 +14,8 @@ S, N, E, W, STOP = CheckersEnv.SOUTH, CheckersEnv.NORTH, CheckersEnv.EAST, Check
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(REPO_ROOT / "bench"))
-    try:
-        with script_module(REPO_ROOT / "bench" / "lan_checkers.py", "lan_checkers_under_test") as module:
-            yield module
-    finally:
-        sys.path.remove(str(REPO_ROOT / "bench"))
+    with bench_module("lan_checkers.py") as module:
+        yield module
 
 
 def _episode(moves):

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import REPO_ROOT, script_module
+from conftest import bench_module
 
 pytest.importorskip("popgym")
 
 
 @pytest.fixture(scope="module")
 def bench():
-    with script_module(REPO_ROOT / "bench" / "wae_mdp_fit.py", "wae_mdp_fit_under_test") as module:
+    with bench_module("wae_mdp_fit.py") as module:
         yield module
 
 

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 
-from conftest import REPO_ROOT, compose_config, script_module
+from conftest import bench_module, compose_config
 
 pytest.importorskip("popgym")
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning", "ignore::UserWarning")
@@ -14,12 +12,8 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::F
 
 @pytest.fixture(scope="module")
 def bench():
-    sys.path.insert(0, str(REPO_ROOT / "bench"))
-    try:
-        with script_module(REPO_ROOT / "bench" / "wbu_belief_probe.py", "wbu_belief_probe_under_test") as module:
-            yield module
-    finally:
-        sys.path.remove(str(REPO_ROOT / "bench"))
+    with bench_module("wbu_belief_probe.py") as module:
+        yield module
 
 
 def test_probe_of_a_smoke_run(bench, tmp_path):
