@@ -153,7 +153,7 @@ def _markdown(report: dict, budgets: list[float]) -> str:
     lines = [
         "# AEMS-SR tables (thesis Tables 4.1 and 4.2), regenerated",
         "",
-        f"`python bench/aems_sr_tables.py` — {report['machine']}; {report['workers']} worker processes; "
+        f"`python bench/aems_sr_tables.py` — {report['machine']}; {report['workers']} worker process{'es' if report['workers'] != 1 else ''}; "
         f"load average {report['load_average_before'][0]:.2f} before, {report['load_average_after'][0]:.2f} after; "
         f"{report['wall_seconds'] / 60:.1f} min wall. Episodes per cell by budget: "
         + ", ".join(f"{b} s: {n}" for b, n in report["episodes_per_budget"].items())
