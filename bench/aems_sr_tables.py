@@ -110,7 +110,7 @@ def main() -> None:
     # the longest jobs first, so that the workers finish together
     jobs.sort(key=lambda job: -evaluations[job[0]].time_budget)
     load_before = os.getloadavg()
-    started, cpu_started = time.perf_counter(), time.process_time()
+    started = time.perf_counter()
     done = [0]
 
     def report(job, stats) -> None:

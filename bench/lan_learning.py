@@ -24,7 +24,6 @@ thesis reports 56k / 32k and 111k / 283k). Writes ``bench/results/lan_learning.j
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import statistics
@@ -34,6 +33,8 @@ import time
 from pathlib import Path
 
 import torch
+
+from script_loader import load_script
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "lan_smac_like.py"
@@ -56,11 +57,8 @@ def _quartiles(values: list[float]) -> tuple[float, float, float]:
 
 
 def load_trainer():
-    spec = importlib.util.spec_from_file_location("lan_smac_like_bench", TRAINER)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    """``trainers/lan_smac_like.py`` as a module."""
+    return load_script(TRAINER, "lan_smac_like_bench")
 
 
 def seed_command(seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:

@@ -23,11 +23,9 @@ Writes ``bench/results/wae_mdp_fit.{json,md}``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
@@ -35,6 +33,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
+
+from script_loader import load_script
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).parent / "results"
@@ -49,11 +49,7 @@ DEFAULT_SETTINGS = (
 
 def load_trainer():
     """``trainers/wbu_popgym.py`` as a module (its ``build_agent``, ``make_base_env``, ``wae_iteration``)."""
-    spec = importlib.util.spec_from_file_location("wbu_popgym", REPO / "trainers" / "wbu_popgym.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["wbu_popgym"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script(REPO / "trainers" / "wbu_popgym.py", "wbu_popgym")
 
 
 def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, seed: int) -> dict:
@@ -75,7 +71,7 @@ def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, s
         with torch.no_grad():
             out = loss(held_out)
             logits = wae.encode_logits(held_out["state"], held_out["observation"])
-            codes = wae.encode(held_out["state"], held_out["observation"], hard=False)[..., :-1]
+        codes = torch.sigmoid(2.0 * logits / wae.encoder_temperature)  # the relaxed bits, as WAEMDP.encode makes them
         return {
             "reconstruction_state": float(out["reconstruction_state"]),
             "reconstruction_observation": float(out["reconstruction_observation"]),
