@@ -56,9 +56,10 @@ def load_trainer():
     return load_script(REPO / "trainers" / "wbu_popgym.py", "wbu_popgym")
 
 
-def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, seed: int) -> dict:
+def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, seed: int,
+        n_critic: int | None = None, measure_every: int | None = None) -> dict:
     """One offline fit; returns the row of the table."""
-    overrides = [f"env={env_name}", "wae.n_critic=1", *setting.split()]
+    overrides = [f"env={env_name}", *([f"wae.n_critic={n_critic}"] if n_critic else []), *setting.split()]
     with initialize_config_dir(config_dir=str(trainer.CONFIG_DIR), version_base=None):
         cfg = compose(config_name="wbu_popgym", overrides=overrides)
     torch.manual_seed(seed)
@@ -72,6 +73,10 @@ def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, s
     loss, wae = agent.wae_loss, agent.wae_loss.wae_mdp
 
     def measure() -> dict:
+        with torch.random.fork_rng(), torch.no_grad():  # measuring draws no random numbers from the fit's stream
+            return _measure()
+
+    def _measure() -> dict:
         with torch.no_grad():
             out = loss(held_out)
             logits = wae.encode_logits(held_out["state"], held_out["observation"])
@@ -82,6 +87,19 @@ def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, s
             predicted = wae.transition_distribution(hard, held_out["action"]).sample_hard((16,))
             state_error_hard = (held_out["state"] - wae.decode_state(hard)).norm(dim=-1).mean()
             transition_bit_error = (predicted != next_hard[..., :-1]).float().mean()
+        with torch.no_grad():  # P̄'s prediction decoded, on the relaxed codes it is trained on
+            next_state = held_out["next", "state"]
+            z = wae.encode(held_out["state"], held_out["observation"], hard=False)
+            z_next = wae.encode(next_state, held_out["next", "observation"], hard=False)
+
+            def predicted_state_error(context: torch.Tensor) -> float:
+                samples = wae.transition_distribution(context, held_out["action"]).rsample((16,))
+                decoded = wae.decode_state(wae.with_reset_bit(samples, 0.0))
+                return float((next_state - decoded).norm(dim=-1).mean())
+
+            encoder_next_error = float((next_state - wae.decode_state(z_next)).norm(dim=-1).mean())
+            transition_state_error = predicted_state_error(z)
+            shuffled_state_error = predicted_state_error(z[torch.randperm(len(z))])
         return {
             "reconstruction_state": float(out["reconstruction_state"]),
             "reconstruction_observation": float(out["reconstruction_observation"]),
@@ -92,14 +110,24 @@ def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, s
             "code_softness": float(torch.minimum(codes, 1.0 - codes).mean()),
             "state_error_hard_codes": float(state_error_hard),
             "transition_bit_error": float(transition_bit_error),
+            "next_state_error_encoder": encoder_next_error,
+            "next_state_error_transition": transition_state_error,
+            "next_state_error_shuffled": shuffled_state_error,
         }
 
     start = measure()
     began = time.perf_counter()
+    max_grad_norm = cfg.wae.get("max_grad_norm")
+    curve = []
     for iteration in range(iterations):
-        trainer.wae_iteration(agent, buffer, iteration)
+        trainer.wae_iteration(agent, buffer, iteration, max_grad_norm=max_grad_norm)
+        if measure_every and (iteration + 1) % measure_every == 0 and iteration + 1 < iterations:
+            curve.append({"iteration": iteration + 1, **measure()})
+            print(json.dumps(curve[-1]), flush=True)
     end = measure()
-    return {"setting": setting or "(env config)", "start": start, "end": end,
+    return {"setting": setting or "(env config)", "start": start, "end": end, "curve": curve,
+            "n_critic": int(cfg.wae.n_critic),
+            "model_steps": sum(loss.minimizer_step(i) for i in range(iterations)),
             "seconds": time.perf_counter() - began}
 
 
@@ -110,6 +138,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=20_000)
     parser.add_argument("--iterations", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--measure-every", type=int, default=None, help="also measure every this many iterations")
+    parser.add_argument("--n-critic", type=int, default=None,
+                        help="critic steps per model step (default: the env config's, 5 for RepeatPrevious)")
     parser.add_argument("--output", type=Path, default=RESULTS / "wae_mdp_fit")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -117,7 +148,8 @@ def main() -> None:
     load_before = os.getloadavg()[0]
     rows = []
     for setting in args.settings:
-        rows.append(fit(trainer, args.env, setting, frames=args.frames, iterations=args.iterations, seed=args.seed))
+        rows.append(fit(trainer, args.env, setting, frames=args.frames, iterations=args.iterations, seed=args.seed,
+                        n_critic=args.n_critic, measure_every=args.measure_every))
         print(json.dumps(rows[-1]), flush=True)
     report = {"env": args.env, "frames": args.frames, "iterations": args.iterations, "seed": args.seed,
               "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1",

@@ -37,6 +37,7 @@ collector:
 wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   latent_bits: 20       # incl. the reset bit
   encoder_temperature: 0.67
+  encoder_relaxation: sigmoid  # sigmoid (the authors') | logistic | straight_through (WAEMDP docstring)
   transition_temperature: 0.5
   min_observation_variance: 1.0e-3
   # Weight of the reconstruction term (Euclidean norms, FACTS.md). 1000, not 1: with our cost at weight 1 the
@@ -51,6 +52,11 @@ wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   gradient_penalty_coef: 10.0
   observation_gradient_penalty_coef: 100.0
   n_critic: 5           # the model steps every n_critic-th iteration, the critics every iteration
+  # The steady-state regularizer over latent transitions (z, a, P̄ sample) against the latent model's own
+  # (z ~ prior, a ~ latent policy, z' ~ P̄): the WAE-MDP's objective, which also trains P̄ (the authors' distillation).
+  steady_state_over_transitions: true
+  transition_critic_context: state   # state: the critic reads (s, o, a, z), as the authors'; latent: (z, a)
+  max_grad_norm: 100.0  # global-norm clip of the model's and of the critics' gradients (the authors'); null: none
   batch_size: 256
   lr_min: 3.0e-4        # the model
   lr_max: 1.0e-3        # the critics (also the belief loss's transition critic)

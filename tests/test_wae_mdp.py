@@ -123,7 +123,8 @@ def test_loss_outputs_and_gradient_routing():
     # the minimiser's terms reach every WAE-MDP component and no critic
     WAEMDPLoss.minimizer_objective(out).backward(retain_graph=True)
     assert all(p.grad is None for p in critics)
-    for name in ("encoder", "transition", "prior", "reward_model", "state_decoder", "observation_decoder", "observation_variance"):
+    for name in ("encoder", "transition", "prior", "reward_model", "state_decoder", "observation_decoder",
+                 "observation_variance", "latent_policy"):
         grads = [p.grad for p in getattr(wae, name).parameters()]
         assert any(g is not None and g.abs().sum() > 0 for g in grads), name
     for p in model:
@@ -132,6 +133,107 @@ def test_loss_outputs_and_gradient_routing():
     WAEMDPLoss.maximizer_objective(out).backward()
     assert all(p.grad is None for p in model)
     assert all(p.grad is not None for p in critics)
+
+
+def test_logistic_encoder_draws_relaxed_bernoulli_bits():
+    torch.manual_seed(0)
+    wae = _wae(encoder_relaxation="logistic", encoder_temperature=0.5)
+    state, observation = torch.randn(1, 3), torch.randn(1, 4)
+    with torch.no_grad():
+        wae.encoder.fused[-1].weight.zero_()
+        wae.encoder.fused[-1].bias.copy_(torch.tensor([0.0, 8.0, -8.0, 1.0]))
+    z = wae.encode(state.expand(20000, 3), observation.expand(20000, 4), hard=False)
+    assert (z[:, -1] == 0).all() and z.requires_grad
+    # P(sigmoid((x + L) / λ) > 1/2) = P(L > -x) = sigmoid(x)
+    above = (z[:, :-1] > 0.5).float().mean(0)
+    assert torch.allclose(above, torch.sigmoid(torch.tensor([0.0, 8.0, -8.0, 1.0])), atol=0.015)
+    assert not torch.equal(wae.encode(state, observation, hard=False), wae.encode(state, observation, hard=False))
+    assert torch.equal(wae.encode(state, observation, hard=True)[0, :-1], torch.tensor([0.0, 1.0, 0.0, 1.0]))
+    deterministic = _wae()
+    assert torch.equal(deterministic.encode(state, observation, hard=False), deterministic.encode(state, observation, hard=False))
+    with pytest.raises(ValueError, match="encoder_relaxation"):
+        _wae(encoder_relaxation="gumbel")
+
+
+def test_straight_through_encoder_is_hard_forward_with_the_sigmoid_gradient():
+    torch.manual_seed(0)
+    wae = _wae(encoder_relaxation="straight_through", encoder_temperature=0.5)
+    state, observation = torch.randn(6, 3), torch.randn(6, 4)
+    z = wae.encode(state, observation, hard=False)
+    assert torch.equal(z, wae.encode(state, observation, hard=True))
+    weights = torch.randn(5)
+    (z * weights).sum().backward()
+    grad_st = wae.encoder.fused[-1].bias.grad.clone()
+    wae.zero_grad()
+    sigmoid = _wae(encoder_temperature=0.5)
+    sigmoid.load_state_dict(wae.state_dict())
+    (sigmoid.encode(state, observation, hard=False) * weights).sum().backward()
+    assert torch.allclose(grad_st, sigmoid.encoder.fused[-1].bias.grad)
+
+
+def _has_grad(module: torch.nn.Module) -> bool:
+    return any(p.grad is not None and p.grad.abs().sum() > 0 for p in module.parameters())
+
+
+def test_steady_state_over_transitions_trains_the_transition_and_the_latent_policy():
+    torch.manual_seed(0)
+    wae = _wae()
+    loss = WAEMDPLoss(wae, critic_hidden=(16,))
+    assert loss.steady_state_critic.input_dim == 2 * wae.event_dim + wae.num_actions  # (z, a, z')
+    loss(_batch())["loss_steady_state"].backward()
+    for name in ("prior", "latent_policy", "transition", "encoder"):
+        assert _has_grad(getattr(wae, name)), name
+    assert not _has_grad(wae.state_decoder)
+
+    states_only = _wae()
+    loss = WAEMDPLoss(states_only, critic_hidden=(16,), steady_state_over_transitions=False)
+    assert loss.steady_state_critic.input_dim == states_only.event_dim
+    loss(_batch())["loss_steady_state"].backward()
+    assert _has_grad(states_only.prior) and _has_grad(states_only.encoder)
+    assert not _has_grad(states_only.transition) and not _has_grad(states_only.latent_policy)
+
+
+def test_steady_state_critic_sees_the_data_transition_and_the_latent_models_own():
+    torch.manual_seed(0)
+    wae = _wae()
+    loss = WAEMDPLoss(wae, critic_hidden=(16,))
+    seen = []
+    loss.steady_state_critic.register_forward_pre_hook(lambda module, args: seen.append(args[0].detach()))
+    td = _batch()
+    loss(td)
+    encoded, generated = seen[0], seen[1]  # the minimiser's two critic calls come first
+    events, actions = wae.event_dim, wae.num_actions
+    z = wae.encode(td["state"], td["observation"], hard=False)
+    assert torch.allclose(encoded[:, :events], z[:, :-1])
+    assert torch.equal(encoded[:, events:events + actions], torch.nn.functional.one_hot(td["action"], actions).float())
+    relaxed_one_hot = generated[:, events:events + actions]  # a ~ latent policy: a point of the simplex
+    assert torch.allclose(relaxed_one_hot.sum(-1), torch.ones(len(td))) and (relaxed_one_hot >= 0).all()
+    for x in (encoded, generated):  # the next latent states are relaxed samples in (0, 1)
+        assert ((x[:, -events:] > 0) & (x[:, -events:] < 1)).all()
+
+
+@pytest.mark.parametrize("context", ["state", "latent"])
+def test_transition_critic_context(context):
+    torch.manual_seed(0)
+    wae = _wae()
+    loss = WAEMDPLoss(wae, critic_hidden=(16,), transition_critic_context=context)
+    seen = []
+    loss.transition_critic.register_forward_pre_hook(lambda module, args: seen.append(args[1].detach()))
+    td = _batch()
+    loss(td)
+    first = td["is_init"].squeeze(-1)
+    n, count = len(td), int(first.sum())
+    z = wae.encode(td["state"], td["observation"], hard=False)
+    latent_and_action = torch.cat([z, torch.nn.functional.one_hot(td["action"], wae.num_actions).float()], -1)
+    reset = torch.cat([wae.reset_latent(torch.Size([count])), torch.zeros(count, wae.num_actions)], -1)
+    expected = torch.cat([latent_and_action, reset], 0)  # the data rows, then one reset row per episode start
+    if context == "state":
+        raw = torch.cat([td["state"], td["observation"]], -1)
+        expected = torch.cat([torch.cat([raw, torch.zeros(count, raw.shape[-1])], 0), expected], -1)
+    assert seen[0].shape == (n + count, loss.transition_critic.context_dim)
+    assert torch.allclose(seen[0], expected)
+    with pytest.raises(ValueError, match="transition_critic_context"):
+        WAEMDPLoss(wae, transition_critic_context="raw")
 
 
 def test_latent_bits_used_counts_bits_that_vary_over_the_batch():

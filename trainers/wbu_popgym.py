@@ -233,6 +233,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
             hidden=hidden,
             made_hidden=hidden,
             encoder_temperature=float(cfg.wae.encoder_temperature),
+            encoder_relaxation=str(cfg.wae.encoder_relaxation),
             transition_temperature=float(cfg.wae.transition_temperature),
             min_observation_variance=float(cfg.wae.min_observation_variance),
             activation=activation,
@@ -247,6 +248,8 @@ def build_agent(cfg: DictConfig, env) -> Agent:
             n_critic=int(cfg.wae.n_critic),
             critic_hidden=hidden,
             critic_activation=activation,
+            steady_state_over_transitions=bool(cfg.wae.steady_state_over_transitions),
+            transition_critic_context=str(cfg.wae.transition_critic_context),
         )
         updater = BeliefUpdater(
             observation_dim,
@@ -329,8 +332,14 @@ class Scalars:
         return row
 
 
-def wae_iteration(agent: Agent, buffer: ReplayBuffer, iteration: int) -> TensorDictBase:
-    """One WAE-MDP iteration (Algorithm 7): the critics step, the model every ``n_critic``-th time."""
+def wae_iteration(
+    agent: Agent, buffer: ReplayBuffer, iteration: int, *, max_grad_norm: float | None = None
+) -> TensorDictBase:
+    """One WAE-MDP iteration (Algorithm 7): the critics step, the model every ``n_critic``-th time.
+
+    ``max_grad_norm`` clips the critics' and the model's gradients, each group by its own global norm
+    (the authors' ``clip_by_global_norm``, 100 for the WAE-MDP).
+    """
     loss = agent.wae_loss
     out = loss(buffer.sample())
     step_model = loss.minimizer_step(iteration)
@@ -340,9 +349,13 @@ def wae_iteration(agent: Agent, buffer: ReplayBuffer, iteration: int) -> TensorD
     agent.optimizers["wae_max"].zero_grad(set_to_none=True)
     agent.optimizers["wae_min"].zero_grad(set_to_none=True)
     objective.backward()
-    agent.optimizers["wae_max"].step()
-    if step_model:
-        agent.optimizers["wae_min"].step()
+    stepping = ["wae_max", "wae_min"] if step_model else ["wae_max"]
+    for name in stepping:
+        optimizer = agent.optimizers[name]
+        if max_grad_norm is not None:
+            params = [p for group in optimizer.param_groups for p in group["params"]]
+            torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+        optimizer.step()
     return out.detach()
 
 
@@ -435,6 +448,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     crash_at = cfg.get("crash_at_frames")
     time_limit = cfg.get("time_limit_minutes")
     max_grad_norm = float(cfg.a2c.max_grad_norm)
+    wae_max_grad_norm = cfg.wae.get("max_grad_norm")
     normalizer_every = int(cfg.belief.normalizer_every)
     with_normalizer = bool(cfg.belief.normalizing_term)
     scalars = Scalars()
@@ -481,12 +495,14 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
                 if buffer is not None:
                     if not counters["pretrained"]:
                         for _ in range(int(cfg.wae.pretrain_updates)):
-                            scalars.add("wae", wae_iteration(agent, buffer, counters["wae_iterations"]))
+                            scalars.add("wae", wae_iteration(agent, buffer, counters["wae_iterations"],
+                                                            max_grad_norm=wae_max_grad_norm))
                             counters["wae_iterations"] += 1
                         counters["pretrained"] = True
                     start = time.perf_counter()
                     for _ in range(int(cfg.wae.updates_per_iteration)):
-                        scalars.add("wae", wae_iteration(agent, buffer, counters["wae_iterations"]))
+                        scalars.add("wae", wae_iteration(agent, buffer, counters["wae_iterations"],
+                                                            max_grad_norm=wae_max_grad_norm))
                         counters["wae_iterations"] += 1
                     scalars.add("time", {"wae_ms": 1e3 * (time.perf_counter() - start)})
                 normalize = with_normalizer and counters["a2c_updates"] % normalizer_every == 0

@@ -48,6 +48,7 @@ __all__ = [
     "AutoregressiveRelaxedBernoulliDistribution",
     "binary_concrete_log_prob",
     "binary_concrete_log_prob_from_logit",
+    "logistic_noise",
 ]
 
 
@@ -90,7 +91,8 @@ def binary_concrete_log_prob_from_logit(logit_value: Tensor, logits: Tensor, tem
     return math.log(temperature) - noise - 2.0 * F.softplus(-noise) + F.softplus(-logit_value) + F.softplus(logit_value)
 
 
-def _logistic_noise(shape: torch.Size, like: Tensor) -> Tensor:
+def logistic_noise(shape: torch.Size, like: Tensor) -> Tensor:
+    """Standard logistic noise ``log U - log(1 - U)``, ``U ~ U(0, 1)``, of ``like``'s dtype and device."""
     eps = torch.finfo(like.dtype).eps
     u = torch.rand(shape, dtype=like.dtype, device=like.device).clamp(eps, 1.0 - eps)
     return torch.log(u) - torch.log1p(-u)
@@ -345,7 +347,7 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
             if hard:
                 bit = torch.bernoulli(torch.sigmoid(logit))
             else:
-                u = (logit + _logistic_noise(logit.shape, logit)) / self.temperature
+                u = (logit + logistic_noise(logit.shape, logit)) / self.temperature
                 bit = torch.sigmoid(u)
                 us.append(u)
             bits.append(bit)

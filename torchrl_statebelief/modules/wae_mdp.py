@@ -19,6 +19,10 @@ component                                what it is
 ``state_decoder`` Ψ^S(z)                 deterministic MLP → state features
 ``observation_decoder`` Ō_μ(z)           deterministic MLP → observation features (the Gaussian's mean)
 ``observation_variance`` Ō_σ(z)          MLP → variance ``min_variance + softplus(·)`` (Remark 5.2)
+``latent_policy`` π̄(a | z)               MLP → action logits; a relaxed one-hot (Gumbel-softmax) sample. It
+                                         distils the behaviour policy into the latent space, so that the
+                                         steady-state regularizer can compare whole latent transitions
+                                         ``(z, a, z')`` (Delgrange et al. 2023; the authors' ``distillation``)
 =======================================  ==================================================================
 
 Inputs are float feature vectors. An integer index per env (a tabular state or observation,
@@ -43,11 +47,12 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torch.distributions import Independent, Normal
+from torch.distributions import Independent, Normal, RelaxedOneHotCategorical
 
 from torchrl_statebelief.modules.relaxed_bernoulli import (
     AutoregressiveRelaxedBernoulli,
     AutoregressiveRelaxedBernoulliDistribution,
+    logistic_noise,
 )
 
 __all__ = [
@@ -268,7 +273,16 @@ class WAEMDP(nn.Module):
         encoder_temperature: ``λ_enc``. Defaults to 0.67 (RepeatPrevious).
         transition_temperature: ``λ_P`` of P̄. Defaults to 0.5 (RepeatPrevious).
         prior_temperature: temperature of the prior ξ̄. Defaults to ``transition_temperature``.
+        latent_policy_temperature: temperature of π̄'s relaxed one-hot samples. Defaults to the
+            authors' ``1 / (1.5 (num_actions - 1))`` (1 with a single action).
         min_observation_variance: the variance floor of Ō. Defaults to ``1e-3``.
+        encoder_relaxation: the training-mode bits of φ. ``"sigmoid"`` (the authors'): the
+            deterministic ``sigmoid(2x / λ_enc)``; ``"logistic"``: a relaxed Bernoulli sample
+            ``sigmoid((x + L) / λ_enc)``, ``L ~ Logistic(0, 1)``; ``"straight_through"``: the hard bits
+            ``x > 0`` with the gradient of ``sigmoid(2x / λ_enc)``. With ``"sigmoid"`` the decoders can
+            read information from small variations of nearly saturated bits, which the hard codes the
+            belief works with lose (``bench/wae_mdp_fit.py``); the other two leave only decisive bits
+            informative. Defaults to ``"sigmoid"``.
         activation: activation class. Defaults to :class:`torch.nn.ELU`.
 
     Examples:
@@ -285,6 +299,8 @@ class WAEMDP(nn.Module):
         True
     """
 
+    ENCODER_RELAXATIONS = ("sigmoid", "logistic", "straight_through")
+
     def __init__(
         self,
         state_dim: int,
@@ -299,7 +315,9 @@ class WAEMDP(nn.Module):
         encoder_temperature: float = 0.67,
         transition_temperature: float = 0.5,
         prior_temperature: float | None = None,
+        latent_policy_temperature: float | None = None,
         min_observation_variance: float = 1e-3,
+        encoder_relaxation: str = "sigmoid",
         activation: type[nn.Module] = nn.ELU,
     ) -> None:
         super().__init__()
@@ -321,8 +339,18 @@ class WAEMDP(nn.Module):
         self.latent_dim = latent_bits
         self.event_dim = latent_bits - 1
         self.encoder_temperature = float(encoder_temperature)
+        if encoder_relaxation not in self.ENCODER_RELAXATIONS:
+            raise ValueError(
+                f"encoder_relaxation must be one of {self.ENCODER_RELAXATIONS}, got {encoder_relaxation!r}."
+            )
+        self.encoder_relaxation = encoder_relaxation
         self.min_observation_variance = float(min_observation_variance)
         prior_temperature = transition_temperature if prior_temperature is None else prior_temperature
+        if latent_policy_temperature is None:
+            latent_policy_temperature = 1.0 / (1.5 * (num_actions - 1)) if num_actions > 1 else 1.0
+        if not latent_policy_temperature > 0:
+            raise ValueError(f"latent_policy_temperature must be > 0, got {latent_policy_temperature!r}.")
+        self.latent_policy_temperature = float(latent_policy_temperature)
 
         self.encoder = StateObservationEncoder(
             state_dim,
@@ -346,6 +374,7 @@ class WAEMDP(nn.Module):
         self.state_decoder = mlp(self.latent_dim, hidden, state_dim, activation=activation)
         self.observation_decoder = mlp(self.latent_dim, hidden, observation_dim, activation=activation)
         self.observation_variance = mlp(self.latent_dim, hidden, observation_dim, activation=activation)
+        self.latent_policy = mlp(self.latent_dim, hidden, num_actions, activation=activation)
 
     # -------------------------------------------------------------- helpers
     def _latent(self, latent: Tensor, name: str = "latent") -> Tensor:
@@ -401,6 +430,10 @@ class WAEMDP(nn.Module):
     ) -> Tensor:
         """φ(s, o): relaxed bits ``sigmoid(2x / λ_enc)`` (or hard ``x > 0``) with reset bit 0.
 
+        ``encoder_relaxation`` (constructor) chooses the relaxed bits: ``"logistic"`` draws fresh
+        logistic noise at every call, ``"straight_through"`` returns hard bits carrying the
+        sigmoid's gradient.
+
         Args:
             state: ``[*B, state_dim]`` features or ``[*B]`` indices.
             observation: ``[*B, observation_dim]`` features or ``[*B]`` indices.
@@ -412,7 +445,14 @@ class WAEMDP(nn.Module):
         logits = self.encode_logits(state, observation, batch_shape=batch_shape)
         if hard is None:
             hard = not self.training
-        bits = (logits > 0).to(logits.dtype) if hard else torch.sigmoid(2.0 * logits / self.encoder_temperature)
+        if hard:
+            bits = (logits > 0).to(logits.dtype)
+        elif self.encoder_relaxation == "logistic":
+            bits = torch.sigmoid((logits + logistic_noise(logits.shape, logits)) / self.encoder_temperature)
+        else:
+            bits = torch.sigmoid(2.0 * logits / self.encoder_temperature)
+            if self.encoder_relaxation == "straight_through":
+                bits = bits + ((logits > 0).to(logits.dtype) - bits).detach()
         return self.with_reset_bit(bits, 0.0)
 
     # ------------------------------------------------------------ dynamics
@@ -481,3 +521,17 @@ class WAEMDP(nn.Module):
         mean = self.observation_mean(latent, detach_parameters=detach_parameters)
         var = self.observation_var(latent, detach_parameters=detach_parameters)
         return Independent(Normal(mean, var.sqrt(), validate_args=False), 1)
+
+    def latent_policy_distribution(self, latent: Tensor) -> RelaxedOneHotCategorical:
+        """π̄(· | z): a relaxed one-hot categorical over the actions (reparameterised samples).
+
+        Examples:
+            >>> wae = WAEMDP(2, 2, 3, 4, hidden=(8,), encoder_hidden=(8,), made_hidden=(8,))
+            >>> a = wae.latent_policy_distribution(wae.reset_latent(torch.Size([5]))).rsample()
+            >>> a.shape, bool(torch.allclose(a.sum(-1), torch.ones(5)))
+            (torch.Size([5, 3]), True)
+        """
+        logits = self.latent_policy(self._latent(latent))
+        return RelaxedOneHotCategorical(
+            torch.tensor(self.latent_policy_temperature, dtype=logits.dtype, device=logits.device), logits=logits
+        )

@@ -10,18 +10,24 @@ key                        term (batch mean)
 ``loss_reconstruction``    ``‖s - Ψ^S(z)‖₂ + ‖o - Ō_μ(z)‖₂ + ‖s' - Ψ^S(z')‖₂ + ‖o' - Ō_μ(z')‖₂`` (norms,
                            not squares: the WAE cost)
 ``loss_reward``            ``|r - R̄(z, a, z')|`` (``L_R`` of §5.3.2)
-``loss_steady_state``      ``α_ss · [F_ξ(z) - F_ξ(z̃)]``, ``z̃ ~ ξ̄`` (the latent prior): the dual estimate of
-                           ``W(φ ξ_π, ξ̄)``
-``loss_transition``        ``α_P · [F_P(z' | z, a) - F_P(z̃' | z, a)]``, ``z̃' ~ P̄(· | z, a)``: the local
-                           Wasserstein ``L_P`` (critic conditioned on ``(z, a)``); with ``is_init`` rows, also
-                           the reset transition ``z_I --0--> φ(s_0, o_0)`` (learns ``P̄(· | z_I, 0)``)
+``loss_steady_state``      ``α_ss · [F_ξ(z, a, ẑ') - F_ξ(z̄, ā, z̄')]`` with ``ẑ' ~ P̄(· | z, a)`` and the latent
+                           model's own transition ``z̄ ~ ξ̄`` (the latent prior), ``ā ~ π̄(· | z̄)`` (the latent
+                           policy), ``z̄' ~ P̄(· | z̄, ā)``: the dual estimate of the steady-state Wasserstein
+                           over latent transitions (Delgrange et al. 2023; the authors' ``distillation``).
+                           ``steady_state_over_transitions=False``: ``F_ξ(z) - F_ξ(z̄)`` over states only
+``loss_transition``        ``α_P · [F_P(z' | c) - F_P(ẑ' | c)]``, ``ẑ' ~ P̄(· | z, a)``: the local Wasserstein
+                           ``L_P``, the critic conditioned on ``c = (s, o, a, z)`` (the authors') or on
+                           ``c = (z, a)`` (``transition_critic_context="latent"``); with ``is_init`` rows, also
+                           the reset transition ``z_I --0--> φ(s_0, o_0)`` (learns ``P̄(· | z_I, 0)``; its
+                           state and observation context is zeros, the reset bit tells it apart)
 ``loss_observation``       ``w_O · [F_Ω(o') - F_Ω(õ')]``, ``õ' ~ N(sg Ō_μ(z'), Ō_σ²(sg z'))``: trains the
                            variance network Ō_σ only (Algorithm 7, ``L_O``)
 =========================  =================================================================================
 
 and the *maximiser* (the three critics) gets ``loss_critic = -(W_ss + W_P + W_O) + λ_GP (GP_ξ + GP_P)
 + λ_GP^Ω GP_Ω``, with the gradient penalty ``E (‖∇_x F(x̂)‖ - 1)²`` at random interpolates
-(Gulrajani et al. 2017; :func:`gradient_penalty`).
+(Gulrajani et al. 2017; :func:`gradient_penalty`): of whole latent transitions for ``F_ξ``, of the
+next latent state (the context fixed) for ``F_P``.
 
 **Gradients are split by construction.** The minimiser's terms evaluate the critics with
 detached parameters; the critic's terms see detached inputs. So one ``backward`` of the sum of
@@ -164,6 +170,12 @@ class WAEMDPLoss(LossModule):
         critic_activation: the critics' activation. Defaults to :class:`torch.nn.ELU`.
         initial_transitions: learn ``P̄(· | z_I, 0)`` from the rows flagged ``"is_init"`` (written by
             TorchRL's ``InitTracker``); the key is then required. Defaults to ``True``.
+        steady_state_over_transitions: compare latent transitions ``(z, a, z')`` in the steady-state
+            regularizer, which trains P̄ and the latent policy π̄ with the prior (the WAE-MDP's
+            objective); ``False`` compares latent states only. Defaults to ``True``.
+        transition_critic_context: what the transition critic is conditioned on: ``"state"``, the
+            raw ``(s, o, a)`` and ``z`` (the authors'), or ``"latent"``, ``(z, a)``. Defaults to
+            ``"state"``.
 
     Keys (``set_keys``): ``state``, ``observation``, ``action``, ``reward`` (read under
     ``"next"``), ``is_init``. ``state`` and ``observation`` are read at the root and under ``"next"``.
@@ -224,10 +236,16 @@ class WAEMDPLoss(LossModule):
         critic_hidden: Sequence[int] = (128, 128),
         critic_activation: type[nn.Module] = nn.ELU,
         initial_transitions: bool = True,
+        steady_state_over_transitions: bool = True,
+        transition_critic_context: str = "state",
     ) -> None:
         super().__init__()
         if isinstance(n_critic, bool) or not isinstance(n_critic, int) or n_critic < 1:
             raise ValueError(f"n_critic must be a positive int, got {n_critic!r}.")
+        if transition_critic_context not in ("state", "latent"):
+            raise ValueError(
+                f"transition_critic_context must be 'state' or 'latent', got {transition_critic_context!r}."
+            )
         self.wae_mdp = wae_mdp
         self.steady_state_coef = float(steady_state_coef)
         self.transition_coef = float(transition_coef)
@@ -238,10 +256,16 @@ class WAEMDPLoss(LossModule):
         self.observation_gradient_penalty_coef = float(observation_gradient_penalty_coef)
         self.n_critic = n_critic
         self.initial_transitions = bool(initial_transitions)
-        latent, events = wae_mdp.latent_dim, wae_mdp.event_dim
-        self.steady_state_critic = LipschitzCritic(events, hidden=critic_hidden, activation=critic_activation)
+        self.steady_state_over_transitions = bool(steady_state_over_transitions)
+        self.transition_critic_context = transition_critic_context
+        latent, events, actions = wae_mdp.latent_dim, wae_mdp.event_dim, wae_mdp.num_actions
+        steady_dim = 2 * events + actions if self.steady_state_over_transitions else events
+        context_dim = latent + actions
+        if transition_critic_context == "state":
+            context_dim += wae_mdp.state_dim + wae_mdp.observation_dim
+        self.steady_state_critic = LipschitzCritic(steady_dim, hidden=critic_hidden, activation=critic_activation)
         self.transition_critic = LipschitzCritic(
-            events, context_dim=latent + wae_mdp.num_actions, hidden=critic_hidden, activation=critic_activation
+            events, context_dim=context_dim, hidden=critic_hidden, activation=critic_activation
         )
         self.observation_critic = LipschitzCritic(
             wae_mdp.observation_dim, hidden=critic_hidden, activation=critic_activation
@@ -329,8 +353,9 @@ class WAEMDPLoss(LossModule):
         ).norm(dim=-1)
         reward_error = (reward - wae.reward(z, action, z_next)).abs()
 
-        # local transition Wasserstein, conditioned on (z, a); plus the reset transitions
+        # local transition Wasserstein, conditioned on (s, o, a, z) or (z, a); plus the reset transitions
         latents, actions, targets = z, action, z_next[..., :-1]
+        inputs = [state, observation]
         if self.initial_transitions:
             first = require(td, k.is_init, name).reshape(n, -1).any(-1)
             if bool(first.any()):
@@ -338,15 +363,26 @@ class WAEMDPLoss(LossModule):
                 latents = torch.cat([latents, wae.reset_latent(torch.Size([count]), dtype=z.dtype)], 0)
                 actions = torch.cat([actions, action.new_zeros(count, wae.num_actions)], 0)
                 targets = torch.cat([targets, z[first][..., :-1]], 0)
+                inputs = [torch.cat([x, x.new_zeros(count, x.shape[-1])], 0) for x in inputs]
         predicted = wae.transition_distribution(latents, actions).rsample()
         context = torch.cat([latents, actions], -1)
+        if self.transition_critic_context == "state":
+            context = torch.cat([*inputs, context], -1)
         w_transition_min, w_transition = _critic_terms(self.transition_critic, targets, predicted, context)
         gp_transition = gradient_penalty(self.transition_critic, targets, predicted, context)
 
-        # steady state: encoded states against the latent prior
+        # steady state: the encoded data against the latent model's own stationary behaviour
         prior_sample = wae.prior_distribution(batch).rsample()
-        w_steady_min, w_steady = _critic_terms(self.steady_state_critic, z[..., :-1], prior_sample, None)
-        gp_steady = gradient_penalty(self.steady_state_critic, z[..., :-1], prior_sample)
+        if self.steady_state_over_transitions:
+            prior_latent = wae.with_reset_bit(prior_sample, 0.0)
+            prior_action = wae.latent_policy_distribution(prior_latent).rsample()
+            prior_next = wae.transition_distribution(prior_latent, prior_action).rsample()
+            encoded = torch.cat([z[..., :-1], action, predicted[:n]], -1)
+            generated = torch.cat([prior_sample, prior_action, prior_next], -1)
+        else:
+            encoded, generated = z[..., :-1], prior_sample
+        w_steady_min, w_steady = _critic_terms(self.steady_state_critic, encoded, generated, None)
+        gp_steady = gradient_penalty(self.steady_state_critic, encoded, generated)
 
         # observation regularizer: trains the variance network only
         z_obs = z_next.detach()
