@@ -5,22 +5,25 @@
     python bench/wae_mdp_fit.py --settings "wae.reconstruction_coef=300" "wae.steady_state_coef=0"
 
 WBU's belief can only be as good as the WAE-MDP's latent space: if the encoder ignores the state,
-no belief over latent states helps the policy. This fits the trainer's WAE-MDP (``build_agent`` of
-``trainers/wbu_popgym.py``, the env's config) on ``--frames`` transitions of the uniform random
-policy, ``--iterations`` WAE-MDP iterations (the critics every iteration, the model every
-``wae.n_critic``-th; ``wae.n_critic=1`` by default here, so that every iteration is a model step),
-once per ``--settings`` entry (space-separated Hydra overrides; ``""`` is the env's config as is).
-Reported per setting: the state and observation reconstruction errors (``‖s − Ψ^S(z)‖₂`` summed
-over ``s`` and ``s'``, as ``WAEMDPLoss`` logs them) at the start and the end, the two Wasserstein
-estimates and ``latent_bits_used`` (0 = a collapsed encoder) on a held-out batch, and the share
-of encoder logits saturated beyond ``|2x/λ| > 10`` (no gradient reaches a saturated bit), and the
-codes' softness, the mean distance of a relaxed bit to {0, 1} (0.5 at most): the belief samples
-near-binary codes, so a latent space learned on soft ones (softness ≳ 0.3) gives it decoders and a
-transition model evaluated off their training data. The latent MDP as the belief sees it, on binary
-codes: the state error of the decoded hard codes ``‖s − Ψ^S(φ_hard(s, o))‖₂`` (one state, not summed)
-and P̄'s bit error, the share of bits of a hard sample of ``P̄(· | φ_hard(s, o), a)`` that differ
-from ``φ_hard(s', o')`` (RepeatPrevious: the next state is the current one shifted plus one random
-card, so a P̄ that models the dynamics gets most bits right).
+or P̄ ignores its context, no belief over latent states helps the policy. This fits the trainer's
+WAE-MDP (``build_agent`` of ``trainers/wbu_popgym.py``, the env's config) on ``--frames``
+transitions of the uniform random policy, ``--iterations`` WAE-MDP iterations (the critics every
+iteration, the model every ``wae.n_critic``-th: the env config's unless ``--n-critic``), once per
+``--settings`` entry (space-separated Hydra overrides; ``""`` is the env's config as is), and
+measures on a held-out batch (at the end, and every ``--measure-every`` iterations; measuring draws
+no random numbers from the fit's stream, so it does not change the fit):
+
+* the state and observation reconstruction errors (``‖s − Ψ^S(z)‖₂`` summed over ``s`` and ``s'``,
+  as ``WAEMDPLoss`` logs them), the two Wasserstein estimates, ``latent_bits_used`` (hard bits that
+  vary over the batch; 0 = a collapsed encoder), the share of encoder logits saturated beyond
+  ``|2x/λ| > 10`` and the codes' softness (mean distance of ``sigmoid(2x/λ)`` to {0, 1}, 0.5 at most);
+* the latent MDP on binary codes, as the belief sees it: the state error of one decoded hard code
+  ``‖s − Ψ^S(φ_hard(s, o))‖₂`` (RepeatPrevious: ≈ 2.45 is the mean-state guess) and P̄'s bit error
+  against ``φ_hard(s', o')``;
+* P̄'s prediction, decoded: ``‖s' − Ψ^S(z̃')‖₂`` for ``z̃' ~ P̄(· | z, a)`` from the relaxed codes P̄ is
+  trained on, against the encoder's own ``‖s' − Ψ^S(z')‖₂`` and against P̄ given a shuffled context
+  (another transition's ``z``): a P̄ that models the dynamics is well below the shuffled value.
+
 Writes ``bench/results/wae_mdp_fit.{json,md}``.
 """
 
@@ -43,11 +46,11 @@ from script_loader import load_script
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).parent / "results"
 DEFAULT_SETTINGS = (
-    "wae.reconstruction_coef=1",  # the authors' alpha_ss = 100, alpha_P = 80 against our cost at weight 1
-    "wae.reconstruction_coef=100",
-    "wae.reconstruction_coef=300",
-    "",  # the env's config (reconstruction_coef 1000)
-    "wae.steady_state_coef=0 wae.transition_coef=0",  # a plain auto-encoder
+    "",  # the env's config: straight-through encoder, reconstruction_coef 1000
+    "wae.encoder_relaxation=sigmoid",  # the authors' deterministic relaxed encoder
+    "wae.encoder_relaxation=sigmoid wae.reconstruction_coef=10",  # ... with a weight close to the authors' balance
+    "wae.encoder_relaxation=straight_through wae.reconstruction_coef=100",
+    "wae.encoder_relaxation=logistic wae.reconstruction_coef=100",
 )
 
 
@@ -157,26 +160,38 @@ def main() -> None:
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
     lines = [
-        "# WAE-MDP offline fit: does the latent space encode the state?",
+        "# WAE-MDP offline fit: does the latent space encode the state, does P̄ model the dynamics?",
         "",
         f"`python bench/wae_mdp_fit.py --env {args.env} --iterations {args.iterations}` — {report['machine']}; "
         f"load average {load_before:.2f} before, {report['load_average'][1]:.2f} after; {args.frames:,} random-policy "
-        f"transitions, seed {args.seed}, {args.iterations} iterations (every one a model step: `wae.n_critic=1`). "
-        "Errors on a held-out batch; state / observation reconstruction are `‖s − Ψ^S(z)‖₂` summed over s and s'.",
+        f"transitions, seed {args.seed}, {args.iterations} iterations (model steps: every n_critic-th). Errors on a "
+        "held-out batch; state / observation reconstruction are `‖s − Ψ^S(z)‖₂` summed over s and s'; the hard-code "
+        "state error is one state's (RepeatPrevious' mean-state guess ≈ 2.45); next-state errors `‖s' − Ψ^S(·)‖₂` of "
+        "the encoder's z', of P̄'s sample from z and of P̄'s sample from a shuffled z.",
         "",
-        "| setting | state rec. start → end | obs. rec. start → end | W steady state | W transition "
-        "| bits used | saturated logits | code softness | state error, hard codes | P̄ bit error | s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| setting | n_critic | state rec. start → end | obs. rec. start → end | W steady state | W transition "
+        "| bits used | saturated logits | code softness | state error, hard codes | P̄ bit error "
+        "| next state: encoder / P̄ / P̄ shuffled | s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         s, e = row["start"], row["end"]
         lines.append(
-            f"| `{row['setting']}` | {s['reconstruction_state']:.2f} → {e['reconstruction_state']:.2f} "
+            f"| `{row['setting']}` | {row['n_critic']} | {s['reconstruction_state']:.2f} → {e['reconstruction_state']:.2f} "
             f"| {s['reconstruction_observation']:.2f} → {e['reconstruction_observation']:.2f} "
             f"| {e['wasserstein_steady_state']:.2f} | {e['wasserstein_transition']:.2f} | {e['latent_bits_used']} "
             f"| {e['saturated_logits']:.0%} | {e['code_softness']:.3f} | {e['state_error_hard_codes']:.2f} "
-            f"| {e['transition_bit_error']:.3f} | {row['seconds']:.0f} |"
+            f"| {e['transition_bit_error']:.3f} | {e['next_state_error_encoder']:.2f} / "
+            f"{e['next_state_error_transition']:.2f} / {e['next_state_error_shuffled']:.2f} | {row['seconds']:.0f} |"
         )
+    if any(row["curve"] for row in rows):
+        lines += ["", "Along the fits (iteration: bits used, state error of hard codes, next state encoder / P̄ / "
+                  "P̄ shuffled):", "", "| setting | " + " | ".join(str(p["iteration"]) for p in rows[0]["curve"]) + " |",
+                  "|---|" + "---|" * len(rows[0]["curve"])]
+        for row in rows:
+            cells = [f"{p['latent_bits_used']}, {p['state_error_hard_codes']:.2f}, {p['next_state_error_encoder']:.2f} / "
+                     f"{p['next_state_error_transition']:.2f} / {p['next_state_error_shuffled']:.2f}" for p in row["curve"]]
+            lines.append(f"| `{row['setting']}` | " + " | ".join(cells) + " |")
     args.output.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print(f"wrote {args.output.with_suffix('.md')}")
 

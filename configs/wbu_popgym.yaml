@@ -37,7 +37,14 @@ collector:
 wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   latent_bits: 20       # incl. the reset bit
   encoder_temperature: 0.67
-  encoder_relaxation: sigmoid  # sigmoid (the authors') | logistic | straight_through (WAEMDP docstring)
+  # The encoder's training-mode bits (WAEMDP docstring): sigmoid (the authors') | logistic | straight_through.
+  # straight_through: hard bits forward, the sigmoid's gradient backward. With the authors' sigmoid our decoders read
+  # the state from small variations of nearly saturated bits, so the hard codes carry nothing (state error of a
+  # decoded hard code = the mean-state guess) and P̄, which models binary-ish relaxed samples, cannot fit the soft
+  # codes: its decoded predictions are no better with a shuffled context. With straight_through the hard codes are
+  # informative and P̄ uses its context (bench/results/wae_mdp_fit.md); P̄ itself learns the dynamics of known binary
+  # codes from the Wasserstein loss alone (bench/results/wae_transition_oracle.md).
+  encoder_relaxation: straight_through
   transition_temperature: 0.5
   min_observation_variance: 1.0e-3
   # Weight of the reconstruction term (Euclidean norms, FACTS.md). 1000, not 1: with our cost at weight 1 the

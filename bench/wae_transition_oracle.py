@@ -1,0 +1,151 @@
+"""Can P̄ learn RepeatPrevious' dynamics when the latent codes are known? (The WAE-MDP's P̄ and critic, no encoder.)
+
+    python bench/wae_transition_oracle.py                    # the Wasserstein objective and maximum likelihood
+    python bench/wae_transition_oracle.py --iterations 20000 --n-critic 5
+
+WBU's belief can only carry memory forward if the latent transition P̄ models the dynamics. This
+separates P̄ from the encoder: every RepeatPrevious state is coded by hand as 2 bits per card
+(8 cards = 16 bits, then 3 constant zero bits: the 19 learned bits of the trainer's WAE-MDP), and
+the trainer's P̄ (``build_agent`` of ``trainers/wbu_popgym.py``, the env's config) is fitted on
+``--frames`` random-policy transitions, by
+
+* ``wasserstein``: the local transition loss of ``WAEMDPLoss`` alone, a critic ``F(z' | z, a)``
+  (the trainer's critic widths) with gradient penalty ``λ_GP`` stepping every iteration, P̄ every
+  ``--n-critic``-th, Adam at the config's rates;
+* ``likelihood``: maximum likelihood of the hard next codes (``log_prob_hard``), one step per iteration.
+
+The next state is the current one shifted by one card plus a random new card, so a P̄ that has
+learned the dynamics predicts the 14 shifted bits (and the 3 constant ones) exactly and the 2 new
+bits at chance. Reported: the share of correct bits of hard P̄ samples on held-out transitions,
+per group, along the fit. Writes ``bench/results/wae_transition_oracle.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_dir
+from torchrl.envs import InitTracker, TransformedEnv
+
+from report import write_report
+from script_loader import load_script
+from torchrl_statebelief.modules.wae_mdp import LipschitzCritic, call_with_detached_parameters
+from torchrl_statebelief.objectives import gradient_penalty
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = Path(__file__).parent / "results"
+CARDS, SUITS = 8, 4
+HELD_OUT = 512
+
+
+def card_codes(state: torch.Tensor, event_dim: int) -> torch.Tensor:
+    """2 bits per card of RepeatPrevious' state features (8 one-hot suits first), zero-padded to ``event_dim``."""
+    suits = state[..., : CARDS * SUITS].reshape(*state.shape[:-1], CARDS, SUITS).argmax(-1)
+    bits = torch.stack([suits // 2, suits % 2], -1).reshape(*state.shape[:-1], 2 * CARDS).to(state.dtype)
+    return torch.cat([bits, bits.new_zeros(*bits.shape[:-1], event_dim - 2 * CARDS)], -1)
+
+
+def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int, seed: int, points: int) -> dict:
+    """One fit of a fresh P̄; returns its accuracy curve."""
+    with initialize_config_dir(config_dir=str(trainer.CONFIG_DIR), version_base=None):
+        cfg = compose(config_name="wbu_popgym", overrides=["env=repeat_previous"])
+    torch.manual_seed(seed)
+    env = TransformedEnv(trainer.make_base_env(cfg, num_envs=16, seed=seed), InitTracker())
+    wae = trainer.build_agent(cfg, env).wae_loss.wae_mdp
+    data = env.rollout(frames // 16, break_when_any_done=False).reshape(-1)
+    z = wae.with_reset_bit(card_codes(data["state"], wae.event_dim), 0.0)
+    z_next = card_codes(data["next", "state"], wae.event_dim)
+    action = wae.one_hot(data["action"], data.batch_size)
+    train, held = slice(0, len(z) - HELD_OUT), slice(len(z) - HELD_OUT, len(z))
+    critic = LipschitzCritic(wae.event_dim, context_dim=wae.latent_dim + wae.num_actions, hidden=tuple(cfg.model.hidden))
+    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=float(cfg.wae.lr_max))
+    optimizer = torch.optim.Adam(wae.transition.parameters(), lr=float(cfg.wae.lr_min))
+    penalty = float(cfg.wae.gradient_penalty_coef)
+
+    def accuracy(iteration: int) -> dict:
+        with torch.random.fork_rng(), torch.no_grad():
+            predicted = wae.transition_distribution(z[held], action[held]).sample_hard((8,))
+        right = (predicted == z_next[held]).float().mean((0, 1))
+        return {"iteration": iteration, "shifted": float(right[: 2 * CARDS - 2].mean()),
+                "new_card": float(right[2 * CARDS - 2: 2 * CARDS].mean()), "constant": float(right[2 * CARDS:].mean())}
+
+    curve = [accuracy(0)]
+    began = time.perf_counter()
+    for iteration in range(1, iterations + 1):
+        rows = torch.randint(train.stop, (int(cfg.wae.batch_size),))
+        context = torch.cat([z[rows], action[rows]], -1)
+        distribution = wae.transition_distribution(z[rows], action[rows])
+        if objective == "likelihood":
+            loss = -distribution.log_prob_hard(z_next[rows]).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        else:
+            fake = distribution.rsample()
+            real = z_next[rows]
+            critic_loss = -(critic(real, context) - critic(fake.detach(), context)).mean()
+            critic_loss = critic_loss + penalty * gradient_penalty(critic, real, fake, context)
+            critic_optimizer.zero_grad()
+            optimizer.zero_grad()
+            step_model = iteration % n_critic == 0
+            total = critic_loss
+            if step_model:  # P̄ raises the frozen critic at its samples
+                total = total - call_with_detached_parameters(critic, fake, context).mean()
+            total.backward()
+            critic_optimizer.step()
+            if step_model:
+                optimizer.step()
+        if iteration % max(1, iterations // points) == 0:
+            curve.append(accuracy(iteration))
+    return {"objective": objective, "iterations": iterations, "n_critic": n_critic if objective != "likelihood" else 1,
+            "curve": curve, "seconds": time.perf_counter() - began}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--iterations", type=int, default=10_000)
+    parser.add_argument("--likelihood-iterations", type=int, default=2_000)
+    parser.add_argument("--n-critic", type=int, default=5)
+    parser.add_argument("--frames", type=int, default=20_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", type=Path, default=RESULTS / "wae_transition_oracle.json")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    trainer = load_script(REPO / "trainers" / "wbu_popgym.py", "wbu_popgym")
+    load_before = os.getloadavg()[0]
+    runs = [
+        fit(trainer, "wasserstein", frames=args.frames, iterations=args.iterations, n_critic=args.n_critic,
+            seed=args.seed, points=10),
+        fit(trainer, "likelihood", frames=args.frames, iterations=args.likelihood_iterations, n_critic=1,
+            seed=args.seed, points=10),
+    ]
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1"
+    report = {"frames": args.frames, "seed": args.seed, "machine": machine,
+              "load_average": [load_before, os.getloadavg()[0]], "runs": runs}
+    lines = [
+        "# P̄ on known codes: can the latent transition learn RepeatPrevious' dynamics?",
+        "",
+        f"`python bench/wae_transition_oracle.py --iterations {args.iterations} --n-critic {args.n_critic}` — "
+        f"{machine}; load average {load_before:.2f} before, {report['load_average'][1]:.2f} after; "
+        f"{args.frames:,} random-policy transitions, seed {args.seed}. Codes by hand: 2 bits per card, 3 constant bits. "
+        "Share of correct bits of hard P̄ samples on 512 held-out transitions (ideal: shifted and constant 1.0, "
+        "new card 0.5).",
+        "",
+    ]
+    for run in runs:
+        steps = "P̄ steps every " + (f"{run['n_critic']}-th iteration" if run["n_critic"] > 1 else "iteration")
+        lines += [f"## {run['objective']} ({steps}, {run['seconds']:.0f} s)", "",
+                  "| iteration | shifted bits | new card bits | constant bits |", "|---|---|---|---|"]
+        lines += [f"| {p['iteration']} | {p['shifted']:.3f} | {p['new_card']:.3f} | {p['constant']:.3f} |"
+                  for p in run["curve"]]
+        lines.append("")
+    print(write_report(args.output, report, lines))
+
+
+if __name__ == "__main__":
+    main()
