@@ -41,6 +41,7 @@ from hydra import compose, initialize_config_dir
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 
+from report import write_report
 from script_loader import load_script
 
 REPO = Path(__file__).resolve().parents[1]
@@ -157,12 +158,12 @@ def main() -> None:
     report = {"env": args.env, "frames": args.frames, "iterations": args.iterations, "seed": args.seed,
               "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1",
               "load_average": [load_before, os.getloadavg()[0]], "rows": rows}
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
+    command = f"python bench/wae_mdp_fit.py --env {args.env} --iterations {args.iterations}" + (
+        f" --measure-every {args.measure_every}" if args.measure_every else "")
     lines = [
         "# WAE-MDP offline fit: does the latent space encode the state, does P̄ model the dynamics?",
         "",
-        f"`python bench/wae_mdp_fit.py --env {args.env} --iterations {args.iterations}` — {report['machine']}; "
+        f"`{command}` — {report['machine']}; "
         f"load average {load_before:.2f} before, {report['load_average'][1]:.2f} after; {args.frames:,} random-policy "
         f"transitions, seed {args.seed}, {args.iterations} iterations (model steps: every n_critic-th). Errors on a "
         "held-out batch; state / observation reconstruction are `‖s − Ψ^S(z)‖₂` summed over s and s'; the hard-code "
@@ -192,7 +193,7 @@ def main() -> None:
             cells = [f"{p['latent_bits_used']}, {p['state_error_hard_codes']:.2f}, {p['next_state_error_encoder']:.2f} / "
                      f"{p['next_state_error_transition']:.2f} / {p['next_state_error_shuffled']:.2f}" for p in row["curve"]]
             lines.append(f"| `{row['setting']}` | " + " | ".join(cells) + " |")
-    args.output.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    write_report(args.output.with_suffix(".json"), report, lines)
     print(f"wrote {args.output.with_suffix('.md')}")
 
 

@@ -9,7 +9,8 @@ components (FACTS.md "WBU", Definition 5.1):
 component                                what it is
 =======================================  ==================================================================
 ``encoder`` φ(s, o)                      MLP per input, fused MLP → logits ``x``; relaxed bits
-                                         ``sigmoid(2x / λ_enc)`` in training, hard bits ``x > 0`` in eval
+                                         ``sigmoid(2x / λ_enc)`` in training (or, ``encoder_relaxation``,
+                                         noisy or straight-through ones), hard bits ``x > 0`` in eval
 ``transition`` P̄(z' | z, a)              :class:`AutoregressiveRelaxedBernoulli` over the learned bits,
                                          conditioned on ``[z, one-hot a]``; ``P̄(· | z_I, 0)`` is the
                                          initial latent distribution
