@@ -15,7 +15,9 @@ Reported: the mean Euclidean state error of each (and of the constant guess "the
 no-information baseline), and on RepeatPrevious the accuracy of the oldest suit (the one the action
 must repeat) and of the newest one (the current observation), majority vote over the belief's
 samples, chance 0.25. A belief that matches the encoder on these is doing its job; one at chance is
-not, whatever the return. Also the sub-belief's saturation (share of ``|β| > 0.99``) and spread (its
+not, whatever the return. The belief can only carry what P̄ carries: **P̄ one step ahead**, hard
+samples of ``P̄(· | φ_hard(s_t, o_t), a_t)`` decoded, against ``s_{t+1}`` (state error, and on
+RepeatPrevious the oldest suit, which is the previous state's second oldest). Also the sub-belief's saturation (share of ``|β| > 0.99``) and spread (its
 standard deviation over envs and steps, mean over units): a saturated updater with no spread gives the
 same belief for every history (the collapse of docs/wbu.md). Writes ``bench/results/wbu_belief_probe.{json,md}``.
 """
@@ -33,6 +35,7 @@ import torch
 from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import write_report  # noqa: E402
 from wae_mdp_fit import load_trainer  # noqa: E402
 
 from torchrl_statebelief.experiment import load_checkpoint  # noqa: E402
@@ -78,13 +81,24 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
             "sub_belief_saturation": float((td["next", "sub_belief"].abs() > 0.99).float().mean()),
             "sub_belief_spread": float(td["next", "sub_belief"].flatten(0, 1).std(0).mean()),
         }
+        # P̄ one step ahead from the encoder's hard code of the previous step: what the belief can carry forward
+        previous = wae.encode(td["state"], td["observation"], hard=True)
+        predicted_bits = wae.transition_distribution(previous, td["action"]).sample_hard((samples,))
+        predicted = wae.decode_state(wae.with_reset_bit(predicted_bits, 0.0))
+        row["state_error_transition"] = float((state - predicted).norm(dim=-1).mean())
         if cfg.env.name == "RepeatPrevious":
             dealt = slice(10, None)  # from the 10th card on every slot holds a dealt card
+
+            def vote(decoded: torch.Tensor, block: slice) -> torch.Tensor:
+                return torch.nn.functional.one_hot(decoded[:, :, dealt, block].argmax(-1), SUIT).sum(0).argmax(-1)
+
             for label, block in (("oldest", slice(0, SUIT)), ("newest", slice(wae.state_dim - 8, wae.state_dim - SUIT))):
                 truth = state[:, dealt, block].argmax(-1)
-                votes = torch.nn.functional.one_hot(believed[:, :, dealt, block].argmax(-1), SUIT).sum(0).argmax(-1)
                 row[f"{label}_suit_encoder"] = float((encoded[:, dealt, block].argmax(-1) == truth).float().mean())
-                row[f"{label}_suit_belief"] = float((votes == truth).float().mean())
+                row[f"{label}_suit_belief"] = float((vote(believed, block) == truth).float().mean())
+            # the next oldest suit is the previous step's second oldest: P̄ knows it if it models the shift
+            truth = state[:, dealt, : SUIT].argmax(-1)
+            row["oldest_suit_transition"] = float((vote(predicted, slice(0, SUIT)) == truth).float().mean())
     return row
 
 
@@ -107,13 +121,11 @@ def main() -> None:
     report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1", "steps": args.steps,
               "envs": args.envs, "samples": args.samples, "seed": args.seed,
               "load_average": [load_before, os.getloadavg()[0]], "rows": rows}
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
     suits = any("oldest_suit_belief" in row for row in rows)
-    header = "| run | frames | state error: mean guess / encoder / belief | β saturated / spread |"
+    header = "| run | frames | state error: mean guess / encoder / belief / P̄ one step | β saturated / spread |"
     rule = "|---|---|---|---|"
     if suits:
-        header += " oldest suit: encoder / belief | newest suit: encoder / belief |"
+        header += " oldest suit: encoder / belief / P̄ one step | newest suit: encoder / belief |"
         rule += "---|---|"
     lines = ["# WBU belief probe: what the latent space and the belief know about the state", "",
              f"`python bench/wbu_belief_probe.py` — {report['machine']}, load average {load_before:.2f} before and "
@@ -123,13 +135,15 @@ def main() -> None:
              header, rule]
     for row in rows:
         line = (f"| `{row['run']}` | {row['frames']:,} | {row['state_error_mean_guess']:.2f} / "
-                f"{row['state_error_encoder']:.2f} / {row['state_error_belief']:.2f} | "
+                f"{row['state_error_encoder']:.2f} / {row['state_error_belief']:.2f} / "
+                f"{row['state_error_transition']:.2f} | "
                 f"{row['sub_belief_saturation']:.2f} / {row['sub_belief_spread']:.3f} |")
         if "oldest_suit_belief" in row:
-            line += (f" {row['oldest_suit_encoder']:.2f} / {row['oldest_suit_belief']:.2f} | "
+            line += (f" {row['oldest_suit_encoder']:.2f} / {row['oldest_suit_belief']:.2f} / "
+                     f"{row['oldest_suit_transition']:.2f} | "
                      f"{row['newest_suit_encoder']:.2f} / {row['newest_suit_belief']:.2f} |")
         lines.append(line)
-    args.output.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    write_report(args.output.with_suffix(".json"), report, lines)
     print(f"wrote {args.output.with_suffix('.md')}")
 
 

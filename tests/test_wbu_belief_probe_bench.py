@@ -21,9 +21,10 @@ def test_probe_of_a_smoke_run(bench, tmp_path):
     trainer.train(compose_config("wbu_popgym", "preset=smoke"), tmp_path / "wbu")
     row = bench.probe(trainer, tmp_path / "wbu", steps=20, envs=2, samples=4, seed=0)
     assert row["env"] == "RepeatPrevious" and row["frames"] >= 480
-    for key in ("state_error_mean_guess", "state_error_encoder", "state_error_belief"):
+    for key in ("state_error_mean_guess", "state_error_encoder", "state_error_belief", "state_error_transition"):
         assert row[key] > 0.0
-    for key in ("oldest_suit_encoder", "oldest_suit_belief", "newest_suit_encoder", "newest_suit_belief"):
+    for key in ("oldest_suit_encoder", "oldest_suit_belief", "oldest_suit_transition", "newest_suit_encoder",
+                "newest_suit_belief"):
         assert 0.0 <= row[key] <= 1.0
     assert 0.0 <= row["sub_belief_saturation"] <= 1.0 and row["sub_belief_spread"] >= 0.0
     trainer.train(compose_config("wbu_popgym", "preset=smoke", "algorithm=r_a2c"), tmp_path / "r_a2c")
