@@ -14,7 +14,8 @@ updater) and compares, at every step, the true state ``s`` with
 Reported: the mean Euclidean state error of each (and of the constant guess "the mean state", the
 no-information baseline), and on RepeatPrevious the accuracy of the oldest suit (the one the action
 must repeat) and of the newest one (the current observation), majority vote over the belief's
-samples, chance 0.25. A belief that matches the encoder on these is doing its job; one at chance is
+samples, chance 0.25, and the belief's accuracy for the card of every age in between (how far back its
+memory reaches). A belief that matches the encoder on these is doing its job; one at chance is
 not, whatever the return. The belief can only carry what P̄ carries: **P̄ one step ahead**, hard
 samples of ``P̄(· | φ_hard(s_t, o_t), a_t)`` decoded, against ``s_{t+1}`` (state error, and on
 RepeatPrevious the oldest suit, which is the previous state's second oldest). Also the sub-belief's saturation (share of ``|β| > 0.99``) and spread (its
@@ -96,6 +97,12 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
                 truth = state[:, dealt, block].argmax(-1)
                 row[f"{label}_suit_encoder"] = float((encoded[:, dealt, block].argmax(-1) == truth).float().mean())
                 row[f"{label}_suit_belief"] = float((vote(believed, block) == truth).float().mean())
+            cards = wae.state_dim // SUIT - 1  # k suit slots, then the dealt fractions
+            row["belief_suit_by_age"] = [  # age 0: the newest card (the observation), k - 1: the oldest
+                float((vote(believed, slice(SUIT * slot, SUIT * (slot + 1)))
+                       == state[:, dealt, SUIT * slot: SUIT * (slot + 1)].argmax(-1)).float().mean())
+                for slot in reversed(range(cards))
+            ]
             # the next oldest suit is the previous step's second oldest: P̄ knows it if it models the shift
             truth = state[:, dealt, : SUIT].argmax(-1)
             row["oldest_suit_transition"] = float((vote(predicted, slice(0, SUIT)) == truth).float().mean())
@@ -133,6 +140,7 @@ def main() -> None:
              f"uniform random actions, {args.samples} hard belief samples per step, seed {args.seed}. Errors are "
              "Euclidean norms of state − Ψ^S(z); suit accuracies from the 10th card on (chance 0.25).", "",
              header, rule]
+    by_age = [row for row in rows if "belief_suit_by_age" in row]
     for row in rows:
         line = (f"| `{row['run']}` | {row['frames']:,} | {row['state_error_mean_guess']:.2f} / "
                 f"{row['state_error_encoder']:.2f} / {row['state_error_belief']:.2f} / "
@@ -143,6 +151,12 @@ def main() -> None:
                      f"{row['oldest_suit_transition']:.2f} | "
                      f"{row['newest_suit_encoder']:.2f} / {row['newest_suit_belief']:.2f} |")
         lines.append(line)
+    if by_age:
+        ages = len(by_age[0]["belief_suit_by_age"])
+        lines += ["", "The belief's suit accuracy by the card's age (0: the current observation; chance 0.25):", "",
+                  "| run | frames | " + " | ".join(str(age) for age in range(ages)) + " |", "|---|---|" + "---|" * ages]
+        lines += [f"| `{row['run']}` | {row['frames']:,} | " + " | ".join(f"{v:.2f}" for v in row["belief_suit_by_age"])
+                  + " |" for row in by_age]
     write_report(args.output.with_suffix(".json"), report, lines)
     print(f"wrote {args.output.with_suffix('.md')}")
 

@@ -26,6 +26,8 @@ def test_probe_of_a_smoke_run(bench, tmp_path):
     for key in ("oldest_suit_encoder", "oldest_suit_belief", "oldest_suit_transition", "newest_suit_encoder",
                 "newest_suit_belief"):
         assert 0.0 <= row[key] <= 1.0
+    assert len(row["belief_suit_by_age"]) == 8 and all(0.0 <= v <= 1.0 for v in row["belief_suit_by_age"])
+    assert row["belief_suit_by_age"][0] == row["newest_suit_belief"] and row["belief_suit_by_age"][-1] == row["oldest_suit_belief"]
     assert 0.0 <= row["sub_belief_saturation"] <= 1.0 and row["sub_belief_spread"] >= 0.0
     trainer.train(compose_config("wbu_popgym", "preset=smoke", "algorithm=r_a2c"), tmp_path / "r_a2c")
     with pytest.raises(ValueError, match="algorithm='r_a2c'"):
