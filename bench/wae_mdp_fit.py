@@ -84,7 +84,7 @@ def fit(trainer, env_name: str, setting: str, *, frames: int, iterations: int, s
         with torch.no_grad():
             out = loss(held_out)
             logits = wae.encode_logits(held_out["state"], held_out["observation"])
-        codes = torch.sigmoid(2.0 * logits / wae.encoder_temperature)  # the relaxed bits, as WAEMDP.encode makes them
+        codes = torch.sigmoid(2.0 * logits / wae.encoder_temperature)  # the sigmoid relaxation's bits (any encoder)
         with torch.no_grad():  # the latent MDP as the belief sees it: binary codes
             hard = wae.encode(held_out["state"], held_out["observation"], hard=True)
             next_hard = wae.encode(held_out["next", "state"], held_out["next", "observation"], hard=True)

@@ -48,20 +48,30 @@ SUIT = 4  # RepeatPrevious: suits one-hot, the last k = 8 of them first in the s
 def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: int) -> dict:
     """The probe's numbers for one run directory."""
     cfg = OmegaConf.load(run_dir / "logs" / "config.yaml")
-    # runs from before these keys trained with the defaults of the time: reconstruction weight 1, raw belief logits
+    # runs from before these keys trained with the defaults of the time: reconstruction weight 1, raw belief logits,
+    # the sigmoid encoder, a steady state over latent states, a transition critic on (z, a), no WAE gradient clip
     cfg.wae.setdefault("reconstruction_coef", 1.0)
     cfg.belief.setdefault("logit_clip", None)
+    for key, value in (("encoder_relaxation", "sigmoid"), ("steady_state_over_transitions", False),
+                       ("transition_critic_context", "latent"), ("max_grad_norm", None)):
+        cfg.wae.setdefault(key, value)
     if cfg.algorithm != "wbu":
         raise ValueError(f"{run_dir}: algorithm={cfg.algorithm!r}; the probe reads a WBU run's latent space and belief.")
     base = trainer.make_base_env(cfg, num_envs=envs, seed=seed)
     agent = trainer.build_agent(cfg, base)
     final = run_dir / "final_model.pt"
     if final.is_file():  # the trainer's last act: the modules' state dicts (the bench deletes checkpoint.pt)
-        for name, state_dict in torch.load(final, weights_only=True).items():
-            agent.modules()[name].load_state_dict(state_dict)
+        saved = torch.load(final, weights_only=True)
         frames = json.loads((run_dir / "summary.json").read_text())["frames"]
     else:
-        frames = int(load_checkpoint(run_dir / "checkpoint.pt", restore_rng=False, **agent.modules())["counters"]["frames"])
+        saved = load_checkpoint(run_dir / "checkpoint.pt", restore_rng=False)
+        frames = int(saved["counters"]["frames"])
+    for name, module in agent.modules().items():
+        # runs from before the latent policy have none: neither the belief nor the probe uses it
+        missing, unexpected = module.load_state_dict(saved[name], strict=False)
+        if unexpected or any("latent_policy." not in key for key in missing):
+            raise RuntimeError(f"{run_dir}: {name} does not match its saved state (missing {missing}, "
+                               f"unexpected {unexpected}).")
     env = trainer.transformed(base, agent)
     wae = agent.wae_loss.wae_mdp.eval()
     torch.manual_seed(seed)

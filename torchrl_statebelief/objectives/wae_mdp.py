@@ -300,7 +300,7 @@ class WAEMDPLoss(LossModule):
         ]
 
     def minimizer_parameters(self) -> list[nn.Parameter]:
-        """The WAE-MDP's parameters (encoder, P̄, ξ̄, R̄, decoders, Ō_σ): one optimizer."""
+        """The WAE-MDP's parameters (encoder, P̄, ξ̄, π̄, R̄, decoders, Ō_σ): one optimizer."""
         return list(self.wae_mdp.parameters())
 
     def maximizer_parameters(self) -> list[nn.Parameter]:
