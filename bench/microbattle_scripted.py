@@ -13,15 +13,13 @@ the map's random spawn offset. Writes ``bench/results/microbattle_scripted.{json
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 from pathlib import Path
 
 import torch
 
 from torchrl_statebelief.envs.microbattle import MicroBattleEnv
 
-from report import write_report
+from report import machine_description, write_report
 
 RESULTS = Path(__file__).parent / "results"
 _NO_OP, _STOP, _NORTH, _SOUTH, _EAST, _WEST, _FIRST_TARGET = range(7)  # SMAC's action layout
@@ -87,7 +85,7 @@ def main() -> None:
     torch.set_num_threads(1)
     rows = [run(args.map, args.battles, args.seed, **({} if jitter is None else {"spawn_jitter": jitter}))
             for jitter in args.spawn_jitter]
-    report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1", "rows": rows}
+    report = {"machine": machine_description(), "rows": rows}
     lines = ["# MicroBattle: a scripted focus-fire policy", "",
              f"`python bench/microbattle_scripted.py` — {report['machine']}.", "",
              "| map | spawn jitter | battles | win rate | return | length | allies left | enemies left |",

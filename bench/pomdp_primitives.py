@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import time
 from pathlib import Path
 
 import torch
 
+from report import machine_description
 from torchrl_statebelief.planning import blind, fib, fib_sr, qmdp, qmdp_sr
 from torchrl_statebelief.planning.domains import robot_delivery, tag
 
@@ -75,7 +75,7 @@ def main() -> None:
           f"({verdict} the {EXPANSION_TARGET_MS} ms target)")
 
     report = {
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1",
+        "machine": machine_description(),
         "python": platform.python_version(),
         "torch": torch.__version__,
         "bounds": bound_rows,

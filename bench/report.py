@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
+import platform
 from pathlib import Path
 from typing import Any
+
+
+def machine_description() -> str:
+    """The machine line of a bench report, e.g. ``"x86_64, 2 cores, torch threads 1"`` (benches run one thread)."""
+    return f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1"
 
 
 def write_report(output: Path, report: dict[str, Any], markdown_lines: list[str]) -> str:

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -41,7 +40,7 @@ from hydra import compose, initialize_config_dir
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import InitTracker, TransformedEnv
 
-from report import write_report
+from report import machine_description, write_report
 from script_loader import load_script
 
 REPO = Path(__file__).resolve().parents[1]
@@ -156,7 +155,7 @@ def main() -> None:
                         n_critic=args.n_critic, measure_every=args.measure_every))
         print(json.dumps(rows[-1]), flush=True)
     report = {"env": args.env, "frames": args.frames, "iterations": args.iterations, "seed": args.seed,
-              "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1",
+              "machine": machine_description(),
               "load_average": [load_before, os.getloadavg()[0]], "rows": rows}
     command = f"python bench/wae_mdp_fit.py --env {args.env} --iterations {args.iterations}" + (
         f" --measure-every {args.measure_every}" if args.measure_every else "")

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -32,12 +31,11 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl.envs import InitTracker, TransformedEnv
 
-from report import write_report
-from script_loader import load_script
+from report import machine_description, write_report
+from wae_mdp_fit import load_trainer
 from torchrl_statebelief.modules.wae_mdp import LipschitzCritic, call_with_detached_parameters
 from torchrl_statebelief.objectives import gradient_penalty
 
-REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).parent / "results"
 CARDS, SUITS = 8, 4
 HELD_OUT = 512
@@ -116,7 +114,7 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "wae_transition_oracle.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    trainer = load_script(REPO / "trainers" / "wbu_popgym.py", "wbu_popgym")
+    trainer = load_trainer()
     load_before = os.getloadavg()[0]
     runs = [
         fit(trainer, "wasserstein", frames=args.frames, iterations=args.iterations, n_critic=args.n_critic,
@@ -124,7 +122,7 @@ def main() -> None:
         fit(trainer, "likelihood", frames=args.frames, iterations=args.likelihood_iterations, n_critic=1,
             seed=args.seed, points=10),
     ]
-    machine = f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1"
+    machine = machine_description()
     report = {"frames": args.frames, "seed": args.seed, "machine": machine,
               "load_average": [load_before, os.getloadavg()[0]], "runs": runs}
     lines = [

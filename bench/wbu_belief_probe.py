@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 from pathlib import Path
 
@@ -36,7 +35,7 @@ import torch
 from omegaconf import OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report import write_report  # noqa: E402
+from report import machine_description, write_report  # noqa: E402
 from wae_mdp_fit import load_trainer  # noqa: E402
 
 from torchrl_statebelief.experiment import load_checkpoint  # noqa: E402
@@ -135,7 +134,7 @@ def main() -> None:
             for run_dir in args.run_dirs]
     for row in rows:
         print(json.dumps(row))
-    report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores, torch threads 1", "steps": args.steps,
+    report = {"machine": machine_description(), "steps": args.steps,
               "envs": args.envs, "samples": args.samples, "seed": args.seed,
               "load_average": [load_before, os.getloadavg()[0]], "rows": rows}
     suits = any("oldest_suit_belief" in row for row in rows)

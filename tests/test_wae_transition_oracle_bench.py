@@ -29,7 +29,7 @@ def test_card_codes_are_two_bits_per_card_then_zeros(bench):
 
 @pytest.mark.parametrize("objective", ["wasserstein", "likelihood"])
 def test_fit_reports_a_curve_of_accuracies(bench, objective):
-    trainer = bench.load_script(bench.REPO / "trainers" / "wbu_popgym.py", "wbu_popgym")
+    trainer = bench.load_trainer()
     run = bench.fit(trainer, objective, frames=1024, iterations=4, n_critic=2, seed=0, points=2)
     assert [point["iteration"] for point in run["curve"]] == [0, 2, 4]
     for point in run["curve"]:
