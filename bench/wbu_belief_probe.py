@@ -42,10 +42,11 @@ from torchrl_statebelief.experiment import load_checkpoint  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SUIT = 4  # RepeatPrevious: suits one-hot, the last k = 8 of them first in the state (oldest first)
+DEALT = slice(10, None)  # from the 10th card on every slot holds a dealt card
 
 
-def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: int) -> dict:
-    """The probe's numbers for one run directory."""
+def load_run(trainer, run_dir: Path, *, envs: int, seed: int) -> tuple:
+    """``(cfg, agent, base_env, frames)`` of a WBU run directory: its config, its modules restored, a fresh env."""
     cfg = OmegaConf.load(run_dir / "logs" / "config.yaml")
     # runs from before these keys trained with the defaults of the time: reconstruction weight 1, raw belief logits,
     # the sigmoid encoder, a steady state over latent states, a transition critic on (z, a), no WAE gradient clip
@@ -71,6 +72,28 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
         if unexpected or any("latent_policy." not in key for key in missing):
             raise RuntimeError(f"{run_dir}: {name} does not match its saved state (missing {missing}, "
                                f"unexpected {unexpected}).")
+    return cfg, agent, base, frames
+
+
+def suit_vote(decoded: torch.Tensor, block: slice) -> torch.Tensor:
+    """Majority suit over the samples (dim 0) of decoded RepeatPrevious states, in ``block``, from the 10th card on."""
+    return torch.nn.functional.one_hot(decoded[:, :, DEALT, block].argmax(-1), SUIT).sum(0).argmax(-1)
+
+
+def suit_accuracy_by_age(believed: torch.Tensor, state: torch.Tensor) -> list[float]:
+    """RepeatPrevious: the voted suit's accuracy for the card of each age (0 the newest, k - 1 the oldest).
+
+    ``believed`` ``[samples, envs, steps, state]`` decoded samples, ``state`` ``[envs, steps, state]`` the truth.
+    """
+    cards = state.shape[-1] // SUIT - 1  # k suit slots, then the dealt fractions
+    return [float((suit_vote(believed, slice(SUIT * slot, SUIT * (slot + 1)))
+                   == state[:, DEALT, SUIT * slot: SUIT * (slot + 1)].argmax(-1)).float().mean())
+            for slot in reversed(range(cards))]
+
+
+def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: int) -> dict:
+    """The probe's numbers for one run directory."""
+    cfg, agent, base, frames = load_run(trainer, run_dir, envs=envs, seed=seed)
     env = trainer.transformed(base, agent)
     wae = agent.wae_loss.wae_mdp.eval()
     torch.manual_seed(seed)
@@ -97,24 +120,14 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
         predicted = wae.decode_state(wae.with_reset_bit(predicted_bits, 0.0))
         row["state_error_transition"] = float((state - predicted).norm(dim=-1).mean())
         if cfg.env.name == "RepeatPrevious":
-            dealt = slice(10, None)  # from the 10th card on every slot holds a dealt card
-
-            def vote(decoded: torch.Tensor, block: slice) -> torch.Tensor:
-                return torch.nn.functional.one_hot(decoded[:, :, dealt, block].argmax(-1), SUIT).sum(0).argmax(-1)
-
             for label, block in (("oldest", slice(0, SUIT)), ("newest", slice(wae.state_dim - 8, wae.state_dim - SUIT))):
-                truth = state[:, dealt, block].argmax(-1)
-                row[f"{label}_suit_encoder"] = float((encoded[:, dealt, block].argmax(-1) == truth).float().mean())
-                row[f"{label}_suit_belief"] = float((vote(believed, block) == truth).float().mean())
-            cards = wae.state_dim // SUIT - 1  # k suit slots, then the dealt fractions
-            row["belief_suit_by_age"] = [  # age 0: the newest card (the observation), k - 1: the oldest
-                float((vote(believed, slice(SUIT * slot, SUIT * (slot + 1)))
-                       == state[:, dealt, SUIT * slot: SUIT * (slot + 1)].argmax(-1)).float().mean())
-                for slot in reversed(range(cards))
-            ]
+                truth = state[:, DEALT, block].argmax(-1)
+                row[f"{label}_suit_encoder"] = float((encoded[:, DEALT, block].argmax(-1) == truth).float().mean())
+                row[f"{label}_suit_belief"] = float((suit_vote(believed, block) == truth).float().mean())
+            row["belief_suit_by_age"] = suit_accuracy_by_age(believed, state)
             # the next oldest suit is the previous step's second oldest: P̄ knows it if it models the shift
-            truth = state[:, dealt, : SUIT].argmax(-1)
-            row["oldest_suit_transition"] = float((vote(predicted, slice(0, SUIT)) == truth).float().mean())
+            truth = state[:, DEALT, : SUIT].argmax(-1)
+            row["oldest_suit_transition"] = float((suit_vote(predicted, slice(0, SUIT)) == truth).float().mean())
     return row
 
 
