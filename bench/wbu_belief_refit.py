@@ -1,10 +1,11 @@
 """How fast does WBU's belief updater learn its memory on a fixed latent model? A refit from a checkpoint.
 
     python bench/wbu_belief_refit.py runs/wbu_learning_straight_through/repeat_previous/wbu/seed0 \\
-        --learning-rates 1e-4 1e-3 3e-3 --updates 4000
+        --learning-rates 1e-4 1e-3 3e-3 --belief-samples 1 8 --updates 4000
 
 Loads a RepeatPrevious WBU run (``checkpoint.pt`` or ``final_model.pt``, as ``bench/wbu_belief_probe.py``),
-keeps its WAE-MDP frozen, and for each learning rate restarts from the run's belief updater with a fresh Adam
+keeps its WAE-MDP frozen, and for each learning rate and number ``M`` of samples of ``b̄_{t+1}`` in the KL
+(``BeliefLoss(num_belief_samples=M)``; the authors' code draws 64) restarts from the run's belief updater with a fresh Adam
 (the transition regularizer's critic at the run's ``wae.lr_max``) and takes ``--updates`` steps of the run's
 ``BeliefLoss`` — the trainer's belief step without the A2C part — each on a fresh batch of ``[envs, steps]``
 uniform-random-action transitions collected by a TorchRL ``Collector`` through ``BeliefTransform`` (on-policy
@@ -49,14 +50,15 @@ def belief_memory(trainer, cfg, agent, *, steps: int, envs: int, samples: int, s
     return suit_accuracy_by_age(believed, td["next", "state"])
 
 
-def refit(trainer, run_dir: Path, *, learning_rate: float, updates: int, measure_every: int, envs: int,
-          steps_per_batch: int, eval_steps: int, samples: int, seed: int) -> dict:
-    """One learning rate: the curve of the belief's memory over ``updates`` belief-loss steps."""
+def refit(trainer, run_dir: Path, *, learning_rate: float, belief_samples: int, updates: int, measure_every: int,
+          envs: int, steps_per_batch: int, eval_steps: int, samples: int, seed: int) -> dict:
+    """One setting: the curve of the belief's memory over ``updates`` belief-loss steps."""
     cfg, agent, base, frames = load_run(trainer, run_dir, envs=envs, seed=seed)
     if cfg.env.name != "RepeatPrevious":
         raise ValueError(f"{run_dir}: env {cfg.env.name!r}; the refit measures RepeatPrevious's card memory.")
     agent.wae_loss.wae_mdp.eval()
     loss = agent.belief_loss
+    loss.num_belief_samples = belief_samples
     optimizer = torch.optim.Adam(loss.minimizer_parameters(), lr=learning_rate)
     critic_optimizer = torch.optim.Adam(loss.maximizer_parameters(), lr=float(cfg.wae.lr_max)) \
         if loss.maximizer_parameters() else None
@@ -81,11 +83,11 @@ def refit(trainer, run_dir: Path, *, learning_rate: float, updates: int, measure
         if update % measure_every == 0 or update == updates:
             curve.append({"updates": update, "belief_kl": sum(kl) / len(kl), "by_age": belief_memory(**measure)})
             kl = []
-            print(f"lr {learning_rate:g} update {update}: {[round(v, 2) for v in curve[-1]['by_age']]}", flush=True)
+            print(f"lr {learning_rate:g} M {belief_samples} update {update}: {[round(v, 2) for v in curve[-1]['by_age']]}", flush=True)
         if update >= updates:
             break
     collector.shutdown()
-    return {"run": str(run_dir), "frames": frames, "learning_rate": learning_rate,
+    return {"run": str(run_dir), "frames": frames, "learning_rate": learning_rate, "belief_samples": belief_samples,
             "seconds": round(time.perf_counter() - start, 1), "curve": curve}
 
 
@@ -93,6 +95,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--learning-rates", type=float, nargs="+", default=[1e-4, 1e-3])
+    parser.add_argument("--belief-samples", type=int, nargs="+", default=[1])
     parser.add_argument("--updates", type=int, default=4000)
     parser.add_argument("--measure-every", type=int, default=1000)
     parser.add_argument("--envs", type=int, default=16)
@@ -105,29 +108,31 @@ def main() -> None:
     torch.set_num_threads(1)
     trainer = load_trainer()
     load_before = os.getloadavg()[0]
-    rows = [refit(trainer, args.run_dir, learning_rate=lr, updates=args.updates, measure_every=args.measure_every,
-                  envs=args.envs, steps_per_batch=args.steps_per_batch, eval_steps=args.eval_steps,
-                  samples=args.samples, seed=args.seed) for lr in args.learning_rates]
+    rows = [refit(trainer, args.run_dir, learning_rate=lr, belief_samples=m, updates=args.updates,
+                  measure_every=args.measure_every, envs=args.envs, steps_per_batch=args.steps_per_batch,
+                  eval_steps=args.eval_steps, samples=args.samples, seed=args.seed)
+            for lr in args.learning_rates for m in args.belief_samples]
     report = {"machine": machine_description(), "load_average": [load_before, os.getloadavg()[0]],
               "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "rows": rows}
     ages = len(rows[0]["curve"][0]["by_age"])
-    lines = ["# WBU belief refit: the belief's memory against the updater's learning rate", "",
+    lines = ["# WBU belief refit: the belief's memory against the updater's learning rate and the KL's samples", "",
              f"`python bench/wbu_belief_refit.py {args.run_dir} --learning-rates "
-             f"{' '.join(f'{lr:g}' for lr in args.learning_rates)} --updates {args.updates}` — {report['machine']}, "
+             f"{' '.join(f'{lr:g}' for lr in args.learning_rates)} --belief-samples "
+             f"{' '.join(str(m) for m in args.belief_samples)} --updates {args.updates}` — {report['machine']}, "
              f"load average {load_before:.2f} before and {report['load_average'][1]:.2f} after. The run's WAE-MDP "
              f"frozen (checkpoint at {rows[0]['frames']:,} frames); each row restarts from the run's belief updater "
              f"with a fresh Adam and takes belief-loss steps on batches of {args.envs} envs × {args.steps_per_batch} "
              f"random-action steps. Suit accuracy by the card's age (0: the observation; chance 0.25), "
              f"{args.samples} hard belief samples, {args.eval_steps}-step evaluation rollout of 16 envs.", "",
-             "| learning rate | updates | belief KL (mean since last row) | "
+             "| learning rate | M | updates | belief KL (mean since last row) | "
              + " | ".join(f"age {age}" for age in range(ages)) + " |",
-             "|---|---|---|" + "---|" * ages]
+             "|---|---|---|---|" + "---|" * ages]
     for row in rows:
         for point in row["curve"]:
             kl = f"{point['belief_kl']:.1f}" if "belief_kl" in point else ""
-            lines.append(f"| {row['learning_rate']:g} | {point['updates']:,} | {kl} | "
+            lines.append(f"| {row['learning_rate']:g} | {row['belief_samples']} | {point['updates']:,} | {kl} | "
                          + " | ".join(f"{v:.2f}" for v in point["by_age"]) + " |")
-    lines += ["", "Time per row: " + ", ".join(f"lr {row['learning_rate']:g} {row['seconds']:.0f} s" for row in rows) + "."]
+    lines += ["", "Time per row: " + ", ".join(f"lr {row['learning_rate']:g} M {row['belief_samples']} {row['seconds']:.0f} s" for row in rows) + "."]
     write_report(args.output.with_suffix(".json"), report, lines)
     print(f"wrote {args.output.with_suffix('.md')}")
 

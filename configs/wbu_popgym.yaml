@@ -77,7 +77,8 @@ belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
   logit_clip: 7.0       # b's logits soft-clipped to 7 tanh(l / 7) (the authors' belief MADE); null: raw logits
   sub_belief_dim: 128
   hidden: [128]         # Phi^sub
-  num_previous_samples: 16
+  num_previous_samples: 16   # K samples of b_t in the KL's log-mean-exp
+  num_belief_samples: 1      # M samples of b_{t+1} the KL averages over (the authors' n_next_state_samples: 64)
   # Weights of Eq. 5.13's KL and of the reward / transition regularizers. The authors' code (belief_a2c_worker)
   # minimises factor * (KL + w_R L_R + w_P L_P) + A2C with one Adam: FACTS.md's "belief loss factor" (1e-5 /
   # 0.1 / 1e-4) scales the whole belief loss, which Adam undoes, so the KL's weight is 1 and w_R, w_P are the
@@ -96,7 +97,10 @@ belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
   observation_variance_gradient: false
   # log O(o | z) / observation_dim in the KL and its normalising term (the authors' normalize_log_obs_filter).
   normalize_observation_log_prob: false
-  lr: 1.0e-4            # the updater's Adam (not in FACTS.md)
+  # The updater's Adam. 1e-3, ten times the authors' effective rate (their belief shares A2C's Adam, 1e-4 on
+  # RepeatPrevious): at 1e-4 our belief's memory grew by about a card per 100k steps (the card two steps old at 0.49
+  # after 450k), at 1e-3 it reaches several cards within 100k (bench/results/wbu_belief_refit.md, docs/wbu.md).
+  lr: 1.0e-3
 
 a2c:                    # TorchRL A2CLoss + GAE on "sub_belief" (WBU) or the GRU output (R-A2C)
   hidden: [128]         # separate policy and value MLPs

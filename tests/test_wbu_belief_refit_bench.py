@@ -32,9 +32,9 @@ def test_refit_of_a_smoke_run(bench, tmp_path, monkeypatch):
         return loaded
 
     monkeypatch.setattr(bench, "load_run", spy)
-    row = bench.refit(trainer, tmp_path / "wbu", learning_rate=1e-3, updates=5, measure_every=2, envs=2,
+    row = bench.refit(trainer, tmp_path / "wbu", learning_rate=1e-3, belief_samples=2, updates=5, measure_every=2, envs=2,
                       steps_per_batch=2, eval_steps=20, samples=4, seed=0)
-    assert row["learning_rate"] == 1e-3 and row["frames"] >= 480
+    assert row["learning_rate"] == 1e-3 and row["belief_samples"] == 2 and row["frames"] >= 480
     assert [point["updates"] for point in row["curve"]] == [0, 2, 4, 5]
     for point in row["curve"]:
         assert len(point["by_age"]) == 8 and all(0.0 <= v <= 1.0 for v in point["by_age"])

@@ -265,6 +265,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
         belief_loss = BeliefLoss(
             updater,
             wae,
+            num_belief_samples=int(cfg.belief.num_belief_samples),
             num_previous_samples=int(cfg.belief.num_previous_samples),
             kl_coef=float(cfg.belief.kl_coef),
             reward_coef=float(cfg.belief.reward_coef),
