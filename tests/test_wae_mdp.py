@@ -285,6 +285,30 @@ def test_n_critic_schedule():
         WAEMDPLoss(_wae(), n_critic=0)
 
 
+@pytest.mark.parametrize("relaxation", ["sigmoid", "logistic", "straight_through"])
+@pytest.mark.parametrize("over_transitions", [True, False])
+def test_critic_loss_equals_the_full_forwards_critic_terms(relaxation, over_transitions):
+    loss = WAEMDPLoss(_wae(encoder_relaxation=relaxation), critic_hidden=(8,),
+                      steady_state_over_transitions=over_transitions)
+    td = _batch()
+    with torch.random.fork_rng():
+        full = loss(td)
+        full["loss_critic"].backward()
+        full_grads = [p.grad.clone() for p in loss.maximizer_parameters()]
+    for p in loss.maximizer_parameters():
+        p.grad = None
+    only = loss.critic_loss(td)
+    only["loss_critic"].backward()
+    assert set(only.keys()) == {"loss_critic", "wasserstein_steady_state", "wasserstein_transition",
+                                "wasserstein_observation", "gradient_penalty", "observation_std", "latent_bits_used"}
+    for key in only.keys():
+        torch.testing.assert_close(only[key], full[key], rtol=1e-6, atol=1e-6)
+    for p, expected in zip(loss.maximizer_parameters(), full_grads):
+        torch.testing.assert_close(p.grad, expected, rtol=1e-6, atol=1e-6)
+    assert all(p.grad is None for p in loss.minimizer_parameters())   # no graph through the model
+    assert not any(k in only.keys() for k in WAEMDPLoss.MINIMIZER_KEYS)
+
+
 def test_keys_are_configurable_and_missing_keys_are_named():
     loss = WAEMDPLoss(_wae(), critic_hidden=(8,))
     td = _batch()

@@ -33,6 +33,32 @@ def _config(*overrides):
     return compose_config("wbu_popgym", *overrides)
 
 
+def test_critic_only_iterations_train_exactly_as_full_forwards(trainer):
+    """``wae_iteration`` uses ``WAEMDPLoss.critic_loss`` when the model does not step: same parameters as
+    computing every term, for the same seed, after model and critic-only iterations alike."""
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+    from torchrl.envs import InitTracker, TransformedEnv
+
+    cfg = _config("preset=smoke")
+
+    def run(full_forwards: bool):
+        torch.manual_seed(0)
+        env = TransformedEnv(trainer.make_base_env(cfg, num_envs=4, seed=0), InitTracker())
+        agent = trainer.build_agent(cfg, env)
+        buffer = ReplayBuffer(storage=LazyTensorStorage(200), batch_size=32)
+        buffer.extend(env.rollout(40, break_when_any_done=False).reshape(-1))
+        if full_forwards:
+            agent.wae_loss.critic_loss = agent.wae_loss.forward
+        for iteration in range(2 * int(cfg.wae.n_critic)):
+            trainer.wae_iteration(agent, buffer, iteration, max_grad_norm=100.0)
+        return agent.wae_loss.state_dict()
+
+    fast, full = run(False), run(True)
+    assert fast.keys() == full.keys()
+    for name in fast.keys():
+        torch.testing.assert_close(fast[name], full[name], rtol=1e-5, atol=1e-6, msg=name)
+
+
 def test_default_config_env_settings_and_presets(trainer):  # the trainer registers the config-dir resolver
     default = _config()
     assert (default.algorithm, default.env.kind, default.env.name) == ("wbu", "popgym", "RepeatPrevious")
@@ -44,6 +70,7 @@ def test_default_config_env_settings_and_presets(trainer):  # the trainer regist
     assert (default.collector.steps_per_batch, default.wae.n_critic, default.wae.updates_per_iteration) == (2, 5, 5)
     assert (default.belief.kl_coef, default.belief.reward_coef, default.belief.transition_coef) == (1.0, 100.0, 50.0)
     assert default.wae.reconstruction_coef == 1000.0
+    assert (default.belief.lr, default.belief.num_belief_samples) == (1e-3, 1)
     cartpole = _config("env=position_only_cartpole")
     assert cartpole.env.name == "PositionOnlyCartPoleEasy" and cartpole.model.activation == "leaky_relu"
     assert (cartpole.wae.latent_bits, cartpole.wae.encoder_temperature, cartpole.wae.steady_state_coef) == (5, 0.33, 80.0)

@@ -342,8 +342,9 @@ def wae_iteration(
     (the authors' ``clip_by_global_norm``, 100 for the WAE-MDP).
     """
     loss = agent.wae_loss
-    out = loss(buffer.sample())
     step_model = loss.minimizer_step(iteration)
+    batch = buffer.sample()
+    out = loss(batch) if step_model else loss.critic_loss(batch)
     objective = WAEMDPLoss.maximizer_objective(out)
     if step_model:
         objective = objective + WAEMDPLoss.minimizer_objective(out)

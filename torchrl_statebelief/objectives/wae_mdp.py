@@ -57,6 +57,7 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -127,14 +128,17 @@ def gradient_penalty(
 
 
 def _critic_terms(
-    critic: LipschitzCritic, real: Tensor, fake: Tensor, context: Tensor | None
-) -> tuple[Tensor, Tensor]:
-    """(the minimiser's estimate, with the critic frozen; the critic's estimate, on detached inputs)."""
+    critic: LipschitzCritic, real: Tensor, fake: Tensor, context: Tensor | None, *, minimizer: bool = True
+) -> tuple[Tensor | None, Tensor]:
+    """(the minimiser's estimate, with the critic frozen, or ``None`` without ``minimizer``; the critic's
+    estimate, on detached inputs)."""
     args_real = (real,) if context is None else (real, context)
     args_fake = (fake,) if context is None else (fake, context)
-    for_minimiser = (
-        call_with_detached_parameters(critic, *args_real) - call_with_detached_parameters(critic, *args_fake)
-    ).mean()
+    for_minimiser = None
+    if minimizer:
+        for_minimiser = (
+            call_with_detached_parameters(critic, *args_real) - call_with_detached_parameters(critic, *args_fake)
+        ).mean()
     detached = [t.detach() for t in args_real], [t.detach() for t in args_fake]
     for_critic = (critic(*detached[0]) - critic(*detached[1])).mean()
     return for_minimiser, for_critic
@@ -325,6 +329,34 @@ class WAEMDPLoss(LossModule):
     # -------------------------------------------------------------- forward
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The loss terms (``loss_*``) and diagnostics for a batch of transitions (any batch shape)."""
+        return self._terms(tensordict, minimizer=True)
+
+    def critic_loss(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The critics' terms only: ``loss_critic`` and the Wasserstein / penalty diagnostics.
+
+        What an iteration in which the minimiser does not step (:meth:`minimizer_step`) needs, and
+        the same values as :meth:`forward`'s for the same random state: the model's samples are
+        drawn in the same order, under ``torch.no_grad`` (the critics read them detached anyway),
+        and the minimiser's terms (decoders, reward, the frozen-critic estimates) are skipped.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl_statebelief.modules import WAEMDP
+            >>> wae = WAEMDP(2, 3, 2, 4, hidden=(8,), encoder_hidden=(8,), made_hidden=(8,))
+            >>> loss = WAEMDPLoss(wae, critic_hidden=(8,), initial_transitions=False)
+            >>> td = TensorDict({"state": torch.randn(4, 2), "observation": torch.randn(4, 3),
+            ...                  "action": torch.tensor([0, 1, 1, 0]),
+            ...                  "next": {"state": torch.randn(4, 2), "observation": torch.randn(4, 3),
+            ...                           "reward": torch.zeros(4, 1)}}, [4])
+            >>> with torch.random.fork_rng():
+            ...     full = loss(td)["loss_critic"]
+            >>> torch.allclose(loss.critic_loss(td)["loss_critic"], full)
+            True
+        """
+        return self._terms(tensordict, minimizer=False)
+
+    def _terms(self, tensordict: TensorDictBase, *, minimizer: bool) -> TensorDictBase:
         name = type(self).__name__
         k = self.tensor_keys
         td = tensordict.reshape(-1)
@@ -343,15 +375,26 @@ class WAEMDPLoss(LossModule):
             require(td, keys.next_key(k.observation), name), wae.observation_dim, batch, name="next observation"
         )
 
-        z = wae.encode(state, observation, hard=False, batch_shape=batch)
-        z_next = wae.encode(next_state, next_observation, hard=False, batch_shape=batch)
-
-        # reconstruction (Euclidean norms) and reward
-        rec_state = (state - wae.decode_state(z)).norm(dim=-1) + (next_state - wae.decode_state(z_next)).norm(dim=-1)
-        rec_obs = (observation - wae.observation_mean(z)).norm(dim=-1) + (
-            next_observation - wae.observation_mean(z_next)
-        ).norm(dim=-1)
-        reward_error = (reward - wae.reward(z, action, z_next)).abs()
+        # the critics read the model's samples detached: without the minimiser, draw them without a graph
+        model_grad = contextlib.nullcontext if minimizer else torch.no_grad
+        with model_grad():
+            z = wae.encode(state, observation, hard=False, batch_shape=batch)
+            z_next = wae.encode(next_state, next_observation, hard=False, batch_shape=batch)
+        out = {}
+        if minimizer:
+            # reconstruction (Euclidean norms) and reward
+            rec_state = (state - wae.decode_state(z)).norm(dim=-1) + (next_state - wae.decode_state(z_next)).norm(dim=-1)
+            rec_obs = (observation - wae.observation_mean(z)).norm(dim=-1) + (
+                next_observation - wae.observation_mean(z_next)
+            ).norm(dim=-1)
+            reward_error = (reward - wae.reward(z, action, z_next)).abs()
+            out.update({
+                "loss_reconstruction": self.reconstruction_coef * (rec_state + rec_obs).mean(),
+                "loss_reward": self.reward_coef * reward_error.mean(),
+                "reconstruction_state": rec_state.mean().detach(),
+                "reconstruction_observation": rec_obs.mean().detach(),
+                "reward_error": reward_error.mean().detach(),
+            })
 
         # local transition Wasserstein, conditioned on (s, o, a, z) or (z, a); plus the reset transitions
         latents, actions, targets = z, action, z_next[..., :-1]
@@ -364,32 +407,39 @@ class WAEMDPLoss(LossModule):
                 actions = torch.cat([actions, action.new_zeros(count, wae.num_actions)], 0)
                 targets = torch.cat([targets, z[first][..., :-1]], 0)
                 inputs = [torch.cat([x, x.new_zeros(count, x.shape[-1])], 0) for x in inputs]
-        predicted = wae.transition_distribution(latents, actions).rsample()
+        with model_grad():
+            predicted = wae.transition_distribution(latents, actions).rsample()
         context = torch.cat([latents, actions], -1)
         if self.transition_critic_context == "state":
             context = torch.cat([*inputs, context], -1)
-        w_transition_min, w_transition = _critic_terms(self.transition_critic, targets, predicted, context)
+        w_transition_min, w_transition = _critic_terms(
+            self.transition_critic, targets, predicted, context, minimizer=minimizer
+        )
         gp_transition = gradient_penalty(self.transition_critic, targets, predicted, context)
 
         # steady state: the encoded data against the latent model's own stationary behaviour
-        prior_sample = wae.prior_distribution(batch).rsample()
-        if self.steady_state_over_transitions:
-            prior_latent = wae.with_reset_bit(prior_sample, 0.0)
-            prior_action = wae.latent_policy_distribution(prior_latent).rsample()
-            prior_next = wae.transition_distribution(prior_latent, prior_action).rsample()
-            encoded = torch.cat([z[..., :-1], action, predicted[:n]], -1)
-            generated = torch.cat([prior_sample, prior_action, prior_next], -1)
-        else:
-            encoded, generated = z[..., :-1], prior_sample
-        w_steady_min, w_steady = _critic_terms(self.steady_state_critic, encoded, generated, None)
+        with model_grad():
+            prior_sample = wae.prior_distribution(batch).rsample()
+            if self.steady_state_over_transitions:
+                prior_latent = wae.with_reset_bit(prior_sample, 0.0)
+                prior_action = wae.latent_policy_distribution(prior_latent).rsample()
+                prior_next = wae.transition_distribution(prior_latent, prior_action).rsample()
+                encoded = torch.cat([z[..., :-1], action, predicted[:n]], -1)
+                generated = torch.cat([prior_sample, prior_action, prior_next], -1)
+            else:
+                encoded, generated = z[..., :-1], prior_sample
+        w_steady_min, w_steady = _critic_terms(self.steady_state_critic, encoded, generated, None, minimizer=minimizer)
         gp_steady = gradient_penalty(self.steady_state_critic, encoded, generated)
 
         # observation regularizer: trains the variance network only
         z_obs = z_next.detach()
-        mean = wae.observation_mean(z_obs).detach()
-        std = wae.observation_var(z_obs).sqrt()
+        with model_grad():
+            mean = wae.observation_mean(z_obs).detach()
+            std = wae.observation_var(z_obs).sqrt()
         sampled_obs = mean + std * torch.randn_like(mean)
-        w_obs_min, w_obs = _critic_terms(self.observation_critic, next_observation, sampled_obs, None)
+        w_obs_min, w_obs = _critic_terms(
+            self.observation_critic, next_observation, sampled_obs, None, minimizer=minimizer
+        )
         gp_obs = gradient_penalty(self.observation_critic, next_observation, sampled_obs)
 
         gp_latent = gp_steady + gp_transition
@@ -398,23 +448,19 @@ class WAEMDPLoss(LossModule):
             + self.gradient_penalty_coef * gp_latent
             + self.observation_gradient_penalty_coef * gp_obs
         )
-        return TensorDict(
-            {
-                "loss_reconstruction": self.reconstruction_coef * (rec_state + rec_obs).mean(),
-                "loss_reward": self.reward_coef * reward_error.mean(),
+        if minimizer:
+            out.update({
                 "loss_steady_state": self.steady_state_coef * w_steady_min,
                 "loss_transition": self.transition_coef * w_transition_min,
                 "loss_observation": self.observation_coef * w_obs_min,
-                "loss_critic": loss_critic,
-                "wasserstein_steady_state": w_steady.detach(),
-                "wasserstein_transition": w_transition.detach(),
-                "wasserstein_observation": w_obs.detach(),
-                "gradient_penalty": (gp_latent + gp_obs).detach(),
-                "reconstruction_state": rec_state.mean().detach(),
-                "reconstruction_observation": rec_obs.mean().detach(),
-                "reward_error": reward_error.mean().detach(),
-                "observation_std": std.mean().detach(),
-                "latent_bits_used": _bits_used(z[..., :-1].detach()),
-            },
-            batch_size=[],
-        )
+            })
+        out.update({
+            "loss_critic": loss_critic,
+            "wasserstein_steady_state": w_steady.detach(),
+            "wasserstein_transition": w_transition.detach(),
+            "wasserstein_observation": w_obs.detach(),
+            "gradient_penalty": (gp_latent + gp_obs).detach(),
+            "observation_std": std.mean().detach(),
+            "latent_bits_used": _bits_used(z[..., :-1].detach()),
+        })
+        return TensorDict(out, batch_size=[])
