@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from torchrl_statebelief.modules import AutoregressiveRelaxedBernoulli, binary_concrete_log_prob
+from torchrl_statebelief.modules.relaxed_bernoulli import logistic_noise
 
 
 def _made(d: int, context_dim: int, *, temperature: float, hidden=(16, 16), seed: int = 0, scale: float = 1.0):
@@ -191,3 +192,52 @@ def test_logit_clip_bounds_every_logit_and_keeps_the_distribution_normalised():
     assert raw(torch.randn(4, 2)).logits(torch.zeros(4, 3)).min() > 40.0
     with pytest.raises(ValueError, match="logit_clip"):
         AutoregressiveRelaxedBernoulli(3, 2, hidden=(8,), temperature=0.5, logit_clip=0.0)
+
+
+def _bit_by_bit(dist, sample_shape: torch.Size, hard: bool) -> torch.Tensor:
+    """The reference sampler: one full network pass (``logits``) per bit, the same random draws in the same order."""
+    shape = torch.Size(sample_shape) + dist.batch_shape
+    bits = []
+    for i in range(dist.event_shape[0]):
+        value = torch.cat([*bits, dist._context_term.new_zeros(*shape, dist.event_shape[0] - i)], dim=-1)
+        logit = dist.logits(value)[..., i : i + 1]
+        if hard:
+            bits.append(torch.bernoulli(torch.sigmoid(logit)))
+        else:
+            bits.append(torch.sigmoid((logit + logistic_noise(logit.shape, logit)) / dist.temperature))
+    return torch.cat(bits, -1)
+
+
+@pytest.mark.parametrize(
+    "event_dim, hidden, context_dim, clip",
+    [(19, (32, 32), 6, None), (5, (16,), 3, 7.0), (7, (4, 6), 0, None), (3, (8, 8, 8), 2, 7.0)],
+)
+def test_sampling_computes_each_degree_once_and_equals_one_pass_per_bit(event_dim, hidden, context_dim, clip):
+    # (7, (4, 6)): fewer hidden units than bits, so some degrees have no unit
+    made = AutoregressiveRelaxedBernoulli(event_dim, context_dim, hidden=hidden, temperature=0.5, logit_clip=clip).double()
+    context = torch.randn(5, context_dim, dtype=torch.float64, requires_grad=True)
+    dist = made(context)
+    for hard in (False, True):
+        torch.manual_seed(3)
+        fast = dist.sample_hard((2,)) if hard else dist.rsample((2,))
+        torch.manual_seed(3)
+        reference = _bit_by_bit(dist, torch.Size([2]), hard)
+        torch.testing.assert_close(fast, reference, rtol=0, atol=1e-12)
+    weights = torch.randn(2, 5, event_dim, dtype=torch.float64)
+    torch.manual_seed(4)
+    fast_grads = torch.autograd.grad((dist.rsample((2,)) * weights).sum(), [context, *made.parameters()],
+                                     allow_unused=True, retain_graph=True)
+    torch.manual_seed(4)
+    reference_grads = torch.autograd.grad((_bit_by_bit(dist, torch.Size([2]), False) * weights).sum(),
+                                          [context, *made.parameters()], allow_unused=True)
+    for fast_grad, reference_grad in zip(fast_grads, reference_grads, strict=True):
+        if reference_grad is None:
+            assert fast_grad is None or not fast_grad.any()
+        else:
+            torch.testing.assert_close(fast_grad, reference_grad, rtol=1e-9, atol=1e-12)
+
+
+def test_sampling_buffers_follow_the_module_and_stay_out_of_the_state_dict():
+    made = AutoregressiveRelaxedBernoulli(4, 2, hidden=(8, 8), temperature=0.5)
+    assert not any("unit_order" in key for key in made.state_dict())
+    assert made.double()(torch.zeros(3, 2, dtype=torch.float64)).rsample().dtype == torch.float64

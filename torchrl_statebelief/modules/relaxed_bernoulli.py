@@ -207,6 +207,11 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
         self.hidden_layers = nn.ModuleList(layers)
         output_mask = (input_degrees[:, None] > degrees[-1][None, :]).float()
         self.output_layer = MaskedLinear(hidden[-1], d, output_mask)
+        # sampling computes the units of degree i at pass i only (see _sample_bits): each layer's units sorted by
+        # degree, and how many have degree <= i
+        for layer, degree in enumerate(degrees):  # buffers, not state: they follow .to() and stay out of checkpoints
+            self.register_buffer(f"_unit_order_{layer}", torch.argsort(degree, stable=True), persistent=False)
+        self._degree_ends = [torch.bincount(degree, minlength=d).cumsum(0).tolist() for degree in degrees]
 
     def extra_repr(self) -> str:
         return (
@@ -252,6 +257,7 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
         return AutoregressiveRelaxedBernoulliDistribution(
             context_term, self._tensors(detach_parameters), self.activation, self.temperature, self.event_dim,
             logit_clip=self.logit_clip,
+            unit_orders=[(getattr(self, f"_unit_order_{layer}"), ends) for layer, ends in enumerate(self._degree_ends)],
         )
 
 
@@ -285,9 +291,12 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
         event_dim: int,
         *,
         logit_clip: float | None = None,
+        unit_orders: list[tuple[Tensor, list[int]]],
     ) -> None:
+        # unit_orders: per hidden layer, its units sorted by degree and the number of units of degree <= i
         self._context_term = context_term
         self._logit_clip = logit_clip
+        self._unit_orders = unit_orders
         self._tensors = tensors
         self._activation = activation
         self.temperature = temperature
@@ -336,14 +345,44 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
         return binary_concrete_log_prob_from_logit(logit_value, logits, self.temperature).sum(-1)
 
     def _sample_bits(self, sample_shape: torch.Size, hard: bool) -> tuple[Tensor, Tensor]:
-        """Samples ``y`` and, for relaxed samples, their logits ``u = (l + L) / λ``."""
+        """Samples ``y`` and, for relaxed samples, their logits ``u = (l + L) / λ``.
+
+        Bit ``i`` needs the hidden units of degree ``<= i``, and a unit of degree ``m`` depends on bits ``< m``
+        only: so pass ``i`` computes just the units of degree ``i`` of every layer (from the units of degree
+        ``<= i`` below, computed at earlier passes) and logit ``i``. The ``d`` passes together cost one network
+        pass, not ``d`` (MADE's masks make the other entries zero; the result equals ``logits`` bit by bit).
+        """
         shape = torch.Size(sample_shape) + self.batch_shape
-        like = self._context_term
+        (w_event, _), *rest = self._tensors
+        orders = self._unit_orders
+        # the layers with their units sorted by degree: rows of each layer, and columns of the next
+        first_order = orders[0][0]
+        context = self._context_term[..., first_order].expand(*shape, -1)
+        w_first = w_event[first_order]
+        layers = []
+        for (weight, bias), (order, _), (previous, _) in zip(rest[:-1], orders[1:], orders[:-1], strict=True):
+            layers.append((weight[order][:, previous], bias[order]))
+        w_out, b_out = rest[-1]
+        w_out = w_out[:, orders[-1][0]]
+        ends = [order_ends for _, order_ends in orders]
+        chunks: list[list[Tensor]] = [[] for _ in orders]
         bits: list[Tensor] = []
         us: list[Tensor] = []
         for i in range(self._d):
-            value = torch.cat([*bits, like.new_zeros(*shape, self._d - i)], dim=-1)
-            logit = self.logits(value)[..., i : i + 1]
+            start, stop = (ends[0][i - 1] if i else 0), ends[0][i]
+            pre = context[..., start:stop]
+            if i:
+                pre = pre + F.linear(torch.cat(bits, -1), w_first[start:stop, :i])
+            chunks[0].append(self._activation(pre))
+            below = torch.cat(chunks[0], -1)
+            for layer, (weight, bias) in enumerate(layers, 1):
+                start, stop = (ends[layer][i - 1] if i else 0), ends[layer][i]
+                chunks[layer].append(self._activation(F.linear(below, weight[start:stop, : below.shape[-1]],
+                                                               bias[start:stop])))
+                below = torch.cat(chunks[layer], -1)
+            logit = F.linear(below, w_out[i : i + 1, : below.shape[-1]], b_out[i : i + 1])
+            if self._logit_clip is not None:
+                logit = self._logit_clip * torch.tanh(logit / self._logit_clip)
             if hard:
                 bit = torch.bernoulli(torch.sigmoid(logit))
             else:
