@@ -52,7 +52,6 @@ def load_run(trainer, run_dir: Path, *, envs: int, seed: int) -> tuple:
     # the sigmoid encoder, a steady state over latent states, a transition critic on (z, a), no WAE gradient clip
     cfg.wae.setdefault("reconstruction_coef", 1.0)
     cfg.belief.setdefault("logit_clip", None)
-    cfg.belief.setdefault("num_belief_samples", 1)
     for key, value in (("encoder_relaxation", "sigmoid"), ("steady_state_over_transitions", False),
                        ("transition_critic_context", "latent"), ("max_grad_norm", None)):
         cfg.wae.setdefault(key, value)

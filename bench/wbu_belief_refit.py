@@ -51,9 +51,10 @@ def belief_memory(trainer, cfg, agent, *, steps: int, envs: int, samples: int, s
 
 
 def refit(trainer, run_dir: Path, *, learning_rate: float, belief_samples: int, updates: int, measure_every: int,
-          envs: int, steps_per_batch: int, eval_steps: int, samples: int, seed: int) -> dict:
+          envs: int, steps_per_batch: int | None, eval_steps: int, samples: int, seed: int) -> dict:
     """One setting: the curve of the belief's memory over ``updates`` belief-loss steps."""
     cfg, agent, base, frames = load_run(trainer, run_dir, envs=envs, seed=seed)
+    steps_per_batch = int(cfg.collector.steps_per_batch) if steps_per_batch is None else steps_per_batch
     if cfg.env.name != "RepeatPrevious":
         raise ValueError(f"{run_dir}: env {cfg.env.name!r}; the refit measures RepeatPrevious's card memory.")
     agent.wae_loss.wae_mdp.eval()
@@ -88,6 +89,7 @@ def refit(trainer, run_dir: Path, *, learning_rate: float, belief_samples: int, 
             break
     collector.shutdown()
     return {"run": str(run_dir), "frames": frames, "learning_rate": learning_rate, "belief_samples": belief_samples,
+            "steps_per_batch": steps_per_batch,
             "seconds": round(time.perf_counter() - start, 1), "curve": curve}
 
 
@@ -99,7 +101,7 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=4000)
     parser.add_argument("--measure-every", type=int, default=1000)
     parser.add_argument("--envs", type=int, default=16)
-    parser.add_argument("--steps-per-batch", type=int, default=4)
+    parser.add_argument("--steps-per-batch", type=int, default=None, help="default: the run's collector.steps_per_batch")
     parser.add_argument("--eval-steps", type=int, default=200)
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--seed", type=int, default=0)
@@ -115,15 +117,20 @@ def main() -> None:
     report = {"machine": machine_description(), "load_average": [load_before, os.getloadavg()[0]],
               "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "rows": rows}
     ages = len(rows[0]["curve"][0]["by_age"])
+    command = " ".join(["python bench/wbu_belief_refit.py", str(args.run_dir), "--learning-rates",
+                        *(f"{lr:g}" for lr in args.learning_rates), "--belief-samples",
+                        *(str(m) for m in args.belief_samples), "--updates", str(args.updates), "--measure-every",
+                        str(args.measure_every), "--envs", str(args.envs), "--steps-per-batch",
+                        str(rows[0]["steps_per_batch"]), "--eval-steps", str(args.eval_steps), "--samples",
+                        str(args.samples), "--seed", str(args.seed)])
     lines = ["# WBU belief refit: the belief's memory against the updater's learning rate and the KL's samples", "",
-             f"`python bench/wbu_belief_refit.py {args.run_dir} --learning-rates "
-             f"{' '.join(f'{lr:g}' for lr in args.learning_rates)} --belief-samples "
-             f"{' '.join(str(m) for m in args.belief_samples)} --updates {args.updates}` — {report['machine']}, "
+             f"`{command}` — {report['machine']}, "
              f"load average {load_before:.2f} before and {report['load_average'][1]:.2f} after. The run's WAE-MDP "
              f"frozen (checkpoint at {rows[0]['frames']:,} frames); each row restarts from the run's belief updater "
-             f"with a fresh Adam and takes belief-loss steps on batches of {args.envs} envs × {args.steps_per_batch} "
-             f"random-action steps. Suit accuracy by the card's age (0: the observation; chance 0.25), "
-             f"{args.samples} hard belief samples, {args.eval_steps}-step evaluation rollout of 16 envs.", "",
+             f"with a fresh Adam and takes belief-loss steps (the normalising term on every step) on batches of "
+             f"{args.envs} envs × {rows[0]['steps_per_batch']} random-action steps. Suit accuracy by the card's age "
+             f"(0: the observation; chance 0.25), {args.samples} hard belief samples, {args.eval_steps}-step "
+             "evaluation rollout of 16 envs.", "",
              "| learning rate | M | updates | belief KL (mean since last row) | "
              + " | ".join(f"age {age}" for age in range(ages)) + " |",
              "|---|---|---|---|" + "---|" * ages]

@@ -84,15 +84,23 @@ def measure(repo: Path, env_name: str, repeats: int) -> dict:
             call()
             times.append(time.perf_counter() - start)
         row[name] = 1e3 * statistics.median(times)
-    per_batch = int(cfg.wae.updates_per_iteration)
-    wae_ms = per_batch * ((n_critic - 1) * row["wae_critic_only_ms"] + row["wae_model_step_ms"]) / n_critic
-    belief_ms = row["belief_a2c_update_ms"]
-    if normalizer_every:
-        belief_ms += (row["belief_a2c_update_with_normalizer_ms"] - belief_ms) / normalizer_every
-    row["per_batch_ms"] = wae_ms + belief_ms
-    row["frames_per_batch"] = envs * steps
-    row["env_steps_per_s"] = 1e3 * envs * steps / row["per_batch_ms"]
+    row.update({"wae_iterations_per_batch": int(cfg.wae.updates_per_iteration), "n_critic": n_critic,
+                "normalizer_every": normalizer_every, "frames_per_batch": envs * steps})
+    row.update(per_batch(row, row))
     return row
+
+
+def per_batch(timings: dict, schedule: dict) -> dict:
+    """The training time per collected batch: the WAE iterations in the ``n_critic`` proportion, one belief + A2C
+    update with the normalising term in its proportion; and the env steps per second that implies."""
+    n_critic = schedule["n_critic"]
+    wae_ms = schedule["wae_iterations_per_batch"] * (
+        (n_critic - 1) * timings["wae_critic_only_ms"] + timings["wae_model_step_ms"]) / n_critic
+    belief_ms = timings["belief_a2c_update_ms"]
+    if schedule["normalizer_every"]:
+        belief_ms += (timings["belief_a2c_update_with_normalizer_ms"] - belief_ms) / schedule["normalizer_every"]
+    ms = wae_ms + belief_ms
+    return {"per_batch_ms": ms, "env_steps_per_s": 1e3 * schedule["frames_per_batch"] / ms}
 
 
 def main() -> None:
@@ -117,7 +125,8 @@ def main() -> None:
     samples: dict[str, list[dict]] = {label: [] for label, _ in checkouts}
     for _ in range(args.rounds if args.compare else 1):
         for label, repo in checkouts:
-            environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])}
+            paths = [str(repo), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+            environment = {**os.environ, "PYTHONPATH": os.pathsep.join(paths)}
             result = subprocess.run(
                 [sys.executable, __file__, "--worker", str(repo), "--env", args.env, "--repeats", str(args.repeats)],
                 capture_output=True, text=True, env=environment, check=True,
@@ -129,12 +138,14 @@ def main() -> None:
         commit = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True,
                                 text=True).stdout.strip()
         merged = {key: statistics.median(s[key] for s in samples[label]) for key in samples[label][0]}
+        merged.update(per_batch(merged, samples[label][0]))  # from the merged medians, so the columns add up
         rows.append({"checkout": label, "commit": commit, "rounds": len(samples[label]), **merged})
     report = {"machine": machine_description(), "env": args.env, "repeats": args.repeats,
               "load_average": [load_before, os.getloadavg()[0]], "rows": rows}
     lines = ["# WBU training cost per collected batch (the trainer's update functions)", "",
-             f"`python bench/wbu_iteration_speed.py --env {args.env}"
-             + (f" --compare {args.compare}" if args.compare else "") + f"` — {report['machine']}, load average "
+             f"`python bench/wbu_iteration_speed.py --env {args.env} --repeats {args.repeats}"
+             + (f" --compare {args.compare} --rounds {args.rounds}" if args.compare else "")
+             + f"` — {report['machine']}, load average "
              f"{load_before:.2f} before and {report['load_average'][1]:.2f} after; median of {args.repeats} calls "
              "per round, median over rounds (checkouts alternating).", "",
              "| checkout | commit | WAE critic-only iteration (ms) | WAE model-step iteration (ms) | belief + A2C update (ms) "

@@ -99,7 +99,9 @@ belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
   normalize_observation_log_prob: false
   # The updater's Adam. 1e-3, ten times the authors' effective rate (their belief shares A2C's Adam, 1e-4 on
   # RepeatPrevious): at 1e-4 our belief's memory grew by about a card per 100k steps (the card two steps old at 0.49
-  # after 450k), at 1e-3 it reaches several cards within 100k (bench/results/wbu_belief_refit.md, docs/wbu.md).
+  # after 450k); refitted at 1e-3 on that run's latent model the cards 4-7 steps old rose from chance to 0.42-0.52
+  # in 2,000 updates, at 1e-4 not (bench/results/wbu_belief_refit.md), and a run at 1e-3 left the random return
+  # within 100k steps (docs/wbu.md). Measured on RepeatPrevious; the other envs use it untested by a sweep.
   lr: 1.0e-3
 
 a2c:                    # TorchRL A2CLoss + GAE on "sub_belief" (WBU) or the GRU output (R-A2C)

@@ -265,7 +265,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
         belief_loss = BeliefLoss(
             updater,
             wae,
-            num_belief_samples=int(cfg.belief.num_belief_samples),
+            num_belief_samples=int(cfg.belief.get("num_belief_samples", 1)),
             num_previous_samples=int(cfg.belief.num_previous_samples),
             kl_coef=float(cfg.belief.kl_coef),
             reward_coef=float(cfg.belief.reward_coef),
@@ -339,7 +339,9 @@ def wae_iteration(
     """One WAE-MDP iteration (Algorithm 7): the critics step, the model every ``n_critic``-th time.
 
     ``max_grad_norm`` clips the critics' and the model's gradients, each group by its own global norm
-    (the authors' ``clip_by_global_norm``, 100 for the WAE-MDP).
+    (the authors' ``clip_by_global_norm``, 100 for the WAE-MDP). Critic-only iterations compute the critics'
+    terms alone (:meth:`WAEMDPLoss.critic_loss`), so the model's terms (reconstruction, reward, ``loss_*`` of
+    the minimiser) are returned, and logged, from the model-step iterations only.
     """
     loss = agent.wae_loss
     step_model = loss.minimizer_step(iteration)

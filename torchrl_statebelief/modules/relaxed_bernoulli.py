@@ -17,8 +17,9 @@ which this module evaluates in the numerically safer form
 ``log f_L(x) = -x - 2 softplus(-x)`` (the logistic log-density). The joint density is the
 product over bits — exact, computed in one network pass, because the MADE's masks make
 ``l_i`` a function of ``y_<i`` only (the autoregressive change of variables has a
-triangular Jacobian; there is no constant-Jacobian shortcut). Sampling takes one pass per
-bit. At zero temperature the relaxed bits become hard bits with
+triangular Jacobian; there is no constant-Jacobian shortcut). Sampling takes ``d`` sequential steps that
+together cost one network pass (step ``i`` computes only the units of degree ``i``). At zero temperature the
+relaxed bits become hard bits with
 ``P(b_i = 1 | b_<i) = sigmoid(l_i)``: :meth:`AutoregressiveRelaxedBernoulliDistribution.sample_hard`
 draws them and :meth:`~AutoregressiveRelaxedBernoulliDistribution.log_prob_hard` scores them.
 
@@ -350,7 +351,8 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
         Bit ``i`` needs the hidden units of degree ``<= i``, and a unit of degree ``m`` depends on bits ``< m``
         only: so pass ``i`` computes just the units of degree ``i`` of every layer (from the units of degree
         ``<= i`` below, computed at earlier passes) and logit ``i``. The ``d`` passes together cost one network
-        pass, not ``d`` (MADE's masks make the other entries zero; the result equals ``logits`` bit by bit).
+        pass, not ``d`` (MADE's masks make the other entries zero; the result equals one :meth:`logits` pass per bit
+        up to float rounding).
         """
         shape = torch.Size(sample_shape) + self.batch_shape
         (w_event, _), *rest = self._tensors
@@ -393,7 +395,7 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
         return torch.cat(bits, -1), (torch.cat(us, -1) if us else None)
 
     def rsample(self, sample_shape: torch.Size | Sequence[int] = torch.Size()) -> Tensor:
-        """A reparameterised relaxed sample ``[*sample_shape, *B, d]`` (one pass per bit)."""
+        """A reparameterised relaxed sample ``[*sample_shape, *B, d]`` (``d`` sequential steps, one network pass in all)."""
         return self._sample_bits(torch.Size(sample_shape), hard=False)[0]
 
     def rsample_logit(self, sample_shape: torch.Size | Sequence[int] = torch.Size()) -> Tensor:
