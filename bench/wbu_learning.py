@@ -142,6 +142,22 @@ def _start_end(curve: list[tuple[int, float]]) -> tuple[float, float] | None:
     return statistics.fmean(values[:k]), statistics.fmean(values[-k:])
 
 
+def with_runs_on_disk(runs: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> tuple:
+    """The requested envs, algorithms and seeds plus every one with a run directory under ``<runs>/<name>``.
+
+    The tables describe the experiment ``name``: a later call for one more env or seed adds to them instead
+    of replacing them with its own runs only.
+    """
+    found = [path for path in (runs / name).glob("*/*/seed*") if path.is_dir()] if (runs / name).is_dir() else []
+
+    def union(requested: list, extra: set) -> list:
+        return list(dict.fromkeys([*requested, *sorted(extra)]))
+
+    return (union(list(envs), {path.parts[-3] for path in found}),
+            union(list(algorithms), {path.parts[-2] for path in found}),
+            union(list(seeds), {int(path.name[4:]) for path in found if path.name[4:].isdigit()}))
+
+
 def aggregate(runs: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> dict:
     """Collects every finished run's summary and curves into the result dict (``rows`` and ``curves``)."""
     from torchrl_statebelief.experiment import read_scalars
@@ -292,7 +308,7 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         failed = []
 
-    result = aggregate(args.runs, name, args.envs, args.algorithms, args.seeds)
+    result = aggregate(args.runs, name, *with_runs_on_disk(args.runs, name, args.envs, args.algorithms, args.seeds))
     command = "python bench/wbu_learning.py " + " ".join(
         [f"--envs {' '.join(args.envs)}", f"--seeds {' '.join(map(str, args.seeds))}"]
         + ([f"--algorithms {' '.join(args.algorithms)}"] if list(args.algorithms) != list(ALGORITHMS) else [])

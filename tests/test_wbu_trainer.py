@@ -253,6 +253,16 @@ def test_bench_skips_finished_seeds_and_resumes_cut_off_ones(bench, tmp_path):
     assert bench.seed_command("repeat_previous", "wbu", 3, run_dir, []) is None
 
 
+def test_bench_tables_cover_every_run_of_the_experiment(bench, tmp_path):
+    for env, algorithm, seed in [("repeat_previous", "r_a2c", 0), ("position_only_cartpole", "wbu", 2)]:
+        bench.run_dir_for(tmp_path, "x", env, algorithm, seed).mkdir(parents=True)
+    (tmp_path / "x" / "repeat_previous" / "r_a2c" / "notes").mkdir()  # not a seed directory
+    envs, algorithms, seeds = bench.with_runs_on_disk(tmp_path, "x", ["noisy_position_only_cartpole"], ["r_a2c"], [1])
+    assert envs == ["noisy_position_only_cartpole", "position_only_cartpole", "repeat_previous"]
+    assert algorithms == ["r_a2c", "wbu"] and seeds == [1, 0, 2]
+    assert bench.with_runs_on_disk(tmp_path, "y", ["repeat_previous"], ["wbu"], [0]) == (["repeat_previous"], ["wbu"], [0])
+
+
 def test_bench_mean_and_standard_error(bench):
     mean, se = bench.mean_se([1.0, 2.0, 3.0, None])
     assert mean == 2.0 and abs(se - 1.0 / 3**0.5) < 1e-12
