@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from pomdp_reference import bayes, exact_sr_value, exact_value, random_pomdp
 from torchrl_statebelief.planning import SR_NO_REQUEST, SR_REQUEST, TabularPOMDP
