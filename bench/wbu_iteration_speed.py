@@ -27,7 +27,6 @@ import os
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,6 +42,7 @@ def measure(repo: Path, env_name: str, repeats: int) -> dict:
 
     sys.path.insert(0, str(REPO / "bench"))
     from script_loader import load_script
+    from wbu_speed import _timed
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -76,14 +76,7 @@ def measure(repo: Path, env_name: str, repeats: int) -> dict:
     row = {}
     for name, call in calls.items():
         agent.belief_loss.normalizing_term = name == "belief_a2c_update_with_normalizer_ms"
-        for _ in range(3):
-            call()
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            call()
-            times.append(time.perf_counter() - start)
-        row[name] = 1e3 * statistics.median(times)
+        row[name] = _timed(call, repeats)["median_ms"]
     row.update({"wae_iterations_per_batch": int(cfg.wae.updates_per_iteration), "n_critic": n_critic,
                 "normalizer_every": normalizer_every, "frames_per_batch": envs * steps})
     row.update(per_batch(row, row))
