@@ -293,3 +293,24 @@ def test_warmup_policy_is_uniform_with_the_actors_keys(trainer):
     counts = torch.bincount(out["action"], minlength=4).float() / 4000
     assert (counts - 0.25).abs().max() < 0.03 and set(out.keys()) == set(actor(td.clone()).keys())
     assert torch.allclose(out["action_log_prob"], torch.full((4000,), -torch.log(torch.tensor(4.0))))
+
+
+def test_polynomial_lr_by_hand(trainer):
+    schedule = dict(lr=1e-3, lr_end=1e-4, start=100, end=1100)
+    assert trainer.polynomial_lr(50, power=1.0, **schedule) == 1e-3             # before the decay starts
+    assert trainer.polynomial_lr(600, power=1.0, **schedule) == pytest.approx(5.5e-4)
+    assert trainer.polynomial_lr(600, power=2.0, **schedule) == pytest.approx(0.9e-3 * 0.25 + 1e-4)
+    assert trainer.polynomial_lr(5000, power=2.0, **schedule) == pytest.approx(1e-4)  # held after the end
+    assert trainer.polynomial_lr(600, lr=1e-3, lr_end=None, power=1.0, start=100, end=1100) == 1e-3
+
+
+def test_the_belief_learning_rate_decays_over_the_run(trainer, tmp_path):
+    cfg = _config("preset=smoke")
+    summary, scalars = _smoke(trainer, tmp_path, "belief.lr_end=1e-4", "belief.lr_decay_power=1.0", "log_every=16")
+    rates = [value for _, value in scalars["belief/lr"]]
+    assert rates == sorted(rates, reverse=True) and rates[0] <= cfg.belief.lr and rates[-1] < rates[0]
+    frame, last = scalars["belief/lr"][-1]
+    progress = (frame - cfg.wae.random_frames) / (cfg.collector.total_frames - cfg.wae.random_frames)
+    assert last == pytest.approx(cfg.belief.lr - (cfg.belief.lr - 1e-4) * progress, rel=0.2)  # row means lag a little
+    with pytest.raises(ValueError, match="belief.lr_end"):
+        trainer.train(_config("preset=smoke", "belief.lr_end=0.01"), tmp_path)

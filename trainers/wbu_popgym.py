@@ -141,6 +141,11 @@ def check_config(cfg: DictConfig) -> None:
             raise ValueError(f"{name} must be a non-negative integer, got {value!r}.")
     if cfg.algorithm == "wbu" and cfg.wae.batch_size > cfg.wae.buffer_capacity:
         raise ValueError(f"wae.batch_size={cfg.wae.batch_size} exceeds wae.buffer_capacity={cfg.wae.buffer_capacity}.")
+    lr_end = cfg.belief.get("lr_end")
+    if lr_end is not None and not 0 < float(lr_end) <= float(cfg.belief.lr):
+        raise ValueError(f"belief.lr_end={lr_end!r} must lie in (0, belief.lr={cfg.belief.lr}] (null: no decay).")
+    if float(cfg.belief.get("lr_decay_power", 1.0)) <= 0:
+        raise ValueError(f"belief.lr_decay_power must be positive, got {cfg.belief.lr_decay_power!r}.")
 
 
 def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
@@ -390,6 +395,23 @@ def a2c_update(agent: Agent, batch: TensorDictBase, *, max_grad_norm: float) -> 
     return {name: out.detach() for name, out in results.items()}
 
 
+def polynomial_lr(frames: int, *, lr: float, lr_end: float | None, power: float, start: int, end: int) -> float:
+    """The learning rate after ``frames`` collected frames under a polynomial decay.
+
+    ``lr`` until ``start``, then ``(lr - lr_end) (1 - progress) ** power + lr_end`` with ``progress`` going from 0 at
+    ``start`` to 1 at ``end`` (Keras' ``PolynomialDecay``), ``lr_end`` after; ``lr_end=None`` keeps ``lr``.
+    A function of the frame counter only, so a resumed run continues the same schedule.
+
+    Examples:
+        >>> polynomial_lr(550, lr=1e-3, lr_end=1e-4, power=1.0, start=100, end=1000)
+        0.00055
+    """
+    if lr_end is None or end <= start:
+        return lr
+    progress = min(max((frames - start) / (end - start), 0.0), 1.0)
+    return (lr - lr_end) * (1.0 - progress) ** power + lr_end
+
+
 def _mean(values: list[float]) -> float | None:
     return sum(values) / len(values) if values else None
 
@@ -455,6 +477,9 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     wae_max_grad_norm = cfg.wae.get("max_grad_norm")
     normalizer_every = int(cfg.belief.normalizer_every)
     with_normalizer = bool(cfg.belief.normalizing_term)
+    lr_end = cfg.belief.get("lr_end")
+    belief_schedule = dict(lr=float(cfg.belief.lr), lr_end=None if lr_end is None else float(lr_end),
+                           power=float(cfg.belief.get("lr_decay_power", 1.0)), start=random_frames, end=total)
     scalars = Scalars()
     last_eval: dict[str, float] = {}
     desc = f"{cfg.algorithm} {cfg.env.name}"
@@ -512,6 +537,10 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
                 normalize = with_normalizer and counters["a2c_updates"] % normalizer_every == 0
                 if agent.belief_loss is not None:
                     agent.belief_loss.normalizing_term = normalize
+                    belief_lr = polynomial_lr(counters["frames"], **belief_schedule)
+                    for group in agent.optimizers["belief"].param_groups:
+                        group["lr"] = belief_lr
+                    scalars.add("belief", {"lr": belief_lr})
                 start = time.perf_counter()
                 results = a2c_update(agent, batch, max_grad_norm=max_grad_norm)
                 scalars.add("time", {"update_ms": 1e3 * (time.perf_counter() - start)})
