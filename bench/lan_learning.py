@@ -9,7 +9,9 @@
 Each seed runs ``trainers/lan_smac_like.py`` exactly as a user would (``seed=<s>`` plus
 ``--overrides``) in its own run directory under ``--runs``; a seed whose run directory already
 holds ``final_model.pt`` is not run again, so seeds can be run separately (in the background) and
-aggregated afterwards; a seed with a checkpoint but no final model resumes from it. With
+aggregated afterwards; a seed with a checkpoint but no final model resumes from it. Finished seeds
+are kept in the JSON: a later call (another session, whose ``runs/`` is empty) for other seeds of an
+experiment with the same overrides adds its seeds to the ones recorded. With
 ``--algorithms`` every algorithm runs the same overrides (experiments ``<name>_<algorithm>``) and a
 comparison table is written; ``--workers`` runs that many trainings at once (one CPU thread each).
 Reported: the final greedy win rate (the run's last 32-episode evaluation)
@@ -157,25 +159,38 @@ def _parameter_rows() -> list[dict]:
     return rows
 
 
-def _summarise(trainer, name: str, overrides: list[str], run_dirs: dict[int, Path], walls: dict[Path, float],
-               final_episodes: int) -> dict:
+def _seed_row(trainer, seed: int, run_dir: Path, walls: dict[Path, float], final_episodes: int) -> dict:
+    """One finished seed: its curves, final evaluations and wall times (kept in the JSON for later merges)."""
     from torchrl_statebelief.experiment import read_scalars
 
-    seeds = []
-    for seed, run_dir in run_dirs.items():
-        curves = read_scalars(run_dir / "logs")
-        config = (run_dir / "logs" / "config.yaml").read_text()
-        final = _final_evaluation(trainer, run_dir, final_episodes)
-        seeds.append({"seed": seed, "run_dir": str(run_dir.relative_to(REPO) if run_dir.is_relative_to(REPO) else run_dir),
-                      "wall_s_this_invocation": walls.get(run_dir),
-                      "train_elapsed_s": curves["time/elapsed_s"][-1][1],
-                      "frames": curves["eval/win_rate"][-1][0],
-                      "final_win_rate_32": curves["eval/win_rate"][-1][1],
-                      "best_win_rate_32": max(value for _, value in curves["eval/win_rate"]),
-                      f"final_win_rate_{final_episodes}": final.get("win_rate"),
-                      "final_return": final["return"], "curve": curves["eval/win_rate"],
-                      "return_curve": curves["eval/return"],
-                      "config_excerpt": [line for line in config.splitlines() if "total_frames" in line]})
+    curves = read_scalars(run_dir / "logs")
+    config = (run_dir / "logs" / "config.yaml").read_text()
+    final = _final_evaluation(trainer, run_dir, final_episodes)
+    return {"seed": seed, "run_dir": str(run_dir.relative_to(REPO) if run_dir.is_relative_to(REPO) else run_dir),
+            "wall_s_this_invocation": walls.get(run_dir),
+            "train_elapsed_s": curves["time/elapsed_s"][-1][1],
+            "frames": curves["eval/win_rate"][-1][0],
+            "final_win_rate_32": curves["eval/win_rate"][-1][1],
+            "best_win_rate_32": max(value for _, value in curves["eval/win_rate"]),
+            f"final_win_rate_{final_episodes}": final.get("win_rate"),
+            "final_return": final["return"], "curve": curves["eval/win_rate"],
+            "return_curve": curves["eval/return"],
+            "config_excerpt": [line for line in config.splitlines() if "total_frames" in line]}
+
+
+def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) -> list[dict]:
+    """``rows`` plus the seeds an earlier call recorded for the same experiment (same overrides), by seed.
+
+    Run directories do not outlive a session, so seeds finished earlier survive only in the JSON; a seed
+    run again replaces its old row. Rows of an experiment recorded with other overrides are not mixed in.
+    """
+    if not previous or previous.get("overrides") != overrides:
+        return sorted(rows, key=lambda row: row["seed"])
+    fresh = {row["seed"] for row in rows}
+    return sorted([*(row for row in previous["seeds"] if row["seed"] not in fresh), *rows], key=lambda row: row["seed"])
+
+
+def _summarise(name: str, overrides: list[str], seeds: list[dict], final_episodes: int) -> dict:
     finals = [row["final_win_rate_32"] for row in seeds]
     larger = [row[f"final_win_rate_{final_episodes}"] for row in seeds]
     steps = sorted({step for row in seeds for step, _ in row["curve"]})
@@ -233,8 +248,10 @@ def main() -> None:
                     jobs.append((run_dirs[label][seed], command))
         walls = run_jobs(jobs, args.workers, args.keep_checkpoints)
         for label, overrides in experiments.items():
-            result.setdefault("experiments", {})[label] = _summarise(
-                trainer, label, overrides, run_dirs[label], walls, args.final_episodes)
+            rows = [_seed_row(trainer, seed, run_dir, walls, args.final_episodes)
+                    for seed, run_dir in run_dirs[label].items()]
+            seeds = merged_seeds(result.get("experiments", {}).get(label), overrides, rows)
+            result.setdefault("experiments", {})[label] = _summarise(label, overrides, seeds, args.final_episodes)
         if args.algorithms:
             result.setdefault("comparisons", {})[name] = {
                 "overrides": args.overrides, "experiments": {algorithm: f"{name}_{algorithm}" for algorithm in args.algorithms}}

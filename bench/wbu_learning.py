@@ -15,6 +15,13 @@ run again; one with a ``checkpoint.pt`` but no final model (cut off: a killed se
 resumes from it. So seeds can be run separately (one per session, in the background) and the
 tables rebuilt at any time from whatever finished. Runs go one at a time unless ``--workers``.
 
+Run directories are scratch (``runs/`` is not versioned, and a fresh checkout has none), so every
+finished run is also kept as a small record, ``<records>/<name>/<env>/<algorithm>/seed<seed>.json``
+(its summary and the curves below; ``--records`` defaults to ``bench/results/runs``, which is
+versioned): the tables are built from the records, so seeds finished in different sessions or on
+different machines add up. A call that would drop seeds an existing ``<name>.json`` reports (a result
+made before the records existed) stops instead of overwriting it.
+
 Reported per env and algorithm, over the finished seeds: the final greedy return (the trainer's
 last ``eval/return``) and the final training return (mean of the last ``final_episodes`` collected
 episodes of the stochastic policy), each as mean ± standard error (sample std / √n); the steps
@@ -52,6 +59,7 @@ AUTHORS = {
     "noisy_space_invaders": {"wbu": 11.0, "r_a2c": 11.5},
 }
 BELIEF_CURVE = "belief/belief_kl"
+RECORDED_CURVES = ("eval/return", "train/episode_return", BELIEF_CURVE)
 
 
 def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
@@ -142,44 +150,74 @@ def _start_end(curve: list[tuple[int, float]]) -> tuple[float, float] | None:
     return statistics.fmean(values[:k]), statistics.fmean(values[-k:])
 
 
-def with_runs_on_disk(runs: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> tuple:
-    """The requested envs, algorithms and seeds plus every one with a run directory under ``<runs>/<name>``.
+def record_path(records: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
+    """Where one finished run's record lives."""
+    return records / name / env / algorithm / f"seed{seed}.json"
+
+
+def record_finished_runs(runs: Path, records: Path, name: str) -> list[Path]:
+    """Writes (or refreshes) the record of every finished run under ``<runs>/<name>``; returns their paths.
+
+    A record is ``{"summary": <the run's summary.json>, "curves": {metric: [[step, value], ...]}}`` for
+    :data:`RECORDED_CURVES`, written atomically.
+    """
+    from torchrl_statebelief.experiment import read_scalars
+
+    written = []
+    for run_dir in sorted((runs / name).glob("*/*/seed*")) if (runs / name).is_dir() else []:
+        seed = run_dir.name[4:]
+        if not (seed.isdigit() and (run_dir / "summary.json").is_file() and (run_dir / "final_model.pt").is_file()):
+            continue
+        scalars = read_scalars(run_dir / "logs")
+        record = {"summary": json.loads((run_dir / "summary.json").read_text()),
+                  "curves": {metric: [list(point) for point in scalars.get(metric, [])] for metric in RECORDED_CURVES}}
+        path = record_path(records, name, run_dir.parts[-3], run_dir.parts[-2], int(seed))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(".json.partial")
+        partial.write_text(json.dumps(record) + "\n")
+        os.replace(partial, path)
+        written.append(path)
+    return written
+
+
+def with_recorded_runs(records: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> tuple:
+    """The requested envs, algorithms and seeds plus every one with a record under ``<records>/<name>``.
 
     The tables describe the experiment ``name``: a later call for one more env or seed adds to them instead
     of replacing them with its own runs only.
     """
-    found = [path for path in (runs / name).glob("*/*/seed*") if path.is_dir()] if (runs / name).is_dir() else []
+    found = [path for path in (records / name).glob("*/*/seed*.json")] if (records / name).is_dir() else []
+    found = [path for path in found if path.stem[4:].isdigit()]
 
     def union(requested: list, extra: set) -> list:
         return list(dict.fromkeys([*requested, *sorted(extra)]))
 
     return (union(list(envs), {path.parts[-3] for path in found}),
             union(list(algorithms), {path.parts[-2] for path in found}),
-            union(list(seeds), {int(path.name[4:]) for path in found if path.name[4:].isdigit()}))
+            union(list(seeds), {int(path.stem[4:]) for path in found}))
 
 
-def aggregate(runs: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> dict:
-    """Collects every finished run's summary and curves into the result dict (``rows`` and ``curves``)."""
-    from torchrl_statebelief.experiment import read_scalars
-
+def aggregate(records: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> dict:
+    """Collects every recorded run's summary and curves into the result dict (``rows`` and ``curves``)."""
     rows, curves = [], {}
     for env in envs:
         for algorithm in algorithms:
             finished = []
             for seed in seeds:
-                run_dir = run_dir_for(runs, name, env, algorithm, seed)
-                if (run_dir / "summary.json").is_file() and (run_dir / "final_model.pt").is_file():
-                    finished.append((seed, run_dir, json.loads((run_dir / "summary.json").read_text())))
+                path = record_path(records, name, env, algorithm, seed)
+                if path.is_file():
+                    finished.append((seed, json.loads(path.read_text())))
             if not finished:
                 continue
-            scalars = [read_scalars(run_dir / "logs") for _, run_dir, _ in finished]
-            summaries = [summary for _, _, summary in finished]
+            scalars = [{metric: [tuple(point) for point in points] for metric, points in record["curves"].items()}
+                       for _, record in finished]
+            summaries = [record["summary"] for _, record in finished]
             eval_mean, eval_se = mean_se([s.get("final_return") for s in summaries])
             train_mean, train_se = mean_se([s.get("final_train_return") for s in summaries])
             row = {
                 "env": env,
                 "algorithm": algorithm,
-                "seeds": [seed for seed, _, _ in finished],
+                "seeds": [seed for seed, _ in finished],
                 "frames": [s["frames"] for s in summaries],
                 "stopped_early": [s["stopped_early"] for s in summaries],
                 "final_eval_return": {"mean": eval_mean, "se": eval_se,
@@ -203,6 +241,14 @@ def aggregate(runs: Path, name: str, envs: list[str], algorithms: list[str], see
                 BELIEF_CURVE: _curve_mean_se([curve for curve in belief if curve]),
             }
     return {"rows": rows, "curves": curves}
+
+
+def dropped_runs(previous: dict, result: dict) -> list[str]:
+    """``env/algorithm/seed`` of every run in a previous result that ``result`` no longer reports."""
+    def runs_of(res: dict) -> set[str]:
+        return {f"{row['env']}/{row['algorithm']}/{seed}" for row in res.get("rows", []) for seed in row["seeds"]}
+
+    return sorted(runs_of(previous) - runs_of(result))
 
 
 def _fmt(mean: float | None, se: float | None, digits: int = 3) -> str:
@@ -286,6 +332,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--name", default=None, help="experiment name (default: wbu_learning[_<preset>])")
     parser.add_argument("--runs", type=Path, default=REPO / "runs", help="parent of the run directories")
     parser.add_argument("--output", type=Path, default=RESULTS, help="where the JSON, markdown and PNG go")
+    parser.add_argument("--records", type=Path, default=RESULTS / "runs",
+                        help="where the finished runs' records go (versioned; the tables are built from them)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--aggregate-only", action="store_true", help="run nothing, rebuild the tables")
     parser.add_argument("--keep-checkpoints", action="store_true")
@@ -299,8 +347,11 @@ def main(argv: list[str] | None = None) -> dict:
             for algorithm in args.algorithms:
                 for seed in args.seeds:
                     run_dir = run_dir_for(args.runs, name, env, algorithm, seed)
+                    record = record_path(args.records, name, env, algorithm, seed)
                     command = seed_command(env, algorithm, seed, run_dir, list(args.overrides))
-                    if command is None:
+                    if record.is_file() and not run_dir.is_dir():
+                        print(f"finished in an earlier session: {record}")
+                    elif command is None:
                         print(f"finished already: {run_dir}")
                     else:
                         jobs.append((run_dir, command))
@@ -308,7 +359,15 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         failed = []
 
-    result = aggregate(args.runs, name, *with_runs_on_disk(args.runs, name, args.envs, args.algorithms, args.seeds))
+    record_finished_runs(args.runs, args.records, name)
+    result = aggregate(args.records, name,
+                       *with_recorded_runs(args.records, name, args.envs, args.algorithms, args.seeds))
+    previous_path = args.output / f"{name}.json"
+    dropped = dropped_runs(json.loads(previous_path.read_text()), result) if previous_path.is_file() else []
+    if dropped:
+        raise SystemExit(f"{previous_path} reports runs that have no record under {args.records / name}: "
+                         f"{', '.join(dropped)}. Rebuilding it would drop them; use another --name (or delete "
+                         f"the file on purpose).")
     command = "python bench/wbu_learning.py " + " ".join(
         [f"--envs {' '.join(args.envs)}", f"--seeds {' '.join(map(str, args.seeds))}"]
         + ([f"--algorithms {' '.join(args.algorithms)}"] if list(args.algorithms) != list(ALGORITHMS) else [])

@@ -3,8 +3,10 @@ crash + resume, bad configs."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 
@@ -253,14 +255,46 @@ def test_bench_skips_finished_seeds_and_resumes_cut_off_ones(bench, tmp_path):
     assert bench.seed_command("repeat_previous", "wbu", 3, run_dir, []) is None
 
 
-def test_bench_tables_cover_every_run_of_the_experiment(bench, tmp_path):
+def _finished_run(run_dir, *, seed, final_return):
+    (run_dir / "logs" / "scalars" / "eval").mkdir(parents=True)
+    (run_dir / "logs" / "scalars" / "eval" / "return.csv").write_text(f"0,-0.5\n50000,{final_return}\n")
+    (run_dir / "final_model.pt").touch()
+    summary = {"seed": seed, "frames": 50000, "stopped_early": False, "final_return": final_return,
+               "final_train_return": final_return - 0.1, "frames_per_s": 100.0, "elapsed_s": 500.0}
+    (run_dir / "summary.json").write_text(json.dumps(summary))
+
+
+def test_bench_tables_cover_every_recorded_run_of_the_experiment(bench, tmp_path):
+    runs, records = tmp_path / "runs", tmp_path / "records"
     for env, algorithm, seed in [("repeat_previous", "r_a2c", 0), ("position_only_cartpole", "wbu", 2)]:
-        bench.run_dir_for(tmp_path, "x", env, algorithm, seed).mkdir(parents=True)
-    (tmp_path / "x" / "repeat_previous" / "r_a2c" / "notes").mkdir()  # not a seed directory
-    envs, algorithms, seeds = bench.with_runs_on_disk(tmp_path, "x", ["noisy_position_only_cartpole"], ["r_a2c"], [1])
+        _finished_run(bench.run_dir_for(runs, "x", env, algorithm, seed), seed=seed, final_return=0.0)
+    cut_off = bench.run_dir_for(runs, "x", "repeat_previous", "r_a2c", 5)
+    cut_off.mkdir(parents=True)
+    (cut_off / "checkpoint.pt").touch()                      # not finished: no record
+    (runs / "x" / "repeat_previous" / "r_a2c" / "notes").mkdir()  # not a seed directory
+    assert len(bench.record_finished_runs(runs, records, "x")) == 2
+    envs, algorithms, seeds = bench.with_recorded_runs(records, "x", ["noisy_position_only_cartpole"], ["r_a2c"], [1])
     assert envs == ["noisy_position_only_cartpole", "position_only_cartpole", "repeat_previous"]
     assert algorithms == ["r_a2c", "wbu"] and seeds == [1, 0, 2]
-    assert bench.with_runs_on_disk(tmp_path, "y", ["repeat_previous"], ["wbu"], [0]) == (["repeat_previous"], ["wbu"], [0])
+    assert bench.with_recorded_runs(records, "y", ["repeat_previous"], ["wbu"], [0]) == (["repeat_previous"], ["wbu"], [0])
+
+
+def test_bench_adds_up_seeds_finished_in_different_sessions(bench, tmp_path):
+    runs, records, output = tmp_path / "runs", tmp_path / "records", tmp_path / "out"
+    args = ["--aggregate-only", "--envs", "repeat_previous", "--algorithms", "wbu", "--name", "x",
+            "--runs", str(runs), "--records", str(records), "--output", str(output)]
+    first = bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 0)
+    _finished_run(first, seed=0, final_return=0.8)
+    bench.main([*args, "--seeds", "0"])
+    shutil.rmtree(runs)                                       # the next session starts without runs/
+    _finished_run(bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 1), seed=1, final_return=0.6)
+    result = bench.main([*args, "--seeds", "1"])
+    (row,) = result["rows"]
+    assert row["seeds"] == [1, 0] and row["final_eval_return"]["mean"] == pytest.approx(0.7)
+    assert [p["seeds"] for p in result["curves"]["repeat_previous/wbu"]["eval/return"]] == [2, 2]
+    shutil.rmtree(records)                                    # a result with runs that have no record
+    with pytest.raises(SystemExit, match="repeat_previous/wbu/0"):
+        bench.main([*args, "--seeds", "1"])
 
 
 def test_bench_mean_and_standard_error(bench):

@@ -1,0 +1,35 @@
+"""bench/lan_learning.py: seeds recorded by earlier calls are merged, not lost, when runs/ is gone."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import bench_module
+
+
+@pytest.fixture(scope="module")
+def bench():
+    with bench_module("lan_learning.py") as module:
+        yield module
+
+
+def _row(seed: int, win: float) -> dict:
+    return {"seed": seed, "final_win_rate_32": win, "final_win_rate_128": win, "train_elapsed_s": 60.0 * (seed + 1),
+            "curve": [(0, 0.0), (1000, win)], "return_curve": [(0, 1.0), (1000, 10 * win)]}
+
+
+def test_seeds_of_an_earlier_call_are_kept_and_rerun_seeds_replaced(bench):
+    overrides = ["env.map=5m_vs_6m", "algorithm=qmix"]
+    previous = bench._summarise("x", overrides, [_row(0, 0.5), _row(1, 0.25)], 128)
+    seeds = bench.merged_seeds(previous, overrides, [_row(1, 0.75), _row(2, 1.0)])
+    assert [(row["seed"], row["final_win_rate_32"]) for row in seeds] == [(0, 0.5), (1, 0.75), (2, 1.0)]
+    experiment = bench._summarise("x", overrides, seeds, 128)
+    assert experiment["final_win_rate_32"]["median"] == 0.75
+    assert experiment["median_curve"] == [(0, 0.0, 0.0, 0.0), (1000, *bench._quartiles([0.5, 0.75, 1.0]))]
+    assert experiment["max_train_elapsed_s"] == 180.0
+
+
+def test_seeds_recorded_with_other_overrides_are_not_mixed_in(bench):
+    previous = bench._summarise("x", ["env.map=3m"], [_row(0, 0.5)], 128)
+    assert [row["seed"] for row in bench.merged_seeds(previous, ["env.map=8m"], [_row(1, 0.2)])] == [1]
+    assert [row["seed"] for row in bench.merged_seeds(None, ["env.map=8m"], [_row(1, 0.2)])] == [1]
