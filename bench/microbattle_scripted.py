@@ -2,22 +2,25 @@
 
     python bench/microbattle_scripted.py                       # 5m_vs_6m, 1,024 battles
     python bench/microbattle_scripted.py --map 3m --battles 256 --spawn-jitter 0
+    python bench/microbattle_scripted.py --enemy-ai closest smax     # both built-in AIs (MapSpec.enemy_ai)
 
 Every living agent attacks the enemy with the fewest hit points (+ shield) among those its
 action mask lets it attack, else moves along the larger axis towards the nearest living enemy.
 Finished battles are not reset (the win is read when a battle ends). Reports the win rate, the
 mean return, the mean battle length and the enemies and allies left. ``--spawn-jitter`` overrides
-the map's random spawn offset. Writes ``bench/results/microbattle_scripted.{json,md}``.
+the map's random spawn offset, ``--enemy-ai`` the built-in AI (one row per jitter and AI). Writes ``bench/results/microbattle_scripted.{json,md}``.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import torch
 
 from torchrl_statebelief.envs.microbattle import MicroBattleEnv
+from torchrl_statebelief.envs.microbattle.maps import ENEMY_AIS
 
 from report import machine_description, write_report
 
@@ -80,18 +83,23 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--spawn-jitter", type=float, nargs="*", default=[None],
                         help="spawn offsets to try (default: the map's)")
+    parser.add_argument("--enemy-ai", nargs="*", default=[None], choices=[None, *ENEMY_AIS],
+                        help="built-in AIs to try (default: the map's)")
     parser.add_argument("--output", type=Path, default=RESULTS / "microbattle_scripted.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [run(args.map, args.battles, args.seed, **({} if jitter is None else {"spawn_jitter": jitter}))
-            for jitter in args.spawn_jitter]
+    rows = [run(args.map, args.battles, args.seed, **({} if jitter is None else {"spawn_jitter": jitter}),
+                **({} if enemy_ai is None else {"enemy_ai": enemy_ai}))
+            for enemy_ai in args.enemy_ai for jitter in args.spawn_jitter]
     report = {"machine": machine_description(), "rows": rows}
     lines = ["# MicroBattle: a scripted focus-fire policy", "",
-             f"`python bench/microbattle_scripted.py` — {report['machine']}.", "",
-             "| map | spawn jitter | battles | win rate | return | length | allies left | enemies left |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"`python bench/microbattle_scripted.py {' '.join(sys.argv[1:])}`".replace(" `", "`")
+             + f" — {report['machine']}.", "",
+             "| map | enemy AI | spawn jitter | battles | win rate | return | length | allies left | enemies left |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
-        lines.append(f"| {row['map']} | {row.get('spawn_jitter', 'map default')} | {row['battles']} | "
+        lines.append(f"| {row['map']} | {row.get('enemy_ai', 'map default')} | {row.get('spawn_jitter', 'map default')} | "
+                     f"{row['battles']} | "
                      f"{row['win_rate']:.3f} | {row['return_mean']:.2f} | {row['length_mean']:.1f} | "
                      f"{row['allies_left']:.2f} | {row['enemies_left']:.2f} |")
     print(write_report(args.output, report, lines))

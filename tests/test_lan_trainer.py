@@ -57,6 +57,15 @@ def test_checkers_trains_without_a_win_rate(trainer, tmp_path):
     assert "eval/return" in read_scalars(tmp_path / "logs")
 
 
+def test_the_smax_enemy_ai_reaches_the_env(trainer, tmp_path):
+    cfg = _config("preset=smoke", "env.enemy_ai=smax")
+    assert trainer.make_base_env(cfg, num_envs=2, seed=0).map_spec.enemy_ai == "smax"
+    summary = trainer.train(cfg, tmp_path)
+    assert summary["updates"] > 0 and 0.0 <= summary["final_win_rate"] <= 1.0
+    with pytest.raises(ValueError, match="enemy_ai"):
+        trainer.make_base_env(_config("preset=smoke", "env.enemy_ai=blizzard"), num_envs=1, seed=0)
+
+
 def test_unknown_algorithm_is_refused(trainer, tmp_path):
     with pytest.raises(ValueError, match="iql_no_fog"):
         trainer.train(_config("preset=smoke", "algorithm=qplex"), tmp_path)

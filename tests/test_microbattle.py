@@ -353,6 +353,69 @@ def test_enemy_ai_moves_to_the_closest_ally_then_attacks():
     assert unit_state(env, "x")[2] == 11.5
 
 
+def test_smax_ai_keeps_its_target_while_in_range():
+    positions = [(10.0, 16.0), (10.0, 20.0), (14.0, 16.0)]  # ally A at 4 (in range), ally B at 5.66 (out)
+    runs = {}
+    for ai in ("closest", "smax"):
+        env = arena((("marine", 2),), (("marine", 1),), enemy_ai=ai)
+        place(env, positions)
+        act(env, 1, 1)                                   # one shot at A, the closest in range
+        assert unit_state(env, "hp")[:2] == [36.0, 45.0]
+        state = env.get_battle_state()
+        state["x"][0, 1], state["y"][0, 1] = 13.0, 17.0  # B now closer (1.41) while A stays in range
+        env.set_battle_state(state)
+        act(env, 1, 1)
+        runs[ai] = unit_state(env, "hp")[:2]
+    assert runs == {"closest": [36.0, 36.0], "smax": [27.0, 45.0]}
+
+
+def test_smax_ai_without_allies_in_sight_heads_for_its_rotated_spawn_on_one_axis():
+    for ai, expected in (("smax", (23.0 - 1.575, 20.0)), ("closest", None)):
+        env = arena((("marine", 1),), (("marine", 1),), enemy_ai=ai)  # enemy spawn (23, 16): goal (9, 16)
+        place(env, [(3.0, 16.0), (23.0, 20.0)])                       # the ally is 20.4 away, out of sight 9
+        act(env, 1)
+        x, y = unit_state(env, "x")[1], unit_state(env, "y")[1]
+        if expected is None:
+            assert y < 20.0 - 0.2                                     # straight at the closest ally
+        else:
+            assert (x, y) == pytest.approx(expected)
+
+
+def test_smax_ai_chases_a_random_ally_in_sight():
+    battles = 400
+    spec = MapSpec(allies=(("marine", 3),), enemies=(("marine", 1),), spawn_jitter=0.0, episode_limit=100,
+                   collisions=False, enemy_ai="smax")
+    moves = {}
+    for seed in (0, 0, 1):
+        env = MicroBattleEnv(spec, num_envs=battles, seed=seed)
+        env.reset()
+        state = env.get_battle_state()
+        # A 7 north and B 6.5 south: in sight, out of range; C 10 east: out of sight
+        for unit, (x, y) in enumerate([(16.0, 23.0), (16.0, 9.5), (26.0, 16.0), (16.0, 16.0)]):
+            state["x"][:, unit], state["y"][:, unit] = x, y
+        env.set_battle_state(state)
+        td = TensorDict({keys.AGENTS: TensorDict({"action": torch.ones(battles, 3, dtype=torch.long)},
+                                                 [battles, 3])}, [battles])
+        env.step(td)
+        after = env.get_battle_state()
+        moves.setdefault(seed, []).append((after["x"][:, 3].clone(), after["y"][:, 3].clone()))
+    x, y = moves[0][0]
+    assert torch.equal(x, torch.full_like(x, 16.0))                   # never east, towards C
+    north = torch.isclose(y, torch.tensor(16.0 + 1.575))
+    assert bool((north | torch.isclose(y, torch.tensor(16.0 - 1.575))).all())
+    assert 0.4 < north.float().mean().item() < 0.6
+    assert torch.equal(y, moves[0][1][1])                             # same seed, same draws
+    assert not torch.equal(y, moves[1][0][1])
+
+
+def test_smax_ai_needs_a_generator_and_is_a_known_name():
+    env = arena((("marine", 1),), (("marine", 1),), enemy_ai="smax")
+    with pytest.raises(ValueError, match="generator"):
+        env._sim.step(torch.ones(1, 1, dtype=torch.long))
+    with pytest.raises(ValueError, match="enemy_ai"):
+        MapSpec(allies=(("marine", 1),), enemies=(("marine", 1),), episode_limit=10, enemy_ai="scripted")
+
+
 def test_collisions_push_overlapping_ground_units_apart():
     # SMAX's push: each of two overlapping units moves half the overlap; static units do not move
     env = arena((("marine", 2), ("medivac", 1)), (("spine_crawler", 1),), collisions=True)

@@ -36,3 +36,8 @@ def test_focus_fire_wins_the_even_map_and_loses_the_uneven_one(bench):
     assert uneven["win_rate"] == 0.0 and 2.5 < uneven["enemies_left"] < 3.6 and uneven["allies_left"] == 0.0
     no_jitter = bench.run("5m_vs_6m", 8, 0, spawn_jitter=0.0)
     assert no_jitter["enemies_left"] == pytest.approx(1.0)  # every battle alike: one enemy survives
+
+
+def test_rows_name_the_enemy_ai(bench):
+    row = bench.run("5m_vs_6m", 8, 0, enemy_ai="smax")
+    assert row["enemy_ai"] == "smax" and row["all_ended"]

@@ -112,6 +112,7 @@ def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
             seed=seed,
             state_last_action=bool(cfg.env.get("state_last_action", True)),
             timeout_is_truncation=bool(cfg.env.get("timeout_is_truncation", False)),
+            enemy_ai=str(cfg.env.get("enemy_ai", "closest")),
         )
     if name == "checkers":
         from torchrl_statebelief.envs import CheckersEnv

@@ -351,11 +351,11 @@ class MicroBattleEnv(EnvBase):
                 partial = None
         action = self._legal(action, partial)
         if partial is None:
-            result = sim.step(action)
+            result = sim.step(action, self._generator)
             reward = result.reward
         else:
             before = sim.state_dict()
-            result = sim.step(action)
+            result = sim.step(action, self._generator)
             sim.blend(~partial, before)
             reward = result.reward * partial
         self._observe()

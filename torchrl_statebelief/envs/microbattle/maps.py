@@ -27,9 +27,12 @@ from dataclasses import dataclass
 
 from torchrl_statebelief.envs.microbattle.units import UNIT_TYPES, unit_type
 
-__all__ = ["MAPS", "MapSpec", "available_maps", "get_map", "register_map"]
+__all__ = ["ENEMY_AIS", "MAPS", "MapSpec", "available_maps", "get_map", "register_map"]
 
 Rect = tuple[float, float, float, float]
+
+ENEMY_AIS = ("closest", "smax")
+"""The built-in AIs a :class:`MapSpec` can name (see its ``enemy_ai``)."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,13 @@ class MapSpec:
         tick_seconds: game seconds per tick (an env step lasts ``ticks_per_step × tick_seconds``;
             the default 4 × 0.125 = 0.5 s equals SMAX's 8 × 1/16 s).
         collisions: ground units push each other apart (SMAX's rule) when ``True``.
+        enemy_ai: the built-in AI (:data:`ENEMY_AIS`). ``"closest"``: every step each enemy attacks the
+            closest ally within its attack range, else walks straight at the closest ally anywhere on the map.
+            ``"smax"``: JaxMARL SMAX's ``HeuristicEnemySMAX`` (attack mode ``closest``): an enemy keeps
+            attacking its last target while that target stays within range, else attacks the closest ally in
+            range; with none in range it moves (N/S/E/W, the axis best aligned) towards an ally drawn at
+            random among those within its sight range, or, seeing none, towards its spawn point rotated
+            180° about the map centre. Enemy medivacs follow the same healing rule in both.
         description: a line for the docs.
     """
 
@@ -66,6 +76,7 @@ class MapSpec:
     ticks_per_step: int = 4
     tick_seconds: float = 0.125
     collisions: bool = True
+    enemy_ai: str = "closest"
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -88,6 +99,8 @@ class MapSpec:
             raise ValueError(f"MapSpec.ticks_per_step must be a positive int, got {self.ticks_per_step!r}.")
         if self.tick_seconds <= 0:
             raise ValueError(f"MapSpec.tick_seconds must be positive, got {self.tick_seconds}.")
+        if self.enemy_ai not in ENEMY_AIS:
+            raise ValueError(f"MapSpec.enemy_ai must be one of {ENEMY_AIS}, got {self.enemy_ai!r}.")
         width, height = self.map_size
         if width <= 0 or height <= 0 or len(self.map_size) != 2:
             raise ValueError(f"MapSpec.map_size must be two positive numbers, got {self.map_size}.")

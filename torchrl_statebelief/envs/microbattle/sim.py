@@ -9,9 +9,12 @@ precomputed once). :class:`BattleSim` holds the state of ``B`` battles as ``[B, 
 loop over battles or units).
 
 At the start of an env step the agents' actions and the built-in AI fix every unit's order for
-the whole step (as SMAX's heuristic enemy, which acts once per env step): an enemy attacks the
-closest targetable living ally if it is within attack range, else moves towards it; an enemy
-medivac heals the closest damaged biological friend in range, else follows the closest one.
+the whole step (as SMAX's heuristic enemy, which acts once per env step). With the map's
+``enemy_ai="closest"`` an enemy attacks the closest targetable living ally if it is within attack
+range, else moves towards it; with ``"smax"`` it follows JaxMARL SMAX's heuristic (it keeps its last
+target while in range, and with nothing in range moves towards a random ally in sight or towards its
+default point; :class:`~torchrl_statebelief.envs.microbattle.maps.MapSpec`). An enemy medivac heals
+the closest damaged biological friend in range, else follows the closest one.
 Then each tick, in order:
 
 1. attacks: a unit with an attack order whose target is alive and within range and whose weapon
@@ -89,7 +92,9 @@ REWARD_SCALE_RATE = 20.0
 _DIRECTIONS = ((0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0))  # N, S, E, W as SMAC's actions 2-5
 _UNIT_FEATURES = 5  # visible, actionable, distance, dx, dy (per observed unit, before hp/shield/type)
 _STATE_FIELDS = ("x", "y", "hp", "shield", "cooldown", "since_damage", "low", "elapsed", "last_action",
-                 "finished", "terminated", "truncated", "won")
+                 "enemy_target", "enemy_goal_x", "enemy_goal_y", "finished", "terminated", "truncated", "won")
+_AXES_X = (0.0, 1.0, 0.0, -1.0)  # SMAX's movement vectors, in its argmax order: N, E, S, W
+_AXES_Y = (1.0, 0.0, -1.0, 0.0)
 
 
 class BattleTables:
@@ -195,6 +200,10 @@ class BattleTables:
         # enemy AI: which allies each enemy may attack, its range
         self.hit_enemy_on_ally = self.can_hit[na:, :na]
         self.enemy_range = self.range[na:]
+        self.enemy_ai = spec.enemy_ai
+        self.enemy_range_sq = (self.range[na:] ** 2).unsqueeze(-1)
+        self.enemy_sight_sq = (self.sight[na:] ** 2).unsqueeze(-1)
+        self.axes_x, self.axes_y = vec(_AXES_X), vec(_AXES_Y)
         if self.enemy_healers:
             rows = [na + h for h in self.enemy_healers]
             self.enemy_healer_rows = torch.tensor(self.enemy_healers, dtype=torch.long, device=device)
@@ -368,6 +377,9 @@ class BattleSim:
             "low": t.enemy_max_ehp.expand(b, -1),
             "elapsed": torch.zeros(b, dtype=torch.long, device=device),
             "last_action": torch.full((b, t.n_allies), -1, dtype=torch.long, device=device),
+            "enemy_target": torch.full((b, t.n_enemies), -1, dtype=torch.long, device=device),
+            "enemy_goal_x": t.width - pos[:, t.n_allies:, 0],
+            "enemy_goal_y": t.height - pos[:, t.n_allies:, 1],
             "finished": torch.zeros(b, dtype=torch.bool, device=device),
             "terminated": torch.zeros(b, dtype=torch.bool, device=device),
             "truncated": torch.zeros(b, dtype=torch.bool, device=device),
@@ -389,7 +401,7 @@ class BattleSim:
         self._load_fresh(None if bool(rows.all()) else rows, generator)
 
     # ------------------------------------------------------------------ dynamics
-    def _enemy_orders(self, alive: torch.Tensor):
+    def _enemy_orders(self, alive: torch.Tensor, generator: torch.Generator | None):
         """The built-in AI, decided once per env step from the step's start positions."""
         t = self.tables
         na = t.n_allies
@@ -397,14 +409,17 @@ class BattleSim:
         ex, ey, ax, ay = x[:, na:], y[:, na:], x[:, :na], y[:, :na]
         dx = ax.unsqueeze(1) - ex.unsqueeze(2)  # [B, E, A]: ally - enemy
         dy = ay.unsqueeze(1) - ey.unsqueeze(2)
-        dist = torch.sqrt(dx * dx + dy * dy)
-        dist = torch.where(alive[:, None, :na] & t.hit_enemy_on_ally, dist, t.inf)
-        closest, index = dist.min(-1)
-        in_range = closest <= t.enemy_range
-        target = torch.where(in_range, index, -1)
-        scale = torch.where(in_range | torch.isinf(closest), t.zero, 1.0 / closest.clamp_min(1e-6))
-        move_x = (ax.gather(1, index) - ex) * scale
-        move_y = (ay.gather(1, index) - ey) * scale
+        if t.enemy_ai == "smax":
+            target, move_x, move_y = self._smax_orders(alive, dx, dy, generator)
+        else:
+            dist = torch.sqrt(dx * dx + dy * dy)
+            dist = torch.where(alive[:, None, :na] & t.hit_enemy_on_ally, dist, t.inf)
+            closest, index = dist.min(-1)
+            in_range = closest <= t.enemy_range
+            target = torch.where(in_range, index, -1)
+            scale = torch.where(in_range | torch.isinf(closest), t.zero, 1.0 / closest.clamp_min(1e-6))
+            move_x = (ax.gather(1, index) - ex) * scale
+            move_y = (ay.gather(1, index) - ey) * scale
         if t.enemy_healers:
             rows = t.enemy_healer_rows
             hx, hy = ex[:, rows], ey[:, rows]
@@ -426,6 +441,32 @@ class BattleSim:
             move_x, move_y = move_x.clone(), move_y.clone()
             move_x[:, rows] = (ex.gather(1, goal) - hx) * h_scale
             move_y[:, rows] = (ey.gather(1, goal) - hy) * h_scale
+        return target, move_x, move_y
+
+    def _smax_orders(self, alive: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor,
+                     generator: torch.Generator | None):
+        """JaxMARL SMAX's heuristic enemy (``attack_mode="closest"``); updates ``enemy_target``."""
+        if generator is None:
+            raise ValueError("the 'smax' enemy AI draws random chase targets: pass BattleSim.step a generator.")
+        t = self.tables
+        na = t.n_allies
+        dist_sq = torch.addcmul(dx * dx, dy, dy)
+        visible = alive[:, None, :na] & (dist_sq <= t.enemy_sight_sq)
+        shootable = visible & t.hit_enemy_on_ally & (dist_sq <= t.enemy_range_sq)
+        closest_sq, closest = torch.where(shootable, dist_sq, t.inf).min(-1)
+        last = self.enemy_target
+        keep = (last >= 0) & shootable.gather(-1, last.clamp_min(0).unsqueeze(-1)).squeeze(-1)
+        target = torch.where(keep, last, torch.where(torch.isfinite(closest_sq), closest, -1))
+        self.enemy_target = target
+        seen = visible.any(-1)
+        weights = torch.where(seen.unsqueeze(-1), visible.to(dx.dtype), torch.ones_like(dx))
+        chased = torch.multinomial(weights.reshape(-1, na), 1, generator=generator).reshape(target.shape)
+        to_x = torch.where(seen, dx.gather(-1, chased.unsqueeze(-1)).squeeze(-1), self.enemy_goal_x - self.x[:, na:])
+        to_y = torch.where(seen, dy.gather(-1, chased.unsqueeze(-1)).squeeze(-1), self.enemy_goal_y - self.y[:, na:])
+        axis = (to_x.unsqueeze(-1) * t.axes_x + to_y.unsqueeze(-1) * t.axes_y).argmax(-1)
+        moving = (target < 0) & ((to_x != 0) | (to_y != 0))
+        move_x = torch.where(moving, t.axes_x[axis], t.zero)
+        move_y = torch.where(moving, t.axes_y[axis], t.zero)
         return target, move_x, move_y
 
     def _blocked(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -523,16 +564,17 @@ class BattleSim:
         push_y = dy.mul_(overlap).sum(-1)
         self._move_to(x + push_x, y + push_y)
 
-    def step(self, actions: torch.Tensor) -> StepResult:
+    def step(self, actions: torch.Tensor, generator: torch.Generator | None = None) -> StepResult:
         """Advances every battle by one env step; ``actions`` (int64 ``[B, n_allies]``) must be legal.
 
+        ``generator`` draws the ``"smax"`` AI's random chase targets (required by it, unused otherwise).
         Battles that had already ended report their outcome again, with zero reward.
         """
         t = self.tables
         na = t.n_allies
         alive = self.hp > 0
         ally_target = torch.take(t.action_target_flat, t.agent_action_offset + actions)
-        enemy_target, enemy_move_x, enemy_move_y = self._enemy_orders(alive)
+        enemy_target, enemy_move_x, enemy_move_y = self._enemy_orders(alive, generator)
         target = torch.cat([ally_target, enemy_target], 1)
         move_x = torch.cat([torch.take(t.action_move_x, actions), enemy_move_x], 1)
         move_y = torch.cat([torch.take(t.action_move_y, actions), enemy_move_y], 1)
