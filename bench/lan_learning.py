@@ -36,6 +36,7 @@ from pathlib import Path
 
 import torch
 
+from report import write_text_atomic
 from script_loader import load_script
 
 REPO = Path(__file__).resolve().parents[1]
@@ -179,13 +180,26 @@ def _seed_row(trainer, seed: int, run_dir: Path, walls: dict[Path, float], final
 
 
 def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) -> list[dict]:
-    """``rows`` plus the seeds an earlier call recorded for the same experiment (same overrides), by seed.
+    """``rows`` plus the seeds an earlier call recorded for the same experiment, by seed.
 
     Run directories do not outlive a session, so seeds finished earlier survive only in the JSON; a seed
-    run again replaces its old row. Rows of an experiment recorded with other overrides are not mixed in.
+    run again replaces its old row.
+
+    Raises:
+        ValueError: the earlier seeds were made with other overrides (in any order), or their large final
+            evaluation used another number of episodes than ``rows``.
     """
-    if not previous or previous.get("overrides") != overrides:
-        return sorted(rows, key=lambda row: row["seed"])
+    rows = sorted(rows, key=lambda row: row["seed"])
+    if not previous:
+        return rows
+    if sorted(previous.get("overrides", [])) != sorted(overrides):
+        raise ValueError(f"the experiment's recorded seeds were run with overrides {previous.get('overrides')}, "
+                         f"not {overrides}: pass --name to record these runs as another experiment.")
+    keys_now = {key for row in rows for key in row if key.startswith("final_win_rate_")}
+    keys_then = {key for row in previous["seeds"] for key in row if key.startswith("final_win_rate_")}
+    if rows and keys_now != keys_then:
+        raise ValueError(f"the experiment's recorded seeds report {sorted(keys_then)}, these runs {sorted(keys_now)}: "
+                         f"use the same --final-episodes.")
     fresh = {row["seed"] for row in rows}
     return sorted([*(row for row in previous["seeds"] if row["seed"] not in fresh), *rows], key=lambda row: row["seed"])
 
@@ -240,9 +254,17 @@ def main() -> None:
             experiments = {f"{name}_{algorithm}": [*args.overrides, f"algorithm={algorithm}"]
                            for algorithm in args.algorithms}
         run_dirs = {label: {seed: args.runs / label / f"seed{seed}" for seed in args.seeds} for label in experiments}
+        recorded = {label: {row["seed"] for row in result.get("experiments", {}).get(label, {}).get("seeds", [])}
+                    for label in experiments}
+        for label in experiments:  # seeds finished in an earlier session: recorded, their run directory gone
+            run_dirs[label] = {seed: run_dir for seed, run_dir in run_dirs[label].items()
+                               if run_dir.is_dir() or seed not in recorded[label]}
         jobs = []  # seed-major: a cut-off grid still has every algorithm on its first seeds
         for seed in args.seeds:
             for label, overrides in experiments.items():
+                if seed not in run_dirs[label]:
+                    print(f"recorded in an earlier session: {label} seed {seed}")
+                    continue
                 command = seed_command(seed, run_dirs[label][seed], overrides)
                 if command is not None:
                     jobs.append((run_dirs[label][seed], command))
@@ -255,10 +277,9 @@ def main() -> None:
         if args.algorithms:
             result.setdefault("comparisons", {})[name] = {
                 "overrides": args.overrides, "experiments": {algorithm: f"{name}_{algorithm}" for algorithm in args.algorithms}}
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(result, indent=2) + "\n")
+    write_text_atomic(args.output, json.dumps(result, indent=2) + "\n")
     markdown = _markdown(result, args.final_episodes)
-    args.output.with_suffix(".md").write_text(markdown)
+    write_text_atomic(args.output.with_suffix(".md"), markdown)
     print(markdown)
 
 

@@ -14,6 +14,7 @@ the map's random spawn offset, ``--enemy-ai`` the built-in AI (one row per jitte
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
@@ -83,7 +84,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--spawn-jitter", type=float, nargs="*", default=[None],
                         help="spawn offsets to try (default: the map's)")
-    parser.add_argument("--enemy-ai", nargs="*", default=[None], choices=[None, *ENEMY_AIS],
+    parser.add_argument("--enemy-ai", nargs="+", default=[None], choices=ENEMY_AIS,
                         help="built-in AIs to try (default: the map's)")
     parser.add_argument("--output", type=Path, default=RESULTS / "microbattle_scripted.json")
     args = parser.parse_args()
@@ -93,8 +94,7 @@ def main() -> None:
             for enemy_ai in args.enemy_ai for jitter in args.spawn_jitter]
     report = {"machine": machine_description(), "rows": rows}
     lines = ["# MicroBattle: a scripted focus-fire policy", "",
-             f"`python bench/microbattle_scripted.py {' '.join(sys.argv[1:])}`".replace(" `", "`")
-             + f" — {report['machine']}.", "",
+             f"`{shlex.join(['python', 'bench/microbattle_scripted.py', *sys.argv[1:]])}` — {report['machine']}.", "",
              "| map | enemy AI | spawn jitter | battles | win rate | return | length | allies left | enemies left |",
              "|---|---|---|---|---|---|---|---|---|"]
     for row in rows:

@@ -3,9 +3,9 @@
     python bench/wbu_learning.py                                   # RepeatPrevious, WBU and R-A2C, seeds 0 1 2,
                                                                    #   the default preset (~17 min a run here)
     python bench/wbu_learning.py --envs repeat_previous position_only_cartpole noisy_position_only_cartpole \\
-        --seeds 0 1 2 --overrides preset=paper                     # the authors' 1M steps
-    python bench/wbu_learning.py --seeds 3 4 --envs repeat_previous --overrides preset=paper   # more seeds later
-    python bench/wbu_learning.py --aggregate-only --overrides preset=paper                    # tables from what ran
+        --seeds 0 1 2 --name wbu_paper --overrides preset=paper    # the authors' 1M steps
+    python bench/wbu_learning.py --seeds 3 4 --envs repeat_previous --name wbu_paper --overrides preset=paper  # more
+    python bench/wbu_learning.py --aggregate-only --name wbu_paper --overrides preset=paper  # tables from the records
     python bench/wbu_learning.py --overrides preset=smoke --runs /tmp/wbu_runs --output /tmp/wbu_out  # wiring check
 
 Each (env, algorithm, seed) runs ``trainers/wbu_popgym.py env=<env> algorithm=<algorithm> seed=<seed>
@@ -17,10 +17,13 @@ tables rebuilt at any time from whatever finished. Runs go one at a time unless 
 
 Run directories are scratch (``runs/`` is not versioned, and a fresh checkout has none), so every
 finished run is also kept as a small record, ``<records>/<name>/<env>/<algorithm>/seed<seed>.json``
-(its summary and the curves below; ``--records`` defaults to ``bench/results/runs``, which is
-versioned): the tables are built from the records, so seeds finished in different sessions or on
-different machines add up. A call that would drop seeds an existing ``<name>.json`` reports (a result
-made before the records existed) stops instead of overwriting it.
+(its summary, the bench's ``--overrides`` and the curves below; ``--records`` defaults to
+``<output>/records``, i.e. ``bench/results/records``, which is versioned): the tables are built from
+the records, so seeds finished in different sessions or on different machines add up. A seed with a
+record and no run directory is not run again. Records of one experiment made with other overrides
+(``time_limit_minutes=`` aside) are refused, and so is a call whose ``<name>.json`` reports seeds
+that have no record (a result made before the records existed): it stops before training instead
+of dropping them later.
 
 Reported per env and algorithm, over the finished seeds: the final greedy return (the trainer's
 last ``eval/return``) and the final training return (mean of the last ``final_episodes`` collected
@@ -44,6 +47,8 @@ import sys
 import time
 from pathlib import Path
 
+from report import write_text_atomic
+
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "wbu_popgym.py"
 RESULTS = Path(__file__).parent / "results"
@@ -60,6 +65,8 @@ AUTHORS = {
 }
 BELIEF_CURVE = "belief/belief_kl"
 RECORDED_CURVES = ("eval/return", "train/episode_return", BELIEF_CURVE)
+UNCOMPARED_OVERRIDES = ("time_limit_minutes=",)
+"""Overrides that may differ between the records of one experiment (they change when a run stops, not what it runs)."""
 
 
 def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
@@ -155,11 +162,16 @@ def record_path(records: Path, name: str, env: str, algorithm: str, seed: int) -
     return records / name / env / algorithm / f"seed{seed}.json"
 
 
-def record_finished_runs(runs: Path, records: Path, name: str) -> list[Path]:
+def compared_overrides(overrides: list[str]) -> list[str]:
+    """The overrides that define an experiment's runs, order-free (see :data:`UNCOMPARED_OVERRIDES`)."""
+    return sorted(o for o in overrides if not o.startswith(UNCOMPARED_OVERRIDES))
+
+
+def record_finished_runs(runs: Path, records: Path, name: str, overrides: list[str]) -> list[Path]:
     """Writes (or refreshes) the record of every finished run under ``<runs>/<name>``; returns their paths.
 
-    A record is ``{"summary": <the run's summary.json>, "curves": {metric: [[step, value], ...]}}`` for
-    :data:`RECORDED_CURVES`, written atomically.
+    A record is ``{"summary": <the run's summary.json>, "overrides": overrides, "curves": {metric: [[step,
+    value], ...]}}`` for :data:`RECORDED_CURVES` (empty where the run logged no CSV), written atomically.
     """
     from torchrl_statebelief.experiment import read_scalars
 
@@ -168,15 +180,11 @@ def record_finished_runs(runs: Path, records: Path, name: str) -> list[Path]:
         seed = run_dir.name[4:]
         if not (seed.isdigit() and (run_dir / "summary.json").is_file() and (run_dir / "final_model.pt").is_file()):
             continue
-        scalars = read_scalars(run_dir / "logs")
-        record = {"summary": json.loads((run_dir / "summary.json").read_text()),
+        scalars = read_scalars(run_dir / "logs") if (run_dir / "logs" / "scalars").is_dir() else {}
+        record = {"summary": json.loads((run_dir / "summary.json").read_text()), "overrides": list(overrides),
                   "curves": {metric: [list(point) for point in scalars.get(metric, [])] for metric in RECORDED_CURVES}}
         path = record_path(records, name, run_dir.parts[-3], run_dir.parts[-2], int(seed))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_suffix(".json.partial")
-        partial.write_text(json.dumps(record) + "\n")
-        os.replace(partial, path)
-        written.append(path)
+        written.append(write_text_atomic(path, json.dumps(record) + "\n"))
     return written
 
 
@@ -197,8 +205,13 @@ def with_recorded_runs(records: Path, name: str, envs: list[str], algorithms: li
             union(list(seeds), {int(path.stem[4:]) for path in found}))
 
 
-def aggregate(records: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> dict:
-    """Collects every recorded run's summary and curves into the result dict (``rows`` and ``curves``)."""
+def aggregate(records: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int],
+              overrides: list[str]) -> dict:
+    """Collects every recorded run's summary and curves into the result dict (``rows`` and ``curves``).
+
+    Raises:
+        SystemExit: a record was made with other ``overrides`` (:func:`compared_overrides`).
+    """
     rows, curves = [], {}
     for env in envs:
         for algorithm in algorithms:
@@ -206,7 +219,11 @@ def aggregate(records: Path, name: str, envs: list[str], algorithms: list[str], 
             for seed in seeds:
                 path = record_path(records, name, env, algorithm, seed)
                 if path.is_file():
-                    finished.append((seed, json.loads(path.read_text())))
+                    record = json.loads(path.read_text())
+                    if compared_overrides(record.get("overrides", [])) != compared_overrides(overrides):
+                        raise SystemExit(f"{path} was made with --overrides {' '.join(record.get('overrides', []))}, "
+                                         f"not {' '.join(overrides)}: use the record's overrides or another --name.")
+                    finished.append((seed, record))
             if not finished:
                 continue
             scalars = [{metric: [tuple(point) for point in points] for metric, points in record["curves"].items()}
@@ -332,8 +349,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--name", default=None, help="experiment name (default: wbu_learning[_<preset>])")
     parser.add_argument("--runs", type=Path, default=REPO / "runs", help="parent of the run directories")
     parser.add_argument("--output", type=Path, default=RESULTS, help="where the JSON, markdown and PNG go")
-    parser.add_argument("--records", type=Path, default=RESULTS / "runs",
-                        help="where the finished runs' records go (versioned; the tables are built from them)")
+    parser.add_argument("--records", type=Path, default=None,
+                        help="where the finished runs' records go (default <output>/records; the tables are built "
+                             "from them)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--aggregate-only", action="store_true", help="run nothing, rebuild the tables")
     parser.add_argument("--keep-checkpoints", action="store_true")
@@ -341,13 +359,23 @@ def main(argv: list[str] | None = None) -> dict:
     preset = next((o.split("=", 1)[1] for o in args.overrides if o.startswith("preset=")), None)
     name = args.name or ("wbu_learning" if preset in (None, "default") else f"wbu_learning_{preset}")
 
+    records = args.records or args.output / "records"
+    record_finished_runs(args.runs, records, name, args.overrides)
+    previous_path = args.output / f"{name}.json"
+    if previous_path.is_file():
+        recorded = aggregate(records, name, *with_recorded_runs(records, name, [], [], []), args.overrides)
+        dropped = dropped_runs(json.loads(previous_path.read_text()), recorded)
+        if dropped:
+            raise SystemExit(f"{previous_path} reports runs that have no record under {records / name}: "
+                             f"{', '.join(dropped)}. Rebuilding it would drop them; use another --name (or delete "
+                             f"the file on purpose).")
     if not args.aggregate_only:
         jobs = []
         for env in args.envs:
             for algorithm in args.algorithms:
                 for seed in args.seeds:
                     run_dir = run_dir_for(args.runs, name, env, algorithm, seed)
-                    record = record_path(args.records, name, env, algorithm, seed)
+                    record = record_path(records, name, env, algorithm, seed)
                     command = seed_command(env, algorithm, seed, run_dir, list(args.overrides))
                     if record.is_file() and not run_dir.is_dir():
                         print(f"finished in an earlier session: {record}")
@@ -359,15 +387,9 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         failed = []
 
-    record_finished_runs(args.runs, args.records, name)
-    result = aggregate(args.records, name,
-                       *with_recorded_runs(args.records, name, args.envs, args.algorithms, args.seeds))
-    previous_path = args.output / f"{name}.json"
-    dropped = dropped_runs(json.loads(previous_path.read_text()), result) if previous_path.is_file() else []
-    if dropped:
-        raise SystemExit(f"{previous_path} reports runs that have no record under {args.records / name}: "
-                         f"{', '.join(dropped)}. Rebuilding it would drop them; use another --name (or delete "
-                         f"the file on purpose).")
+    record_finished_runs(args.runs, records, name, args.overrides)
+    result = aggregate(records, name, *with_recorded_runs(records, name, args.envs, args.algorithms, args.seeds),
+                       args.overrides)
     command = "python bench/wbu_learning.py " + " ".join(
         [f"--envs {' '.join(args.envs)}", f"--seeds {' '.join(map(str, args.seeds))}"]
         + ([f"--algorithms {' '.join(args.algorithms)}"] if list(args.algorithms) != list(ALGORITHMS) else [])
@@ -380,10 +402,9 @@ def main(argv: list[str] | None = None) -> dict:
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                     "load_average": [round(x, 2) for x in os.getloadavg()]},
     })
-    args.output.mkdir(parents=True, exist_ok=True)
-    (args.output / f"{name}.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_text_atomic(args.output / f"{name}.json", json.dumps(result, indent=2) + "\n")
     text = markdown(result, command)
-    (args.output / f"{name}.md").write_text(text)
+    write_text_atomic(args.output / f"{name}.md", text)
     figure = plot(result, args.output / f"{name}.png")
     print(text)
     print(f"wrote {args.output / (name + '.json')}, {args.output / (name + '.md')}" + (f", {figure}" if figure else ""))

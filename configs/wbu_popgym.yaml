@@ -103,11 +103,14 @@ belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
   # in 2,000 updates, at 1e-4 not (bench/results/wbu_belief_refit.md), and a run at 1e-3 left the random return
   # within 100k steps (docs/wbu.md). Measured on RepeatPrevious; the other envs use it untested by a sweep.
   lr: 1.0e-3
-  # Polynomial decay of the updater's rate from belief.lr (at the end of the random phase) to lr_end (at
-  # collector.total_frames), power lr_decay_power; null: constant. On RepeatPrevious at a constant 1e-3 the belief's
-  # memory peaked around 450k steps and then fell back while its tanh saturated (docs/wbu.md).
+  # Polynomial decay of the updater's rate from belief.lr (at the end of the random phase) to lr_end, reached
+  # lr_decay_frames later (null: at collector.total_frames, so a run cut short by time_limit_minutes stops on the way
+  # and a resume with another total_frames moves the schedule), power lr_decay_power; lr_end null: constant. Only the
+  # updater's Adam decays (not its transition critic's). On RepeatPrevious at a constant 1e-3 the belief's memory
+  # peaked around 450k steps and then fell back while its tanh saturated (docs/wbu.md).
   lr_end: null
   lr_decay_power: 1.0
+  lr_decay_frames: null
 
 a2c:                    # TorchRL A2CLoss + GAE on "sub_belief" (WBU) or the GRU output (R-A2C)
   hidden: [128]         # separate policy and value MLPs

@@ -408,6 +408,38 @@ def test_smax_ai_chases_a_random_ally_in_sight():
     assert not torch.equal(y, moves[1][0][1])
 
 
+def test_smax_ai_draws_do_not_move_the_spawns_and_partial_resets_reset_its_memory():
+    spawns = []
+    for steps in (0, 3):
+        env = MicroBattleEnv("5m_vs_6m", num_envs=4, seed=3, enemy_ai="smax")
+        td = env.reset()
+        for _ in range(steps):
+            env.rand_action(td)
+            td = env.step(td)["next"]
+        env.reset()
+        spawns.append(env.get_battle_state()["x"])
+    assert torch.equal(*spawns)                                       # the AI's draws use their own generator
+    env = MicroBattleEnv("5m_vs_6m", num_envs=4, seed=0, enemy_ai="smax")
+    td = env.reset()
+    for _ in range(6):
+        td = env.step(env.rand_action(td))["next"]
+    before = env.get_battle_state()
+    assert bool((before["enemy_target"] >= 0).any())
+    rows = torch.tensor([True, False, True, False])
+    env.reset(TensorDict({"_reset": rows.unsqueeze(-1)}, [4]))
+    after = env.get_battle_state()
+    na = env.n_agents
+    assert bool((after["enemy_target"][rows] == -1).all())
+    torch.testing.assert_close(after["enemy_target"][~rows], before["enemy_target"][~rows])
+    torch.testing.assert_close(after["enemy_goal_x"][rows], env.map_spec.map_size[0] - after["x"][rows][:, na:])
+    torch.testing.assert_close(after["enemy_goal_y"][rows], env.map_spec.map_size[1] - after["y"][rows][:, na:])
+    td = env.rand_action(env.observe())
+    td["_step"] = ~rows
+    env.step(td)
+    stepped = env.get_battle_state()
+    torch.testing.assert_close(stepped["enemy_target"][rows], after["enemy_target"][rows])  # not stepped
+
+
 def test_smax_ai_needs_a_generator_and_is_a_known_name():
     env = arena((("marine", 1),), (("marine", 1),), enemy_ai="smax")
     with pytest.raises(ValueError, match="generator"):

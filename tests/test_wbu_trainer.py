@@ -13,7 +13,7 @@ import sys
 import pytest
 import torch
 
-from conftest import REPO_ROOT, compose_config, script_module
+from conftest import REPO_ROOT, bench_module, compose_config, script_module
 from torchrl_statebelief.experiment import read_scalars
 
 pytest.importorskip("popgym")
@@ -240,7 +240,7 @@ def test_wandb_offline_run_without_login(trainer, tmp_path, isolated_wandb):
 
 @pytest.fixture(scope="module")
 def bench():
-    with script_module(REPO_ROOT / "bench" / "wbu_learning.py", "wbu_learning_under_test") as module:
+    with bench_module("wbu_learning.py") as module:
         yield module
 
 
@@ -272,7 +272,7 @@ def test_bench_tables_cover_every_recorded_run_of_the_experiment(bench, tmp_path
     cut_off.mkdir(parents=True)
     (cut_off / "checkpoint.pt").touch()                      # not finished: no record
     (runs / "x" / "repeat_previous" / "r_a2c" / "notes").mkdir()  # not a seed directory
-    assert len(bench.record_finished_runs(runs, records, "x")) == 2
+    assert len(bench.record_finished_runs(runs, records, "x", ["preset=paper"])) == 2
     envs, algorithms, seeds = bench.with_recorded_runs(records, "x", ["noisy_position_only_cartpole"], ["r_a2c"], [1])
     assert envs == ["noisy_position_only_cartpole", "position_only_cartpole", "repeat_previous"]
     assert algorithms == ["r_a2c", "wbu"] and seeds == [1, 0, 2]
@@ -282,19 +282,33 @@ def test_bench_tables_cover_every_recorded_run_of_the_experiment(bench, tmp_path
 def test_bench_adds_up_seeds_finished_in_different_sessions(bench, tmp_path):
     runs, records, output = tmp_path / "runs", tmp_path / "records", tmp_path / "out"
     args = ["--aggregate-only", "--envs", "repeat_previous", "--algorithms", "wbu", "--name", "x",
-            "--runs", str(runs), "--records", str(records), "--output", str(output)]
-    first = bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 0)
-    _finished_run(first, seed=0, final_return=0.8)
-    bench.main([*args, "--seeds", "0"])
+            "--runs", str(runs), "--records", str(records), "--output", str(output), "--overrides", "preset=paper"]
+    _finished_run(bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 0), seed=0, final_return=0.8)
+    bench.main([*args, "time_limit_minutes=150", "--seeds", "0"])
     shutil.rmtree(runs)                                       # the next session starts without runs/
     _finished_run(bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 1), seed=1, final_return=0.6)
-    result = bench.main([*args, "--seeds", "1"])
+    (bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 1) / "logs" / "scalars" / "eval" / "return.csv").unlink()
+    result = bench.main([*args, "--seeds", "1"])              # another time limit: the same experiment
     (row,) = result["rows"]
     assert row["seeds"] == [1, 0] and row["final_eval_return"]["mean"] == pytest.approx(0.7)
-    assert [p["seeds"] for p in result["curves"]["repeat_previous/wbu"]["eval/return"]] == [2, 2]
-    shutil.rmtree(records)                                    # a result with runs that have no record
+    assert [p["seeds"] for p in result["curves"]["repeat_previous/wbu"]["eval/return"]] == [1, 1]  # seed 1: no CSV
+    assert bench.seed_command("repeat_previous", "wbu", 0, bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 0),
+                              []) is not None                 # no run dir, yet main() skips it: it has a record
+    with pytest.raises(SystemExit, match="overrides"):
+        bench.main([*args[:-1], "preset=default", "--seeds", "1"])
+    shutil.rmtree(records)                                    # a result with seeds that have no record
     with pytest.raises(SystemExit, match="repeat_previous/wbu/0"):
         bench.main([*args, "--seeds", "1"])
+
+
+def test_bench_refuses_before_training_when_it_would_drop_seeds(bench, tmp_path, monkeypatch):
+    output = tmp_path / "out"
+    output.mkdir()
+    (output / "x.json").write_text(json.dumps({"rows": [{"env": "repeat_previous", "algorithm": "r_a2c",
+                                                         "seeds": [0, 1]}]}))
+    monkeypatch.setattr(bench, "run_jobs", lambda *a, **k: pytest.fail("trained before refusing"))
+    with pytest.raises(SystemExit, match="r_a2c/0, repeat_previous/r_a2c/1"):
+        bench.main(["--name", "x", "--runs", str(tmp_path / "runs"), "--output", str(output), "--seeds", "2"])
 
 
 def test_bench_mean_and_standard_error(bench):
@@ -338,13 +352,34 @@ def test_polynomial_lr_by_hand(trainer):
     assert trainer.polynomial_lr(600, lr=1e-3, lr_end=None, power=1.0, start=100, end=1100) == 1e-3
 
 
+def log_rows_hold_one_update(cfg) -> bool:
+    return cfg.env.num_envs * cfg.collector.steps_per_batch == 16
+
+
 def test_the_belief_learning_rate_decays_over_the_run(trainer, tmp_path):
     cfg = _config("preset=smoke")
     summary, scalars = _smoke(trainer, tmp_path, "belief.lr_end=1e-4", "belief.lr_decay_power=1.0", "log_every=16")
     rates = [value for _, value in scalars["belief/lr"]]
     assert rates == sorted(rates, reverse=True) and rates[0] <= cfg.belief.lr and rates[-1] < rates[0]
-    frame, last = scalars["belief/lr"][-1]
-    progress = (frame - cfg.wae.random_frames) / (cfg.collector.total_frames - cfg.wae.random_frames)
-    assert last == pytest.approx(cfg.belief.lr - (cfg.belief.lr - 1e-4) * progress, rel=0.2)  # row means lag a little
+    schedule = dict(lr=cfg.belief.lr, lr_end=1e-4, power=1.0, start=cfg.wae.random_frames,
+                    end=cfg.collector.total_frames)
+    assert log_rows_hold_one_update(cfg)
+    for frame, rate in scalars["belief/lr"]:                  # the frame counter after the update's batch
+        assert rate == pytest.approx(trainer.polynomial_lr(frame, **schedule), rel=1e-9)
+    assert any(0.2 < (frame - cfg.wae.random_frames) / (cfg.collector.total_frames - cfg.wae.random_frames) < 0.8
+               for frame, _ in scalars["belief/lr"])         # interior points, not just the end
     with pytest.raises(ValueError, match="belief.lr_end"):
         trainer.train(_config("preset=smoke", "belief.lr_end=0.01"), tmp_path)
+    with pytest.raises(ValueError, match="belief.lr_decay_power"):
+        trainer.train(_config("preset=smoke", "belief.lr_decay_power=null"), tmp_path)
+    with pytest.raises(ValueError, match="belief.lr_decay_frames"):
+        trainer.train(_config("preset=smoke", "belief.lr_decay_frames=0"), tmp_path)
+
+
+def test_the_belief_decay_can_end_before_the_budget(trainer, tmp_path):
+    cfg = _config("preset=smoke")
+    decay = (cfg.collector.total_frames - cfg.wae.random_frames) // 2
+    _, scalars = _smoke(trainer, tmp_path, "belief.lr_end=1e-4", f"belief.lr_decay_frames={decay}", "log_every=16")
+    late = [rate for frame, rate in scalars["belief/lr"] if frame >= cfg.wae.random_frames + decay]
+    early = [rate for frame, rate in scalars["belief/lr"] if frame < cfg.wae.random_frames + decay]
+    assert late and all(rate == pytest.approx(1e-4) for rate in late) and all(rate > 1e-4 for rate in early)

@@ -106,13 +106,14 @@ def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
     if name == "microbattle":
         from torchrl_statebelief.envs.microbattle import MicroBattleEnv
 
+        enemy_ai = cfg.env.get("enemy_ai")
         return MicroBattleEnv(
             cfg.env.map,
             num_envs=num_envs,
             seed=seed,
             state_last_action=bool(cfg.env.get("state_last_action", True)),
             timeout_is_truncation=bool(cfg.env.get("timeout_is_truncation", False)),
-            enemy_ai=str(cfg.env.get("enemy_ai", "closest")),
+            **({} if enemy_ai is None else {"enemy_ai": str(enemy_ai)}),
         )
     if name == "checkers":
         from torchrl_statebelief.envs import CheckersEnv

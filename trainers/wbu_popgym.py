@@ -144,8 +144,13 @@ def check_config(cfg: DictConfig) -> None:
     lr_end = cfg.belief.get("lr_end")
     if lr_end is not None and not 0 < float(lr_end) <= float(cfg.belief.lr):
         raise ValueError(f"belief.lr_end={lr_end!r} must lie in (0, belief.lr={cfg.belief.lr}] (null: no decay).")
-    if float(cfg.belief.get("lr_decay_power", 1.0)) <= 0:
-        raise ValueError(f"belief.lr_decay_power must be positive, got {cfg.belief.lr_decay_power!r}.")
+    power = cfg.belief.get("lr_decay_power", 1.0)
+    if isinstance(power, bool) or not isinstance(power, (int, float)) or power <= 0:
+        raise ValueError(f"belief.lr_decay_power must be a positive number, got {power!r}.")
+    decay_frames = cfg.belief.get("lr_decay_frames")
+    if decay_frames is not None and (isinstance(decay_frames, bool) or not isinstance(decay_frames, int)
+                                     or decay_frames < 1):
+        raise ValueError(f"belief.lr_decay_frames must be a positive integer or null, got {decay_frames!r}.")
 
 
 def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
@@ -477,9 +482,10 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     wae_max_grad_norm = cfg.wae.get("max_grad_norm")
     normalizer_every = int(cfg.belief.normalizer_every)
     with_normalizer = bool(cfg.belief.normalizing_term)
-    lr_end = cfg.belief.get("lr_end")
+    lr_end, decay_frames = cfg.belief.get("lr_end"), cfg.belief.get("lr_decay_frames")
     belief_schedule = dict(lr=float(cfg.belief.lr), lr_end=None if lr_end is None else float(lr_end),
-                           power=float(cfg.belief.get("lr_decay_power", 1.0)), start=random_frames, end=total)
+                           power=float(cfg.belief.get("lr_decay_power", 1.0)), start=random_frames,
+                           end=total if decay_frames is None else random_frames + int(decay_frames))
     scalars = Scalars()
     last_eval: dict[str, float] = {}
     desc = f"{cfg.algorithm} {cfg.env.name}"

@@ -83,7 +83,7 @@ class MicroBattleEnv(EnvBase):
     Keyword Args:
         num_envs: battles stepped together (the batch size). Defaults to 1.
         device: where the battles live. Defaults to ``"cpu"``.
-        seed: seeds the env's generators (spawn jitter, :meth:`rand_action`); ``None`` draws one
+        seed: seeds the env's generators (spawn jitter, :meth:`rand_action`, the "smax" AI's draws); ``None`` draws one
             from torch's global generator.
         strict_actions: raise a ``ValueError`` naming the battle, the agent and the action when an
             action is not legal (default). ``False`` replaces illegal actions with stop (no-op for
@@ -141,6 +141,7 @@ class MicroBattleEnv(EnvBase):
         self._sim = BattleSim(self._tables, num_envs, timeout_is_truncation=self.timeout_is_truncation)
         self._generator = torch.Generator(device=device)
         self._action_generator = torch.Generator(device=device)
+        self._ai_generator = torch.Generator(device=device)
         self._make_specs()
         self._false = torch.zeros(num_envs, 1, dtype=torch.bool, device=device)
         self._observe()
@@ -223,6 +224,7 @@ class MicroBattleEnv(EnvBase):
             seed = int(seed)
             self._generator.manual_seed(seed)
             self._action_generator.manual_seed((seed * 6364136223846793005 + 1442695040888963407) % (2**63))
+            self._ai_generator.manual_seed((seed * 2862933555777941757 + 3037000493) % (2**63))
 
     def to(self, device: torch.device | str) -> MicroBattleEnv:
         """Moves the env (its battles and generators) to ``device``."""
@@ -236,6 +238,7 @@ class MicroBattleEnv(EnvBase):
         self._false = self._false.to(target)
         self._generator = torch.Generator(device=target)
         self._action_generator = torch.Generator(device=target)
+        self._ai_generator = torch.Generator(device=target)
         self._set_seed(seed)
         self._observe()
         return self
@@ -351,11 +354,11 @@ class MicroBattleEnv(EnvBase):
                 partial = None
         action = self._legal(action, partial)
         if partial is None:
-            result = sim.step(action, self._generator)
+            result = sim.step(action, self._ai_generator)
             reward = result.reward
         else:
             before = sim.state_dict()
-            result = sim.step(action, self._generator)
+            result = sim.step(action, self._ai_generator)
             sim.blend(~partial, before)
             reward = result.reward * partial
         self._observe()

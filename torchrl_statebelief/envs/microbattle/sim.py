@@ -316,8 +316,11 @@ class BattleSim:
     (seconds left), ``since_damage`` (seconds since the last damage) ``[B, U]``; ``low``
     ``[B, n_enemies]`` (the lowest hp + shields each enemy has had: damage is rewarded only below
     it, so healing and shield regeneration cannot be farmed); ``elapsed`` (env steps),
-    ``last_action`` ``[B, n_allies]`` (-1 before the first step) and the outcome flags ``finished``, ``terminated``,
-    ``truncated``, ``won``. Tensors are replaced, never written in place, so earlier outputs stay
+    ``last_action`` ``[B, n_allies]`` (-1 before the first step); the ``"smax"`` AI's memory
+    ``enemy_target`` (the ally each enemy attacked last, -1 for none) and ``enemy_goal_x`` / ``enemy_goal_y``
+    (its default point: its spawn at the last reset rotated 180° about the map centre; loading a state with
+    moved units keeps it) ``[B, n_enemies]``, unused by the ``"closest"`` AI; the outcome flags ``finished``,
+    ``terminated``, ``truncated``, ``won``. Tensors are replaced, never written in place, so earlier outputs stay
     valid.
     """
 
@@ -445,7 +448,11 @@ class BattleSim:
 
     def _smax_orders(self, alive: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor,
                      generator: torch.Generator | None):
-        """JaxMARL SMAX's heuristic enemy (``attack_mode="closest"``); updates ``enemy_target``."""
+        """JaxMARL SMAX's heuristic enemy (``attack_mode="closest"``); updates ``enemy_target``.
+
+        Two choices where SMAX has no counterpart: ranges are inclusive (``<=``, as everywhere in this sim;
+        SMAX: ``<``), and an enemy may chase a visible ally its weapon cannot hit (SMAX has no flying units).
+        """
         if generator is None:
             raise ValueError("the 'smax' enemy AI draws random chase targets: pass BattleSim.step a generator.")
         t = self.tables
@@ -459,12 +466,12 @@ class BattleSim:
         target = torch.where(keep, last, torch.where(torch.isfinite(closest_sq), closest, -1))
         self.enemy_target = target
         seen = visible.any(-1)
-        weights = torch.where(seen.unsqueeze(-1), visible.to(dx.dtype), torch.ones_like(dx))
-        chased = torch.multinomial(weights.reshape(-1, na), 1, generator=generator).reshape(target.shape)
-        to_x = torch.where(seen, dx.gather(-1, chased.unsqueeze(-1)).squeeze(-1), self.enemy_goal_x - self.x[:, na:])
-        to_y = torch.where(seen, dy.gather(-1, chased.unsqueeze(-1)).squeeze(-1), self.enemy_goal_y - self.y[:, na:])
-        axis = (to_x.unsqueeze(-1) * t.axes_x + to_y.unsqueeze(-1) * t.axes_y).argmax(-1)
-        moving = (target < 0) & ((to_x != 0) | (to_y != 0))
+        noise = torch.rand(dx.shape, generator=generator, device=dx.device, dtype=dx.dtype)
+        chased = torch.where(visible, noise, t.minus_one).argmax(-1, keepdim=True)  # uniform among the visible
+        to_x = torch.where(seen, dx.gather(-1, chased).squeeze(-1), self.enemy_goal_x - self.x[:, na:])
+        to_y = torch.where(seen, dy.gather(-1, chased).squeeze(-1), self.enemy_goal_y - self.y[:, na:])
+        axis = (to_x.unsqueeze(-1) * t.axes_x + to_y.unsqueeze(-1) * t.axes_y).argmax(-1)  # a zero vector: north
+        moving = target < 0
         move_x = torch.where(moving, t.axes_x[axis], t.zero)
         move_y = torch.where(moving, t.axes_y[axis], t.zero)
         return target, move_x, move_y
