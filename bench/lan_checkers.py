@@ -2,8 +2,8 @@
 
     python bench/lan_checkers.py [--seeds 0 1 2] [--algorithms lan iql] [--workers 2] [--overrides ...]
 
-Each seed trains ``trainers/lan_smac_like.py env=checkers`` (the default preset: 32 boards,
-``--overrides`` on top), then the saved model plays one greedy episode (the task is
+Each seed trains ``trainers/lan_smac_like.py env=checkers preset=checkers`` (64 boards, ε over
+300k frames, 2 updates per episode, 600k frames; ``--overrides`` on top), then the saved model plays one greedy episode (the task is
 deterministic). The episode is replayed to attribute every eaten item to the agent standing on
 its cell, and the report gives, per run: the team return, the episode length, the apples and
 lemons each agent ate, and the final board.
@@ -88,7 +88,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    overrides = {algorithm: ["env=checkers", f"algorithm={algorithm}", *args.overrides] for algorithm in args.algorithms}
+    overrides = {algorithm: ["env=checkers", "preset=checkers", f"algorithm={algorithm}", *args.overrides]
+                 for algorithm in args.algorithms}
     run_dirs = {(algorithm, seed): args.runs / algorithm / f"seed{seed}" for algorithm in args.algorithms
                 for seed in args.seeds}
     jobs = []
