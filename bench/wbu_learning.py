@@ -168,7 +168,7 @@ def compared_overrides(overrides: list[str]) -> list[str]:
 
 
 def record_finished_runs(runs: Path, records: Path, name: str, overrides: list[str]) -> list[Path]:
-    """Writes (or refreshes) the record of every finished run under ``<runs>/<name>``; returns their paths.
+    """Writes the record of every finished run under ``<runs>/<name>`` that has none (or an older one); returns them.
 
     A record is ``{"summary": <the run's summary.json>, "overrides": overrides, "curves": {metric: [[step,
     value], ...]}}`` for :data:`RECORDED_CURVES` (empty where the run logged no CSV), written atomically.
@@ -180,10 +180,13 @@ def record_finished_runs(runs: Path, records: Path, name: str, overrides: list[s
         seed = run_dir.name[4:]
         if not (seed.isdigit() and (run_dir / "summary.json").is_file() and (run_dir / "final_model.pt").is_file()):
             continue
-        scalars = read_scalars(run_dir / "logs") if (run_dir / "logs" / "scalars").is_dir() else {}
-        record = {"summary": json.loads((run_dir / "summary.json").read_text()), "overrides": list(overrides),
-                  "curves": {metric: [list(point) for point in scalars.get(metric, [])] for metric in RECORDED_CURVES}}
+        summary = json.loads((run_dir / "summary.json").read_text())
         path = record_path(records, name, run_dir.parts[-3], run_dir.parts[-2], int(seed))
+        if path.is_file() and json.loads(path.read_text())["summary"] == summary:
+            continue  # recorded already, with the overrides it was run with
+        scalars = read_scalars(run_dir / "logs") if (run_dir / "logs" / "scalars").is_dir() else {}
+        record = {"summary": summary, "overrides": list(overrides),
+                  "curves": {metric: [list(point) for point in scalars.get(metric, [])] for metric in RECORDED_CURVES}}
         written.append(write_text_atomic(path, json.dumps(record) + "\n"))
     return written
 
