@@ -188,19 +188,20 @@ def test_r_a2c_trains_the_gru_through_time(trainer):
     assert any(not torch.equal(a, b) for a, b in zip(before, agent.encoder.parameters()))
 
 
-def test_bad_configs_are_refused(trainer, tmp_path):
-    with pytest.raises(ValueError, match="r_a2c"):
-        trainer.train(_config("preset=smoke", "algorithm=dvrl"), tmp_path)
-    with pytest.raises(ValueError, match="Unknown POPGym env 'RepeatPreviouss'"):
-        trainer.train(_config("preset=smoke", "env.name=RepeatPreviouss"), tmp_path)
-    with pytest.raises(ValueError, match="env.kind"):
-        trainer.train(_config("preset=smoke", "env.kind=atari"), tmp_path)
-    with pytest.raises(ValueError, match="model.activation"):
-        trainer.train(_config("preset=smoke", "model.activation=gelu"), tmp_path)
-    with pytest.raises(ValueError, match="wae.batch_size"):
-        trainer.train(_config("preset=smoke", "wae.batch_size=0"), tmp_path)
-    with pytest.raises(FileNotFoundError, match="resume="):
-        trainer.train(_config("preset=smoke", f"resume={tmp_path / 'nowhere'}"), tmp_path)
+@pytest.mark.parametrize("override, error, match", [
+    ("algorithm=dvrl", ValueError, "r_a2c"),
+    ("env.name=RepeatPreviouss", ValueError, "Unknown POPGym env 'RepeatPreviouss'"),
+    ("env.kind=atari", ValueError, "env.kind"),
+    ("model.activation=gelu", ValueError, "model.activation"),
+    ("wae.batch_size=0", ValueError, "wae.batch_size"),
+    ("belief.lr_end=0.01", ValueError, "belief.lr_end"),
+    ("belief.lr_decay_power=null", ValueError, "belief.lr_decay_power"),
+    ("belief.lr_decay_frames=0", ValueError, "belief.lr_decay_frames"),
+    ("resume={tmp}/nowhere", FileNotFoundError, "resume="),
+])
+def test_bad_configs_are_refused(trainer, tmp_path, override, error, match):
+    with pytest.raises(error, match=match):
+        trainer.train(_config("preset=smoke", override.format(tmp=tmp_path)), tmp_path)
 
 
 def _run(cwd, *overrides, expect_rc=0):
@@ -368,12 +369,6 @@ def test_the_belief_learning_rate_decays_over_the_run(trainer, tmp_path):
         assert rate == pytest.approx(trainer.polynomial_lr(frame, **schedule), rel=1e-9)
     assert any(0.2 < (frame - cfg.wae.random_frames) / (cfg.collector.total_frames - cfg.wae.random_frames) < 0.8
                for frame, _ in scalars["belief/lr"])         # interior points, not just the end
-    with pytest.raises(ValueError, match="belief.lr_end"):
-        trainer.train(_config("preset=smoke", "belief.lr_end=0.01"), tmp_path)
-    with pytest.raises(ValueError, match="belief.lr_decay_power"):
-        trainer.train(_config("preset=smoke", "belief.lr_decay_power=null"), tmp_path)
-    with pytest.raises(ValueError, match="belief.lr_decay_frames"):
-        trainer.train(_config("preset=smoke", "belief.lr_decay_frames=0"), tmp_path)
 
 
 def test_the_belief_decay_can_end_before_the_budget(trainer, tmp_path):
