@@ -12,8 +12,10 @@ Each (env, algorithm, seed) runs ``trainers/wbu_popgym.py env=<env> algorithm=<a
 <overrides>`` exactly as a user would, in its own run directory
 ``<runs>/<name>/<env>/<algorithm>/seed<seed>``. A run whose directory holds ``final_model.pt`` is not
 run again; one with a ``checkpoint.pt`` but no final model (cut off: a killed session, a crash)
-resumes from it. So seeds can be run separately (one per session, in the background) and the
-tables rebuilt at any time from whatever finished. Runs go one at a time unless ``--workers``.
+resumes from it. A run that its ``time_limit_minutes=`` stopped keeps its checkpoint, and a call with
+a longer limit continues it (the limit counts the run's whole training time, over resumes), so a
+1M-step run can span sessions whose ``runs/`` survives. Seeds can be run separately (one per session,
+in the background) and the tables rebuilt at any time from whatever finished. Runs go one at a time unless ``--workers``.
 
 Run directories are scratch (``runs/`` is not versioned, and a fresh checkout has none), so every
 finished run is also kept as a small record, ``<records>/<name>/<env>/<algorithm>/seed<seed>.json``
@@ -74,9 +76,35 @@ def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> P
     return runs / name / env / algorithm / f"seed{seed}"
 
 
+def _time_limit_s(overrides: list[str]) -> float | None:
+    """The ``time_limit_minutes=`` of ``overrides`` in seconds (``None``: no limit)."""
+    values = [o.split("=", 1)[1] for o in overrides if o.startswith(UNCOMPARED_OVERRIDES)]
+    return None if not values or values[-1] in ("null", "None") else 60.0 * float(values[-1])
+
+
+def _stopped_early(run_dir: Path) -> bool:
+    summary = run_dir / "summary.json"
+    return summary.is_file() and bool(json.loads(summary.read_text()).get("stopped_early"))
+
+
+def can_continue(run_dir: Path, overrides: list[str]) -> bool:
+    """Whether a run that its time limit stopped can go on: its checkpoint was kept and the new limit is longer.
+
+    The trainer's ``time_limit_minutes`` counts the run's whole training time, over resumes.
+    """
+    if not ((run_dir / "checkpoint.pt").is_file() and _stopped_early(run_dir)):
+        return False
+    limit = _time_limit_s(overrides)
+    return limit is None or limit > float(json.loads((run_dir / "summary.json").read_text())["elapsed_s"])
+
+
 def seed_command(env: str, algorithm: str, seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
-    """The trainer command for one run: ``None`` when it already finished, a resume when it was cut off."""
-    if (run_dir / "final_model.pt").is_file():
+    """The trainer command for one run.
+
+    ``None`` when it finished (or its time limit stopped it and it cannot continue, see :func:`can_continue`);
+    a resume when it was cut off (a killed session, a crash) or can continue.
+    """
+    if (run_dir / "final_model.pt").is_file() and not can_continue(run_dir, overrides):
         return None
     command = [sys.executable, str(TRAINER), f"env={env}", f"algorithm={algorithm}", f"seed={seed}",
                f"hydra.run.dir={run_dir}", *overrides]
@@ -89,7 +117,7 @@ def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoin
     """Runs ``(run_dir, command)`` jobs, ``workers`` at a time (each trainer uses one torch thread).
 
     A finished run's ``checkpoint.pt`` (it holds the WAE-MDP replay buffer) is deleted unless
-    ``keep_checkpoints``; ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails
+    ``keep_checkpoints`` or its time limit stopped it (a later call may continue it, see :func:`can_continue`); ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails
     does not stop the others (its checkpoint stays, so the next call resumes it).
 
     Returns:
@@ -109,7 +137,7 @@ def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoin
             if process.returncode != 0:
                 print(f"FAILED (exit {process.returncode}): {run_dir}", file=sys.stderr, flush=True)
                 failed.append(run_dir)
-            elif not keep_checkpoints:
+            elif not (keep_checkpoints or _stopped_early(run_dir)):
                 (run_dir / "checkpoint.pt").unlink(missing_ok=True)
     return failed
 

@@ -256,6 +256,35 @@ def test_bench_skips_finished_seeds_and_resumes_cut_off_ones(bench, tmp_path):
     assert bench.seed_command("repeat_previous", "wbu", 3, run_dir, []) is None
 
 
+def test_bench_continues_a_time_limited_seed_given_a_longer_limit(bench, tmp_path):
+    run_dir = bench.run_dir_for(tmp_path, "x", "repeat_previous", "wbu", 0)
+    run_dir.mkdir(parents=True)
+    for name in ("checkpoint.pt", "final_model.pt"):
+        (run_dir / name).touch()
+    (run_dir / "summary.json").write_text(json.dumps({"stopped_early": True, "elapsed_s": 9001.5}))
+    for limit in ("150", "120"):                              # the limit it stopped at, or a shorter one
+        assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, [f"time_limit_minutes={limit}"]) is None
+    for overrides in (["preset=paper", "time_limit_minutes=310"], ["time_limit_minutes=null"], []):
+        assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, overrides)[-1] == f"resume={run_dir}"
+    (run_dir / "summary.json").write_text(json.dumps({"stopped_early": False, "elapsed_s": 9001.5}))
+    assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["time_limit_minutes=310"]) is None
+    (run_dir / "summary.json").write_text(json.dumps({"stopped_early": True, "elapsed_s": 9001.5}))
+    (run_dir / "checkpoint.pt").unlink()                      # nothing to continue from
+    assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["time_limit_minutes=310"]) is None
+
+
+def test_bench_keeps_the_checkpoint_of_a_time_limited_seed_only(bench, tmp_path):
+    jobs = []
+    for seed, stopped_early in ((0, True), (1, False)):
+        run_dir = bench.run_dir_for(tmp_path, "x", "repeat_previous", "wbu", seed)
+        run_dir.mkdir(parents=True)
+        (run_dir / "checkpoint.pt").touch()
+        summary = json.dumps({"stopped_early": stopped_early, "elapsed_s": 1.0})
+        jobs.append((run_dir, [sys.executable, "-c", f"open({str(run_dir / 'summary.json')!r}, 'w').write({summary!r})"]))
+    assert bench.run_jobs(jobs, workers=2, keep_checkpoints=False) == []
+    assert [(run_dir / "checkpoint.pt").is_file() for run_dir, _ in jobs] == [True, False]
+
+
 def _finished_run(run_dir, *, seed, final_return):
     (run_dir / "logs" / "scalars" / "eval").mkdir(parents=True)
     (run_dir / "logs" / "scalars" / "eval" / "return.csv").write_text(f"0,-0.5\n50000,{final_return}\n")
