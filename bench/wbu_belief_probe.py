@@ -20,12 +20,17 @@ not, whatever the return. The belief can only carry what P̄ carries: **P̄ one 
 samples of ``P̄(· | φ_hard(s_t, o_t), a_t)`` decoded, against ``s_{t+1}`` (state error, and on
 RepeatPrevious the oldest suit, which is the previous state's second oldest). Also the sub-belief's saturation (share of ``|β| > 0.99``) and spread (its
 standard deviation over envs and steps, mean over units): a saturated updater with no spread gives the
-same belief for every history (the collapse of docs/wbu.md). Writes ``bench/results/wbu_belief_probe.{json,md}``.
+same belief for every history (the collapse of docs/wbu.md). And the **belief loss** under the run's frozen
+WAE-MDP: the KL of Eq. 5.13 (``BeliefLoss``'s ``belief_kl``) over the rollout, for the run's updater and for the
+same updater re-initialised (seeded) and carried through a rollout of the same envs: the share of the loss the
+training removed, on one fixed model (the trainer's logged KL moves with the model it is measured against).
+Writes ``bench/results/wbu_belief_probe.{json,md}``.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import sys
@@ -91,6 +96,25 @@ def suit_accuracy_by_age(believed: torch.Tensor, state: torch.Tensor) -> list[fl
             for slot in reversed(range(cards))]
 
 
+def belief_kl(trainer, cfg, agent, *, steps: int, envs: int, seed: int) -> float:
+    """Mean belief KL (``BeliefLoss``'s ``belief_kl``) of ``agent``'s updater on a ``[envs, steps]`` random-action rollout."""
+    env = trainer.transformed(trainer.make_base_env(cfg, num_envs=envs, seed=seed), agent)
+    with torch.no_grad(), torch.random.fork_rng():
+        torch.manual_seed(seed)
+        td = env.rollout(steps, break_when_any_done=False)
+        return float(agent.belief_loss(td).get("belief_kl"))
+
+
+def untrained(agent, *, seed: int):
+    """A copy of ``agent`` whose belief updater is re-initialised (the WAE-MDP and everything else as trained)."""
+    fresh = copy.deepcopy(agent)
+    torch.manual_seed(seed)
+    for module in fresh.updater.modules():
+        if hasattr(module, "reset_parameters"):
+            module.reset_parameters()
+    return fresh
+
+
 def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: int) -> dict:
     """The probe's numbers for one run directory."""
     cfg, agent, base, frames = load_run(trainer, run_dir, envs=envs, seed=seed)
@@ -128,6 +152,9 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
             # the next oldest suit is the previous step's second oldest: P̄ knows it if it models the shift
             truth = state[:, DEALT, : SUIT].argmax(-1)
             row["oldest_suit_transition"] = float((suit_vote(predicted, slice(0, SUIT)) == truth).float().mean())
+    agent.belief_loss.eval()
+    row["belief_kl"] = belief_kl(trainer, cfg, agent, steps=steps, envs=envs, seed=seed)
+    row["belief_kl_untrained"] = belief_kl(trainer, cfg, untrained(agent, seed=seed), steps=steps, envs=envs, seed=seed)
     return row
 
 
@@ -151,8 +178,9 @@ def main() -> None:
               "envs": args.envs, "samples": args.samples, "seed": args.seed,
               "load_average": [load_before, os.getloadavg()[0]], "rows": rows}
     suits = any("oldest_suit_belief" in row for row in rows)
-    header = "| run | frames | state error: mean guess / encoder / belief / P̄ one step | β saturated / spread |"
-    rule = "|---|---|---|---|"
+    header = ("| run | frames | state error: mean guess / encoder / belief / P̄ one step | β saturated / spread | "
+              "belief KL: trained / untrained updater |")
+    rule = "|---|---|---|---|---|"
     if suits:
         header += " oldest suit: encoder / belief / P̄ one step | newest suit: encoder / belief |"
         rule += "---|---|"
@@ -167,7 +195,8 @@ def main() -> None:
         line = (f"| `{row['run']}` | {row['frames']:,} | {row['state_error_mean_guess']:.2f} / "
                 f"{row['state_error_encoder']:.2f} / {row['state_error_belief']:.2f} / "
                 f"{row['state_error_transition']:.2f} | "
-                f"{row['sub_belief_saturation']:.2f} / {row['sub_belief_spread']:.3f} |")
+                f"{row['sub_belief_saturation']:.2f} / {row['sub_belief_spread']:.3f} | "
+                f"{row['belief_kl']:.3g} / {row['belief_kl_untrained']:.3g} |")
         if "oldest_suit_belief" in row:
             line += (f" {row['oldest_suit_encoder']:.2f} / {row['oldest_suit_belief']:.2f} / "
                      f"{row['oldest_suit_transition']:.2f} | "

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
+import torch
 
 from conftest import bench_module, compose_config
 
@@ -29,6 +32,26 @@ def test_probe_of_a_smoke_run(bench, tmp_path):
     assert len(row["belief_suit_by_age"]) == 8 and all(0.0 <= v <= 1.0 for v in row["belief_suit_by_age"])
     assert row["belief_suit_by_age"][0] == row["newest_suit_belief"] and row["belief_suit_by_age"][-1] == row["oldest_suit_belief"]
     assert 0.0 <= row["sub_belief_saturation"] <= 1.0 and row["sub_belief_spread"] >= 0.0
+    assert math.isfinite(row["belief_kl"]) and math.isfinite(row["belief_kl_untrained"])
+    assert row["belief_kl"] != row["belief_kl_untrained"]
+
+
+def test_the_untrained_copy_resets_the_updater_only(bench, tmp_path):
+    trainer = bench.load_trainer()
+    trainer.train(compose_config("wbu_popgym", "preset=smoke"), tmp_path / "wbu")
+    cfg, agent, _, _ = bench.load_run(trainer, tmp_path / "wbu", envs=2, seed=0)
+    before = {k: v.clone() for k, v in agent.belief_loss.state_dict().items()}
+    fresh = bench.untrained(agent, seed=0)
+    assert all(torch.equal(v, agent.belief_loss.state_dict()[k]) for k, v in before.items())  # the run's agent intact
+    trained_updater, fresh_updater = agent.updater.state_dict(), fresh.updater.state_dict()
+    assert any(not torch.equal(v, fresh_updater[k]) for k, v in trained_updater.items())
+    for name in ("wae_loss", "actor", "critic"):
+        ours, theirs = getattr(agent, name).state_dict(), getattr(fresh, name).state_dict()
+        assert all(torch.equal(v, theirs[k]) for k, v in ours.items()), name
+    again = bench.untrained(agent, seed=0).updater.state_dict()
+    assert all(torch.equal(v, again[k]) for k, v in fresh_updater.items())  # seeded
+    kl = [bench.belief_kl(trainer, cfg, a, steps=6, envs=2, seed=1) for a in (fresh, fresh)]
+    assert kl[0] == kl[1]                                                  # the same rollout, the same estimate
     trainer.train(compose_config("wbu_popgym", "preset=smoke", "algorithm=r_a2c"), tmp_path / "r_a2c")
     with pytest.raises(ValueError, match="algorithm='r_a2c'"):
         bench.probe(trainer, tmp_path / "r_a2c", steps=5, envs=2, samples=2, seed=0)
