@@ -1,6 +1,10 @@
-"""CheckersEnv: specs, the board, hand-computed rewards, termination, batching, the optimal plan."""
+"""CheckersEnv: specs, the board, hand-computed rewards, termination, batching, the exact optimum."""
 
 from __future__ import annotations
+
+import heapq
+import itertools
+import math
 
 import pytest
 import torch
@@ -12,15 +16,15 @@ from torchrl_statebelief.envs.checkers import CheckersEnv
 
 MOVE = dict(zip(".NSEW", (CheckersEnv.STOP, CheckersEnv.NORTH, CheckersEnv.SOUTH, CheckersEnv.EAST, CheckersEnv.WEST)))
 
-# The optimal plan of Fig. 3.6, one "<agent 1><agent 2>" move pair per step: agent 2 clears the four
-# lemons (2,5), (1,4), (1,2), (1,0) that open row 1 and steps aside into a cleared pocket; agent 1
-# walks row 1 and eats the nine apples, never a lemon.
-OPTIMAL = (
+# A division-of-labour plan as Fig. 3.6 draws it, one "<agent 1><agent 2>" move pair per step: agent 2
+# clears the four lemons (2,5), (1,4), (1,2), (1,0) that open row 1 and steps aside into a cleared pocket;
+# agent 1 walks row 1 and eats the nine apples, never a lemon. Not the optimum (CheckersEnv.OPTIMAL_RETURN).
+FOUR_LEMON_PLAN = (
     "SW W. EN .W .E .S W. W. N. S. S. N. W. "  # agent 2 opens (1,4); agent 1 eats (1,5) (0,4) (2,4) (1,3)
     "EW NN .W .W .E .E .S S. W. W. N. S. S. N. W. "  # agent 2 opens (1,2); agent 1 eats (0,2) (2,2) (1,1)
     "EN NW .W .W .W .E .E .S S. W. W. N. S. S."  # agent 2 opens (1,0); agent 1 eats (0,0) (2,0)
 ).split()
-OPTIMAL_RETURN = 9 * 10 - 4 * 1 - 0.01 * len(OPTIMAL)
+FOUR_LEMON_RETURN = 9 * 10 - 4 * 1 - 0.01 * len(FOUR_LEMON_PLAN)
 
 # Agent 1 opens its own way through the lemons (-10 each); agent 2 waits.
 AGENT1_ALONE = ["S.", "W."] + ["W.", "N.", "S.", "S.", "N.", "W."] * 2 + ["W.", "N.", "S.", "S."]
@@ -137,11 +141,11 @@ def test_blocked_moves_and_agent_1_moves_first():
 
 def test_episode_terminates_when_the_last_apple_is_eaten():
     env = CheckersEnv()
-    rewards, td = play(env, OPTIMAL)
+    rewards, td = play(env, FOUR_LEMON_PLAN)
     assert td[keys.TERMINATED].item() and td[keys.DONE].item() and not td[keys.TRUNCATED].item()
     assert not grids(td)[0].any()
     # not one step earlier
-    _, td = play(env, OPTIMAL[:-1])
+    _, td = play(env, FOUR_LEMON_PLAN[:-1])
     assert not td[keys.DONE].item() and int(grids(td)[0].sum()) == 1
     # a board with one apple left (loaded through set_state) ends on the step that eats it
     state = torch.zeros(1, 52)
@@ -255,13 +259,78 @@ def episode_return(plan: list[str] | None) -> float:
     return total
 
 
-def test_optimal_plan_beats_the_greedy_alternatives():
-    rewards, _ = play(CheckersEnv(), OPTIMAL)
+def exhaustive_optimum(max_steps: int = 100) -> tuple[float, list[tuple[int, int]]]:
+    """The best return of the standard board and a joint-action plan that reaches it, by Dijkstra.
+
+    An independent model of the rules (from the env's constants only): agent 1 moves first, a move off
+    the grid or onto the other agent stays put, the item under an agent is eaten. Cost per step =
+    the step cost plus what the eaten items fall short of their best value (apple: 10 − its value to the
+    eater; lemon: minus its value), so costs are ≥ 0 and the return is ``90 − cost``. Nodes: (apples
+    left, lemons left, positions); the search stops at the first node with no apple.
+    """
+    H, W, C = CheckersEnv.HEIGHT, CheckersEnv.WIDTH, CheckersEnv.ITEM_COLUMNS
+    cells = [(r, c) for r in range(H) for c in range(C)]
+    apple_bit = {rc: i for i, rc in enumerate(rc for rc in cells if sum(rc) % 2 == 0)}
+    lemon_bit = {rc: i for i, rc in enumerate(rc for rc in cells if sum(rc) % 2 == 1)}
+    best_apple = max(CheckersEnv.APPLE_REWARD)
+    start = ((1 << len(apple_bit)) - 1, (1 << len(lemon_bit)) - 1, *CheckersEnv.START)
+    frontier, cost_of, parent, tie = [(0.0, 0, 0, start)], {start: 0.0}, {start: None}, 0
+    while frontier:
+        cost, _, steps, node = heapq.heappop(frontier)
+        if cost > cost_of[node] + 1e-9:
+            continue
+        if node[0] == 0:
+            plan = []
+            while parent[node] is not None:
+                node, joint = parent[node]
+                plan.append(joint)
+            return round(len(apple_bit) * best_apple - cost, 6), plan[::-1]
+        if steps == max_steps:
+            continue
+        for joint in itertools.product(range(len(CheckersEnv.MOVES)), repeat=2):
+            apples, lemons, *pos = node
+            step_cost = CheckersEnv.STEP_COST
+            for agent, move in enumerate(joint):
+                (r, c), (dr, dc) = pos[agent], CheckersEnv.MOVES[move]
+                if 0 <= r + dr < H and 0 <= c + dc < W and (r + dr, c + dc) != pos[1 - agent]:
+                    pos[agent] = (r + dr, c + dc)
+                if pos[agent] in apple_bit and apples >> apple_bit[pos[agent]] & 1:
+                    apples &= ~(1 << apple_bit[pos[agent]])
+                    step_cost += best_apple - CheckersEnv.APPLE_REWARD[agent]
+                elif pos[agent] in lemon_bit and lemons >> lemon_bit[pos[agent]] & 1:
+                    lemons &= ~(1 << lemon_bit[pos[agent]])
+                    step_cost -= CheckersEnv.LEMON_REWARD[agent]
+            child = (apples, lemons, *pos)
+            if cost + step_cost < cost_of.get(child, math.inf) - 1e-9:
+                cost_of[child], parent[child], tie = cost + step_cost, (node, joint), tie + 1
+                heapq.heappush(frontier, (cost + step_cost, tie, steps + 1, child))
+    raise AssertionError("no plan eats every apple")
+
+
+def test_the_exact_optimum_by_exhaustive_search_replays_in_the_env():
+    best, plan = exhaustive_optimum()
+    assert best == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-6) and len(plan) == 37
+    assert best == pytest.approx(90 - 3 * 1 - 0.01 * 37)          # 9 apples to agent 1, 3 lemons to agent 2
+    env = CheckersEnv()
+    td = env.reset()
+    total = 0.0
+    for joint in plan:
+        td[keys.AGENT_ACTION] = torch.tensor([joint])
+        td = env.step(td)
+        total += td["next", keys.REWARD].item()
+        td = td["next"]
+    assert total == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-4)
+    assert td[keys.TERMINATED].item()
+    assert episode_return(FOUR_LEMON_PLAN) < CheckersEnv.OPTIMAL_RETURN  # Fig. 3.6's four lemons are one too many
+
+
+def test_division_of_labour_beats_the_greedy_alternatives():
+    rewards, _ = play(CheckersEnv(), FOUR_LEMON_PLAN)
     # agent 1 never eats a lemon (no reward below -1.01), agent 2 never an apple (no reward of 0.99)
     assert min(rewards) == pytest.approx(-1.01)
     assert sorted({round(r, 2) for r in rewards}) == [-1.01, -0.01, 9.99]
-    optimal = episode_return(OPTIMAL)
-    assert optimal == pytest.approx(OPTIMAL_RETURN, abs=1e-4)  # 90 - 4 - 0.42 = 85.58
+    optimal = episode_return(FOUR_LEMON_PLAN)
+    assert optimal == pytest.approx(FOUR_LEMON_RETURN, abs=1e-4)  # 90 - 4 - 0.42 = 85.58
     alone = episode_return(AGENT1_ALONE)  # all nine apples, three lemons at -10
     assert alone == pytest.approx(90 - 30 - 0.01 * len(AGENT1_ALONE), abs=1e-4)
     greedy = episode_return(None)

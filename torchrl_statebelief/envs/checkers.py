@@ -104,6 +104,9 @@ class CheckersEnv(GeneratorEnvBase):
     """What a lemon is worth when agent 1 / agent 2 eats it."""
     STEP_COST = 0.01
     """Subtracted from the team reward at every step."""
+    OPTIMAL_RETURN = 86.63
+    """The best return of the standard board (exhaustive search, ``tests/test_checkers.py``): 37 steps in which
+    agent 2 eats the lemons at (1, 4), (1, 2), (1, 0) and agent 1 the nine apples."""
     STOP, NORTH, SOUTH, EAST, WEST = range(5)
     MOVES = ((0, 0), (-1, 0), (1, 0), (0, 1), (0, -1))
     """``(row, column)`` offsets of the actions, indexed by action."""
