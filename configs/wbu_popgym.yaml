@@ -121,9 +121,11 @@ a2c:                    # TorchRL A2CLoss + GAE on "sub_belief" (WBU) or the GRU
   entropy_coef: 1.0e-3
   loss_critic_type: l2
   max_grad_norm: 10.0
+  orthogonal_init: false  # true: POPGym's baseline init (orthogonal hidden weights, N(0, 0.01^2) output weights)
 
 r_a2c:
   hidden_size: 128      # GRU width
+  input_projection: null  # a width P: Linear -> LayerNorm -> Linear -> LeakyReLU before the GRU (POPGym's GRU model)
 
 eval:
   every: 50000          # frames between greedy evaluations

@@ -176,8 +176,10 @@ def test_gradients_go_where_algorithm_6_says(trainer):
     assert all(p.grad is None for p in agent.updater.parameters())
 
 
-def test_r_a2c_trains_the_gru_through_time(trainer):
-    cfg = _config("preset=smoke", "algorithm=r_a2c")
+@pytest.mark.parametrize("popgym_model", [False, True], ids=["plain", "popgym_model"])
+def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
+    extra = ["r_a2c.input_projection=16", "a2c.orthogonal_init=true", "a2c.hidden=[16,16]"] if popgym_model else []
+    cfg = _config("preset=smoke", "algorithm=r_a2c", *extra)
     base = trainer.make_base_env(cfg, num_envs=4, seed=0)
     agent = trainer.build_agent(cfg, base)
     batch = _batch(trainer, cfg, agent, base)
@@ -197,6 +199,8 @@ def test_r_a2c_trains_the_gru_through_time(trainer):
     ("belief.lr_end=0.01", ValueError, "belief.lr_end"),
     ("belief.lr_decay_power=null", ValueError, "belief.lr_decay_power"),
     ("belief.lr_decay_frames=0", ValueError, "belief.lr_decay_frames"),
+    ("r_a2c.input_projection=0", ValueError, "r_a2c.input_projection must"),
+    ("r_a2c.input_projection=128", ValueError, "algorithm=r_a2c only"),
     ("resume={tmp}/nowhere", FileNotFoundError, "resume="),
 ])
 def test_bad_configs_are_refused(trainer, tmp_path, override, error, match):

@@ -151,6 +151,11 @@ def check_config(cfg: DictConfig) -> None:
     if decay_frames is not None and (isinstance(decay_frames, bool) or not isinstance(decay_frames, int)
                                      or decay_frames < 1):
         raise ValueError(f"belief.lr_decay_frames must be a positive integer or null, got {decay_frames!r}.")
+    projection = cfg.r_a2c.get("input_projection")
+    if projection is not None and (isinstance(projection, bool) or not isinstance(projection, int) or projection < 1):
+        raise ValueError(f"r_a2c.input_projection must be a positive integer or null, got {projection!r}.")
+    if projection is not None and cfg.algorithm != "r_a2c":
+        raise ValueError("r_a2c.input_projection shapes the R-A2C encoder: set it with algorithm=r_a2c only.")
 
 
 def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
@@ -294,10 +299,13 @@ def build_agent(cfg: DictConfig, env) -> Agent:
             optimizers["belief_critic"] = torch.optim.Adam(belief_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
         feature_key, feature_dim = keys.SUB_BELIEF, updater.sub_belief_dim
     else:
-        encoder = RecurrentEncoder(observation_dim, hidden_size=int(cfg.r_a2c.hidden_size))
+        projection = cfg.r_a2c.get("input_projection")
+        encoder = RecurrentEncoder(observation_dim, hidden_size=int(cfg.r_a2c.hidden_size),
+                                   input_projection=None if projection is None else int(projection))
         feature_key, feature_dim = RNN_EMBEDDING, encoder.hidden_size
     actor, critic = make_actor_critic(
-        feature_key, feature_dim, num_actions, hidden=tuple(cfg.a2c.hidden), activation=activation
+        feature_key, feature_dim, num_actions, hidden=tuple(cfg.a2c.hidden), activation=activation,
+        orthogonal_init=bool(cfg.a2c.get("orthogonal_init", False)),
     )
     a2c = A2CLoss(
         actor,

@@ -59,6 +59,7 @@ def make_actor_critic(
     *,
     hidden: Sequence[int] = (128,),
     activation: type[nn.Module] = nn.ELU,
+    orthogonal_init: bool = False,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """Separate policy (categorical) and value MLPs reading ``feature_key``.
 
@@ -70,6 +71,9 @@ def make_actor_critic(
     Keyword Args:
         hidden: hidden widths of each MLP. Defaults to ``(128,)``.
         activation: activation class. Defaults to :class:`torch.nn.ELU`.
+        orthogonal_init: POPGym's baseline initialisation (``popgym/baselines/ray_models/base_model.py``, the
+            authors' R-A2C): orthogonal hidden weights, output weights drawn from N(0, 0.01²), so the first
+            policy is near uniform and the first values near 0. Defaults to ``False`` (PyTorch's defaults).
 
     Returns:
         ``(actor, critic)``: a ``ProbabilisticActor`` writing ``"logits"``, ``"action"`` and its
@@ -82,9 +86,11 @@ def make_actor_critic(
         >>> td["action"].shape, td["state_value"].shape
         (torch.Size([4]), torch.Size([4, 1]))
     """
-    policy_net = TensorDictModule(
-        mlp(feature_dim, hidden, num_actions, activation=activation), in_keys=[feature_key], out_keys=["logits"]
-    )
+    policy_mlp, value_mlp = (mlp(feature_dim, hidden, out, activation=activation) for out in (num_actions, 1))
+    if orthogonal_init:
+        for net in (policy_mlp, value_mlp):
+            _popgym_init(net)
+    policy_net = TensorDictModule(policy_mlp, in_keys=[feature_key], out_keys=["logits"])
     actor = ProbabilisticActor(
         policy_net,
         in_keys=["logits"],
@@ -92,8 +98,16 @@ def make_actor_critic(
         spec=Categorical(num_actions),
         return_log_prob=True,
     )
-    critic = ValueOperator(mlp(feature_dim, hidden, 1, activation=activation), in_keys=[feature_key])
+    critic = ValueOperator(value_mlp, in_keys=[feature_key])
     return actor, critic
+
+
+def _popgym_init(net: nn.Sequential) -> None:
+    """Orthogonal weights for every linear layer but the last, whose weights are drawn from N(0, 0.01²)."""
+    linears = [module for module in net if isinstance(module, nn.Linear)]
+    for layer in linears[:-1]:
+        nn.init.orthogonal_(layer.weight)
+    nn.init.normal_(linears[-1].weight, std=0.01)
 
 
 class _EncoderStep(TensorDictModuleBase):
@@ -128,6 +142,10 @@ class RecurrentEncoder(nn.Module):
     Keyword Args:
         hidden_size: GRU width. Defaults to 128.
         observation_key: what it reads. Defaults to ``"observation"``.
+        input_projection: ``None`` (the default) feeds the observation to the GRU as it is; a width ``P`` first
+            maps it through ``Linear(D, P) → LayerNorm(P)`` (no affine) ``→ Linear(P, P) → LeakyReLU``,
+            orthogonally initialised: POPGym's baseline GRU model (its ``feature_map`` and preprocessor,
+            ``popgym/baselines/ray_models/base_model.py``), which the authors' R-A2C ran.
 
     Examples:
         >>> import torch
@@ -138,16 +156,34 @@ class RecurrentEncoder(nn.Module):
     """
 
     def __init__(
-        self, observation_dim: int, *, hidden_size: int = 128, observation_key: NestedKey = keys.OBSERVATION
+        self,
+        observation_dim: int,
+        *,
+        hidden_size: int = 128,
+        observation_key: NestedKey = keys.OBSERVATION,
+        input_projection: int | None = None,
     ) -> None:
         super().__init__()
-        for name, value in [("observation_dim", observation_dim), ("hidden_size", hidden_size)]:
+        sizes = [("observation_dim", observation_dim), ("hidden_size", hidden_size)]
+        for name, value in sizes + ([] if input_projection is None else [("input_projection", input_projection)]):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}.")
         self.observation_dim = observation_dim
         self.hidden_size = hidden_size
         self.observation_key = observation_key
-        self.cell = nn.GRUCell(observation_dim, hidden_size)
+        if input_projection is None:
+            self.project = nn.Identity()
+        else:
+            self.project = nn.Sequential(
+                nn.Linear(observation_dim, input_projection),
+                nn.LayerNorm(input_projection, elementwise_affine=False),
+                nn.Linear(input_projection, input_projection),
+                nn.LeakyReLU(),
+            )
+            for layer in self.project:
+                if isinstance(layer, nn.Linear):
+                    nn.init.orthogonal_(layer.weight)
+        self.cell = nn.GRUCell(observation_dim if input_projection is None else input_projection, hidden_size)
 
     def step(self, observation: Tensor, previous: Tensor, is_init: Tensor | None = None) -> Tensor:
         """``h_t`` from ``o_t`` ``[*B, D]`` and ``h_{t-1}`` ``[*B, H]`` (zeroed where ``is_init`` ``[*B]``)."""
@@ -159,7 +195,8 @@ class RecurrentEncoder(nn.Module):
         if is_init is not None:
             previous = torch.where(is_init[..., None], torch.zeros_like(previous), previous)
         batch = observation.shape[:-1]
-        out = self.cell(observation.reshape(-1, self.observation_dim).float(), previous.reshape(-1, self.hidden_size))
+        features = self.project(observation.reshape(-1, self.observation_dim).float())
+        out = self.cell(features, previous.reshape(-1, self.hidden_size))
         return out.reshape(*batch, self.hidden_size)
 
     def policy_module(self) -> TensorDictModuleBase:
