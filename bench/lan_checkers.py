@@ -12,9 +12,10 @@ The optimum (Fig. 3.6): agent 2 (+1 / −1) clears the lemons that stand between
 −10) and the apples, agent 1 eats all 9 apples. Since every apple's grid neighbours are lemons,
 agent 1 needs a lemon-free connection through the board: at least 3 lemons must be cleared (the
 middle row's lemons at columns 0, 2 and 4 touch all 9 apples), so no episode returns more than
-``90 − 3 − 0.01 · steps``; the exact optimum (Dijkstra over boards and positions,
-``tests/test_checkers.py``) is 86.63, in 37 steps with three lemons cleared. A run shows the division of
-labour when agent 1 eats 9 apples and no lemon and agent 2 eats no apple. Writes ``bench/results/lan_checkers.json`` and ``.md``.
+``90 − 3 − 0.01 · steps``; the exact optimum (``CheckersEnv.OPTIMAL_RETURN``, a Dijkstra search in
+``tests/test_checkers.py``) is 86.63 with three lemons cleared. A run shows the division of labour
+when agent 1 eats 9 apples and no lemon and agent 2 eats no apple. Writes
+``bench/results/lan_checkers.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -116,8 +117,9 @@ def main() -> None:
     lines = ["# LAN on Checkers (division of labour, thesis §3.6.4)", "", f"Last command: `{result['command']}`", "",
              "One greedy episode of each run's saved model (the task is deterministic). Agent 1 scores ±10 per "
              "apple / lemon, agent 2 ±1; the team reward is the sum minus 0.01 per step. Upper bound on the return: "
-             f"{APPLES * 10} − {MIN_CLEARED_LEMONS} (lemons that must be cleared) − 0.01 · steps; the exact optimum "
-             f"(exhaustive search) is {CheckersEnv.OPTIMAL_RETURN} in 37 steps.", "",
+             f"{APPLES * 10} − {MIN_CLEARED_LEMONS} (lemons that must be cleared) − 0.01 · steps; the exact "
+             f"optimum (exhaustive search) is {CheckersEnv.OPTIMAL_RETURN} in {CheckersEnv.OPTIMAL_STEPS} steps.",
+             "",
              "| algorithm | seed | frames | return | bound | steps | agent 1 apples / lemons | "
              "agent 2 apples / lemons | division of labour | train min |",
              "|---|---|---|---|---|---|---|---|---|---|"]

@@ -35,9 +35,11 @@ import json
 import os
 import sys
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import torch
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import machine_description, write_report  # noqa: E402
@@ -96,8 +98,22 @@ def suit_accuracy_by_age(believed: torch.Tensor, state: torch.Tensor) -> list[fl
             for slot in reversed(range(cards))]
 
 
-def belief_kl(trainer, cfg, agent, *, steps: int, envs: int, seed: int) -> float:
-    """Mean belief KL (``BeliefLoss``'s ``belief_kl``) of ``agent``'s updater on a ``[envs, steps]`` random-action rollout."""
+def belief_kl(trainer: ModuleType, cfg: DictConfig, agent: Any, *, steps: int, envs: int, seed: int) -> float:
+    """Mean belief KL of ``agent``'s updater on a fresh ``[envs, steps]`` random-action rollout.
+
+    Args:
+        trainer: the ``trainers/wbu_popgym.py`` module (:func:`wae_mdp_fit.load_trainer`).
+        cfg: the run's config.
+        agent: the trainer's ``Agent`` (its WAE-MDP in eval mode).
+
+    Keyword Args:
+        steps: rollout length.
+        envs: envs rolled out together.
+        seed: seeds the envs and the rollout's draws, so that two agents see the same card sequences.
+
+    Returns:
+        ``BeliefLoss``'s ``belief_kl`` over the rollout (Eq. 5.13, no gradient).
+    """
     env = trainer.transformed(trainer.make_base_env(cfg, num_envs=envs, seed=seed), agent)
     with torch.no_grad(), torch.random.fork_rng():
         torch.manual_seed(seed)
@@ -105,13 +121,15 @@ def belief_kl(trainer, cfg, agent, *, steps: int, envs: int, seed: int) -> float
         return float(agent.belief_loss(td).get("belief_kl"))
 
 
-def untrained(agent, *, seed: int):
-    """A copy of ``agent`` whose belief updater is re-initialised (the WAE-MDP and everything else as trained)."""
+def untrained(agent: Any, *, seed: int) -> Any:
+    """A copy of ``agent`` whose belief updater is re-initialised (seeded, the global RNG untouched); the
+    WAE-MDP, the heads and everything else stay as trained."""
     fresh = copy.deepcopy(agent)
-    torch.manual_seed(seed)
-    for module in fresh.updater.modules():
-        if hasattr(module, "reset_parameters"):
-            module.reset_parameters()
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        for module in fresh.updater.modules():
+            if hasattr(module, "reset_parameters"):
+                module.reset_parameters()
     return fresh
 
 
@@ -152,7 +170,6 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
             # the next oldest suit is the previous step's second oldest: P̄ knows it if it models the shift
             truth = state[:, DEALT, : SUIT].argmax(-1)
             row["oldest_suit_transition"] = float((suit_vote(predicted, slice(0, SUIT)) == truth).float().mean())
-    agent.belief_loss.eval()
     row["belief_kl"] = belief_kl(trainer, cfg, agent, steps=steps, envs=envs, seed=seed)
     row["belief_kl_untrained"] = belief_kl(trainer, cfg, untrained(agent, seed=seed), steps=steps, envs=envs, seed=seed)
     return row

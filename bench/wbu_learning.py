@@ -12,10 +12,11 @@ Each (env, algorithm, seed) runs ``trainers/wbu_popgym.py env=<env> algorithm=<a
 <overrides>`` exactly as a user would, in its own run directory
 ``<runs>/<name>/<env>/<algorithm>/seed<seed>``. A run whose directory holds ``final_model.pt`` is not
 run again; one with a ``checkpoint.pt`` but no final model (cut off: a killed session, a crash)
-resumes from it. A run that its ``time_limit_minutes=`` stopped keeps its checkpoint, and a call with
-a longer limit continues it (the limit counts the run's whole training time, over resumes), so a
-1M-step run can span sessions whose ``runs/`` survives. Seeds can be run separately (one per session,
-in the background) and the tables rebuilt at any time from whatever finished. Runs go one at a time unless ``--workers``.
+resumes from it. A run that its ``time_limit_minutes=`` stopped keeps its checkpoint, and a call
+whose overrides give a longer limit continues it (the limit counts the run's whole training time,
+over resumes), so a 1M-step run can span sessions whose ``runs/`` survives. Seeds can be run
+separately (one per session, in the background) and the tables rebuilt at any time from whatever
+finished. Runs go one at a time unless ``--workers``.
 
 Run directories are scratch (``runs/`` is not versioned, and a fresh checkout has none), so every
 finished run is also kept as a small record, ``<records>/<name>/<env>/<algorithm>/seed<seed>.json``
@@ -67,7 +68,8 @@ AUTHORS = {
 }
 BELIEF_CURVE = "belief/belief_kl"
 RECORDED_CURVES = ("eval/return", "train/episode_return", BELIEF_CURVE)
-UNCOMPARED_OVERRIDES = ("time_limit_minutes=",)
+TIME_LIMIT_OVERRIDE = "time_limit_minutes="
+UNCOMPARED_OVERRIDES = (TIME_LIMIT_OVERRIDE,)
 """Overrides that may differ between the records of one experiment (they change when a run stops, not what it runs)."""
 
 
@@ -76,26 +78,25 @@ def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> P
     return runs / name / env / algorithm / f"seed{seed}"
 
 
-def _time_limit_s(overrides: list[str]) -> float | None:
-    """The ``time_limit_minutes=`` of ``overrides`` in seconds (``None``: no limit)."""
-    values = [o.split("=", 1)[1] for o in overrides if o.startswith(UNCOMPARED_OVERRIDES)]
-    return None if not values or values[-1] in ("null", "None") else 60.0 * float(values[-1])
-
-
 def _stopped_early(run_dir: Path) -> bool:
+    """Whether the run's ``summary.json`` says its time limit stopped it."""
     summary = run_dir / "summary.json"
     return summary.is_file() and bool(json.loads(summary.read_text()).get("stopped_early"))
 
 
 def can_continue(run_dir: Path, overrides: list[str]) -> bool:
-    """Whether a run that its time limit stopped can go on: its checkpoint was kept and the new limit is longer.
+    """Whether a run that its time limit stopped can go on: its checkpoint was kept and ``overrides`` give a
+    longer ``time_limit_minutes=`` (or ``null``).
 
-    The trainer's ``time_limit_minutes`` counts the run's whole training time, over resumes.
+    Only an explicit limit counts: a preset's own (``preset=default`` has 19 minutes) is not visible here, and
+    the trainer's limit counts the run's whole training time, over resumes.
     """
-    if not ((run_dir / "checkpoint.pt").is_file() and _stopped_early(run_dir)):
+    limits = [o.split("=", 1)[1] for o in overrides if o.startswith(TIME_LIMIT_OVERRIDE)]
+    if not (limits and (run_dir / "checkpoint.pt").is_file() and _stopped_early(run_dir)):
         return False
-    limit = _time_limit_s(overrides)
-    return limit is None or limit > float(json.loads((run_dir / "summary.json").read_text())["elapsed_s"])
+    if limits[-1] in ("null", "None"):
+        return True
+    return 60.0 * float(limits[-1]) > float(json.loads((run_dir / "summary.json").read_text())["elapsed_s"])
 
 
 def seed_command(env: str, algorithm: str, seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
@@ -117,7 +118,8 @@ def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoin
     """Runs ``(run_dir, command)`` jobs, ``workers`` at a time (each trainer uses one torch thread).
 
     A finished run's ``checkpoint.pt`` (it holds the WAE-MDP replay buffer) is deleted unless
-    ``keep_checkpoints`` or its time limit stopped it (a later call may continue it, see :func:`can_continue`); ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails
+    ``keep_checkpoints`` or its time limit stopped it (a later call may continue it, see
+    :func:`can_continue`); ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails
     does not stop the others (its checkpoint stays, so the next call resumes it).
 
     Returns:

@@ -309,8 +309,8 @@ def exhaustive_optimum(max_steps: int = 100) -> tuple[float, list[tuple[int, int
 
 def test_the_exact_optimum_by_exhaustive_search_replays_in_the_env():
     best, plan = exhaustive_optimum()
-    assert best == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-6) and len(plan) == 37
-    assert best == pytest.approx(90 - 3 * 1 - 0.01 * 37)          # 9 apples to agent 1, 3 lemons to agent 2
+    assert best == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-6) and len(plan) == CheckersEnv.OPTIMAL_STEPS
+    assert best == pytest.approx(90 - 3 * 1 - 0.01 * len(plan))    # 9 apples to agent 1, 3 lemons to agent 2
     env = CheckersEnv()
     td = env.reset()
     total = 0.0
@@ -321,6 +321,10 @@ def test_the_exact_optimum_by_exhaustive_search_replays_in_the_env():
         td = td["next"]
     assert total == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-4)
     assert td[keys.TERMINATED].item()
+    apples, lemons, _ = grids(td)
+    eaten = (~lemons[0, :, :CheckersEnv.ITEM_COLUMNS]).nonzero().tolist()
+    eaten = [cell for cell in eaten if sum(cell) % 2 == 1]
+    assert eaten == [[1, 0], [1, 2], [1, 4]]                        # the middle row's lemons at columns 0, 2, 4
     assert episode_return(FOUR_LEMON_PLAN) < CheckersEnv.OPTIMAL_RETURN  # Fig. 3.6's four lemons are one too many
 
 

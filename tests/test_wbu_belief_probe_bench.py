@@ -43,12 +43,13 @@ def test_the_untrained_copy_resets_the_updater_only(bench, tmp_path):
     before = {k: v.clone() for k, v in agent.belief_loss.state_dict().items()}
     fresh = bench.untrained(agent, seed=0)
     assert all(torch.equal(v, agent.belief_loss.state_dict()[k]) for k, v in before.items())  # the run's agent intact
-    trained_updater, fresh_updater = agent.updater.state_dict(), fresh.updater.state_dict()
-    assert any(not torch.equal(v, fresh_updater[k]) for k, v in trained_updater.items())
+    trained_updater = dict(agent.updater.named_parameters())
+    fresh_updater = {k: v.detach() for k, v in fresh.updater.named_parameters()}
+    assert all(not torch.equal(v, fresh_updater[k]) for k, v in trained_updater.items())  # every weight re-drawn
     for name in ("wae_loss", "actor", "critic"):
         ours, theirs = getattr(agent, name).state_dict(), getattr(fresh, name).state_dict()
         assert all(torch.equal(v, theirs[k]) for k, v in ours.items()), name
-    again = bench.untrained(agent, seed=0).updater.state_dict()
+    again = dict(bench.untrained(agent, seed=0).updater.named_parameters())
     assert all(torch.equal(v, again[k]) for k, v in fresh_updater.items())  # seeded
     kl = [bench.belief_kl(trainer, cfg, a, steps=6, envs=2, seed=1) for a in (fresh, fresh)]
     assert kl[0] == kl[1]                                                  # the same rollout, the same estimate

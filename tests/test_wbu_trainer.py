@@ -187,7 +187,8 @@ def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
     assert torch.allclose(unrolled["rnn_embedding"], batch["rnn_embedding"], atol=1e-6)  # same as collection
     before = [p.detach().clone() for p in agent.encoder.parameters()]
     trainer.a2c_update(agent, batch, max_grad_norm=10.0)
-    assert any(not torch.equal(a, b) for a, b in zip(before, agent.encoder.parameters()))
+    assert all(not torch.equal(a, b) for a, b in zip(before, agent.encoder.parameters()))  # the projection too
+    assert len(before) == (8 if popgym_model else 4)        # GRU weights and biases (+ the projection's two Linears)
 
 
 @pytest.mark.parametrize("override, error, match", [
@@ -200,6 +201,7 @@ def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
     ("belief.lr_decay_power=null", ValueError, "belief.lr_decay_power"),
     ("belief.lr_decay_frames=0", ValueError, "belief.lr_decay_frames"),
     ("r_a2c.input_projection=0", ValueError, "r_a2c.input_projection must"),
+    ("a2c.orthogonal_init='false'", ValueError, "a2c.orthogonal_init must be true or false"),
     ("r_a2c.input_projection=128", ValueError, "algorithm=r_a2c only"),
     ("resume={tmp}/nowhere", FileNotFoundError, "resume="),
 ])
@@ -268,13 +270,35 @@ def test_bench_continues_a_time_limited_seed_given_a_longer_limit(bench, tmp_pat
     (run_dir / "summary.json").write_text(json.dumps({"stopped_early": True, "elapsed_s": 9001.5}))
     for limit in ("150", "120"):                              # the limit it stopped at, or a shorter one
         assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, [f"time_limit_minutes={limit}"]) is None
-    for overrides in (["preset=paper", "time_limit_minutes=310"], ["time_limit_minutes=null"], []):
+    for overrides in (["preset=paper", "time_limit_minutes=310"], ["time_limit_minutes=null"]):
         assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, overrides)[-1] == f"resume={run_dir}"
+    assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["preset=default"]) is None  # its limit unseen
     (run_dir / "summary.json").write_text(json.dumps({"stopped_early": False, "elapsed_s": 9001.5}))
     assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["time_limit_minutes=310"]) is None
     (run_dir / "summary.json").write_text(json.dumps({"stopped_early": True, "elapsed_s": 9001.5}))
     (run_dir / "checkpoint.pt").unlink()                      # nothing to continue from
     assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["time_limit_minutes=310"]) is None
+
+
+def test_a_time_limited_seed_continues_to_its_budget_and_its_record_is_replaced(trainer, bench, tmp_path):
+    runs, records = tmp_path / "runs", tmp_path / "records"
+    run_dir = bench.run_dir_for(runs, "x", "repeat_previous", "r_a2c", 0)
+    cut = trainer.train(_config("preset=smoke", "algorithm=r_a2c", "time_limit_minutes=0"), run_dir)
+    assert cut["stopped_early"] and cut["frames"] < 480
+    (first,) = bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=0"])
+    spent = trainer.train(_config("preset=smoke", "algorithm=r_a2c", "time_limit_minutes=0", f"resume={run_dir}"),
+                          run_dir)
+    assert spent == cut                                      # a spent limit: nothing resumed, nothing rewritten
+    assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=0"]) == []
+    assert bench.can_continue(run_dir, ["time_limit_minutes=null"])
+    done = trainer.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={run_dir}"), run_dir)
+    assert done["frames"] == 480 and not done["stopped_early"] and done["elapsed_s"] > cut["elapsed_s"]
+    assert not bench.can_continue(run_dir, ["time_limit_minutes=null"])
+    assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=null"]) == [first]
+    record = json.loads(first.read_text())
+    assert record["summary"]["frames"] == 480 and record["curves"]["eval/return"][-1][0] == 480
+    again = trainer.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={run_dir}"), run_dir)
+    assert again == done                                     # the budget is spent too
 
 
 def test_bench_keeps_the_checkpoint_of_a_time_limited_seed_only(bench, tmp_path):

@@ -151,6 +151,8 @@ def check_config(cfg: DictConfig) -> None:
     if decay_frames is not None and (isinstance(decay_frames, bool) or not isinstance(decay_frames, int)
                                      or decay_frames < 1):
         raise ValueError(f"belief.lr_decay_frames must be a positive integer or null, got {decay_frames!r}.")
+    if not isinstance(cfg.a2c.get("orthogonal_init", False), bool):
+        raise ValueError(f"a2c.orthogonal_init must be true or false, got {cfg.a2c.orthogonal_init!r}.")
     projection = cfg.r_a2c.get("input_projection")
     if projection is not None and (isinstance(projection, bool) or not isinstance(projection, int) or projection < 1):
         raise ValueError(f"r_a2c.input_projection must be a positive integer or null, got {projection!r}.")
@@ -467,6 +469,9 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         counters.update(saved["counters"])
         logger_state = saved["logger"]
         run_dir = checkpoint_path.parent
+        spent = _nothing_left_to_train(cfg, counters, run_dir)
+        if spent is not None:
+            return spent
         counters["starts"] += 1
         base = make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + 7919 * counters["starts"])
     env = transformed(base, agent)
@@ -615,6 +620,23 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     print("SUMMARY " + " ".join(f"{name}={value}" for name, value in summary.items()))
     print(f"RUN_DIR={run_dir}")
     return summary
+
+
+def _nothing_left_to_train(cfg: DictConfig, counters: dict[str, Any], run_dir: Path) -> dict[str, Any] | None:
+    """The run's summary when a resume has nothing to do (budget or time limit spent), else ``None``.
+
+    Such a resume leaves the run directory as it is, instead of evaluating and saving again.
+    """
+    summary_path = run_dir / "summary.json"
+    time_limit = cfg.get("time_limit_minutes")
+    spent = counters["frames"] >= int(cfg.collector.total_frames) or (
+        time_limit is not None and counters["elapsed"] >= 60.0 * float(time_limit))
+    if not (spent and summary_path.is_file()):
+        return None
+    print(f"{run_dir}: nothing to resume ({counters['frames']} frames, {counters['elapsed'] / 60:.1f} min trained; "
+          f"collector.total_frames={cfg.collector.total_frames}, time_limit_minutes={time_limit}).", file=sys.stderr)
+    print(f"RUN_DIR={run_dir}")
+    return json.loads(summary_path.read_text())
 
 
 @hydra.main(config_path="../configs", config_name="wbu_popgym", version_base="1.3")

@@ -105,8 +105,10 @@ class CheckersEnv(GeneratorEnvBase):
     STEP_COST = 0.01
     """Subtracted from the team reward at every step."""
     OPTIMAL_RETURN = 86.63
-    """The best return of the standard board (exhaustive search, ``tests/test_checkers.py``): 37 steps in which
-    agent 2 eats the lemons at (1, 4), (1, 2), (1, 0) and agent 1 the nine apples."""
+    """The best return of the standard board (exhaustive search, ``tests/test_checkers.py``): in
+    :attr:`OPTIMAL_STEPS` steps agent 2 eats the lemons at (1, 4), (1, 2), (1, 0), agent 1 the nine apples."""
+    OPTIMAL_STEPS = 37
+    """The length of that episode."""
     STOP, NORTH, SOUTH, EAST, WEST = range(5)
     MOVES = ((0, 0), (-1, 0), (1, 0), (0, 1), (0, -1))
     """``(row, column)`` offsets of the actions, indexed by action."""
