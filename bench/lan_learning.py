@@ -204,6 +204,14 @@ def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) 
     return sorted([*(row for row in previous["seeds"] if row["seed"] not in fresh), *rows], key=lambda row: row["seed"])
 
 
+def merged_comparison(previous: dict | None, name: str, algorithms: list[str], overrides: list[str]) -> dict:
+    """The comparison ``name`` of ``algorithms`` under ``overrides``, keeping the algorithms an earlier call
+    compared with the same overrides (in any order): a call for two of them (one more seed) keeps the others."""
+    known = previous["experiments"] if previous and sorted(previous["overrides"]) == sorted(overrides) else {}
+    return {"overrides": list(overrides),
+            "experiments": {**known, **{algorithm: f"{name}_{algorithm}" for algorithm in algorithms}}}
+
+
 def _summarise(name: str, overrides: list[str], seeds: list[dict], final_episodes: int) -> dict:
     finals = [row["final_win_rate_32"] for row in seeds]
     larger = [row[f"final_win_rate_{final_episodes}"] for row in seeds]
@@ -275,8 +283,8 @@ def main() -> None:
             seeds = merged_seeds(result.get("experiments", {}).get(label), overrides, rows)
             result.setdefault("experiments", {})[label] = _summarise(label, overrides, seeds, args.final_episodes)
         if args.algorithms:
-            result.setdefault("comparisons", {})[name] = {
-                "overrides": args.overrides, "experiments": {algorithm: f"{name}_{algorithm}" for algorithm in args.algorithms}}
+            comparisons = result.setdefault("comparisons", {})
+            comparisons[name] = merged_comparison(comparisons.get(name), name, args.algorithms, args.overrides)
     write_text_atomic(args.output, json.dumps(result, indent=2) + "\n")
     markdown = _markdown(result, args.final_episodes)
     write_text_atomic(args.output.with_suffix(".md"), markdown)

@@ -39,3 +39,12 @@ def test_seeds_recorded_with_other_overrides_or_evaluations_are_refused(bench):
     with pytest.raises(ValueError, match="--final-episodes"):
         bench.merged_seeds(previous, ["env.map=3m", "algorithm=lan"], [other])
     assert [row["seed"] for row in bench.merged_seeds(None, ["env.map=8m"], [_row(1, 0.2)])] == [1]
+
+
+def test_a_comparison_called_for_some_algorithms_keeps_the_others(bench):
+    first = bench.merged_comparison(None, "m", ["lan", "iql", "vdn", "qmix"], ["env.map=5m_vs_6m", "seed_x=1"])
+    assert list(first["experiments"]) == ["lan", "iql", "vdn", "qmix"] and first["experiments"]["iql"] == "m_iql"
+    later = bench.merged_comparison(first, "m", ["iql", "vdn"], ["seed_x=1", "env.map=5m_vs_6m"])  # order-free
+    assert later["experiments"] == first["experiments"]
+    other = bench.merged_comparison(first, "m", ["iql"], ["env.map=3m"])           # other overrides: a new table
+    assert other["experiments"] == {"iql": "m_iql"} and other["overrides"] == ["env.map=3m"]
