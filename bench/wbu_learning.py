@@ -78,10 +78,11 @@ def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> P
     return runs / name / env / algorithm / f"seed{seed}"
 
 
-def _stopped_early(run_dir: Path) -> bool:
-    """Whether the run's ``summary.json`` says its time limit stopped it."""
-    summary = run_dir / "summary.json"
-    return summary.is_file() and bool(json.loads(summary.read_text()).get("stopped_early"))
+def _stopped_summary(run_dir: Path) -> dict | None:
+    """The run's ``summary.json`` when it says its time limit stopped the run, else ``None``."""
+    path = run_dir / "summary.json"
+    summary = json.loads(path.read_text()) if path.is_file() else {}
+    return summary if summary.get("stopped_early") else None
 
 
 def can_continue(run_dir: Path, overrides: list[str]) -> bool:
@@ -92,11 +93,10 @@ def can_continue(run_dir: Path, overrides: list[str]) -> bool:
     the trainer's limit counts the run's whole training time, over resumes.
     """
     limits = [o.split("=", 1)[1] for o in overrides if o.startswith(TIME_LIMIT_OVERRIDE)]
-    if not (limits and (run_dir / "checkpoint.pt").is_file() and _stopped_early(run_dir)):
+    summary = _stopped_summary(run_dir) if limits and (run_dir / "checkpoint.pt").is_file() else None
+    if summary is None:
         return False
-    if limits[-1] in ("null", "None"):
-        return True
-    return 60.0 * float(limits[-1]) > float(json.loads((run_dir / "summary.json").read_text())["elapsed_s"])
+    return limits[-1] in ("null", "None") or 60.0 * float(limits[-1]) > float(summary["elapsed_s"])
 
 
 def seed_command(env: str, algorithm: str, seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
@@ -139,7 +139,7 @@ def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoin
             if process.returncode != 0:
                 print(f"FAILED (exit {process.returncode}): {run_dir}", file=sys.stderr, flush=True)
                 failed.append(run_dir)
-            elif not (keep_checkpoints or _stopped_early(run_dir)):
+            elif not (keep_checkpoints or _stopped_summary(run_dir)):
                 (run_dir / "checkpoint.pt").unlink(missing_ok=True)
     return failed
 

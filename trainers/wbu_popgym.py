@@ -147,16 +147,13 @@ def check_config(cfg: DictConfig) -> None:
     power = cfg.belief.get("lr_decay_power", 1.0)
     if isinstance(power, bool) or not isinstance(power, (int, float)) or power <= 0:
         raise ValueError(f"belief.lr_decay_power must be a positive number, got {power!r}.")
-    decay_frames = cfg.belief.get("lr_decay_frames")
-    if decay_frames is not None and (isinstance(decay_frames, bool) or not isinstance(decay_frames, int)
-                                     or decay_frames < 1):
-        raise ValueError(f"belief.lr_decay_frames must be a positive integer or null, got {decay_frames!r}.")
+    for name in ("belief.lr_decay_frames", "r_a2c.input_projection"):
+        value = OmegaConf.select(cfg, name)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ValueError(f"{name} must be a positive integer or null, got {value!r}.")
     if not isinstance(cfg.a2c.get("orthogonal_init", False), bool):
         raise ValueError(f"a2c.orthogonal_init must be true or false, got {cfg.a2c.orthogonal_init!r}.")
-    projection = cfg.r_a2c.get("input_projection")
-    if projection is not None and (isinstance(projection, bool) or not isinstance(projection, int) or projection < 1):
-        raise ValueError(f"r_a2c.input_projection must be a positive integer or null, got {projection!r}.")
-    if projection is not None and cfg.algorithm != "r_a2c":
+    if cfg.r_a2c.get("input_projection") is not None and cfg.algorithm != "r_a2c":
         raise ValueError("r_a2c.input_projection shapes the R-A2C encoder: set it with algorithm=r_a2c only.")
 
 

@@ -89,7 +89,7 @@ def make_actor_critic(
     policy_mlp, value_mlp = (mlp(feature_dim, hidden, out, activation=activation) for out in (num_actions, 1))
     if orthogonal_init:
         for net in (policy_mlp, value_mlp):
-            _popgym_init(net)
+            _orthogonal_init(net, small_output=True)
     policy_net = TensorDictModule(policy_mlp, in_keys=[feature_key], out_keys=["logits"])
     actor = ProbabilisticActor(
         policy_net,
@@ -102,12 +102,14 @@ def make_actor_critic(
     return actor, critic
 
 
-def _popgym_init(net: nn.Sequential) -> None:
-    """Orthogonal weights for every linear layer but the last, whose weights are drawn from N(0, 0.01²)."""
+def _orthogonal_init(net: nn.Sequential, *, small_output: bool) -> None:
+    """POPGym's init: orthogonal weights for the linear layers of ``net`` (biases as they are); with
+    ``small_output`` the last one's weights are drawn from N(0, 0.01²) instead."""
     linears = [module for module in net if isinstance(module, nn.Linear)]
-    for layer in linears[:-1]:
+    for layer in linears[:-1] if small_output else linears:
         nn.init.orthogonal_(layer.weight)
-    nn.init.normal_(linears[-1].weight, std=0.01)
+    if small_output:
+        nn.init.normal_(linears[-1].weight, std=0.01)
 
 
 class _EncoderStep(TensorDictModuleBase):
@@ -180,9 +182,7 @@ class RecurrentEncoder(nn.Module):
                 nn.Linear(input_projection, input_projection),
                 nn.LeakyReLU(),
             )
-            for layer in self.project:
-                if isinstance(layer, nn.Linear):
-                    nn.init.orthogonal_(layer.weight)
+            _orthogonal_init(self.project, small_output=False)
         self.cell = nn.GRUCell(observation_dim if input_projection is None else input_projection, hidden_size)
 
     def step(self, observation: Tensor, previous: Tensor, is_init: Tensor | None = None) -> Tensor:
