@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -97,6 +98,21 @@ def test_a_crashed_run_resumes_in_its_run_directory(tmp_path):
     after = read_scalars(run_dir / "logs")["eval/win_rate"]
     assert after[: len(before)] == before and after[-1][0] == 320
     assert (run_dir / "final_model.pt").is_file()
+
+
+def test_a_spent_resume_changes_nothing_and_a_longer_budget_continues(trainer, tmp_path):
+    cut = trainer.train(_config("preset=smoke", "time_limit_minutes=0"), tmp_path)
+    assert cut["stopped_early"] and cut["frames"] < 320
+    assert json.loads((tmp_path / "summary.json").read_text()) == cut
+    written = {name: (tmp_path / name).stat().st_mtime_ns for name in ("checkpoint.pt", "final_model.pt")}
+    evaluations = read_scalars(tmp_path / "logs")["eval/win_rate"]
+    spent = trainer.train(_config("preset=smoke", "time_limit_minutes=0", f"resume={tmp_path}"), tmp_path)
+    assert spent == cut                                   # the limit is spent: nothing evaluated, nothing saved
+    assert {name: (tmp_path / name).stat().st_mtime_ns for name in written} == written
+    assert read_scalars(tmp_path / "logs")["eval/win_rate"] == evaluations
+    done = trainer.train(_config("preset=smoke", f"resume={tmp_path}"), tmp_path)
+    assert done["frames"] == 320 and not done["stopped_early"] and done["updates"] > cut["updates"]
+    assert trainer.train(_config("preset=smoke", f"resume={tmp_path}"), tmp_path) == done  # the budget is spent
 
 
 def test_docs_python_snippets_run(tmp_path, monkeypatch):

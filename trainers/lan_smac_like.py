@@ -17,7 +17,8 @@ updates; greedy evaluation on ``eval.episodes`` episodes every ``eval.every`` fr
 
 Resuming restores the networks, targets, optimizer, replay buffer, ε, counters, logger and RNGs;
 the episodes that were running when the checkpoint was written are dropped and the battles start
-afresh (a collector's in-flight env state is not checkpointed).
+afresh (a collector's in-flight env state is not checkpointed). A run ends with ``summary.json`` (what the last line
+prints); a resume whose frame budget or time limit is already spent returns that summary and changes nothing.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ from torchrl_statebelief.experiment import (
     run_directory,
     save_checkpoint,
     seed_everything,
+    spent_run_summary,
+    write_run_summary,
 )
 from torchrl_statebelief.experiment.episodes import (
     EpisodeAssembler,
@@ -250,6 +253,11 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         counters.update(saved["counters"])
         logger_state = saved["logger"]
         run_dir = checkpoint_path.parent
+        spent = spent_run_summary(run_dir, frames=counters["frames"], total_frames=int(cfg.collector.total_frames),
+                                  elapsed_s=counters["elapsed"], time_limit_minutes=cfg.get("time_limit_minutes"))
+        if spent is not None:
+            print(f"RUN_DIR={run_dir}")
+            return spent
         counters["starts"] += 1
         # the battles restart: fresh envs, seeded apart from the first start
         seed = int(cfg.seed) + 7919 * counters["starts"]
@@ -366,6 +374,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         **{f"final_{name}": value for name, value in last_eval.items()},
         "run_dir": str(run_dir),
     }
+    write_run_summary(run_dir, summary)
     print("SUMMARY " + " ".join(f"{name}={value}" for name, value in summary.items()))
     print(f"RUN_DIR={run_dir}")
     return summary

@@ -29,7 +29,7 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_statebelief.experiment import progress_bar, run_directory, seed_everything
+from torchrl_statebelief.experiment import progress_bar, run_directory, seed_everything, write_run_summary
 from torchrl_statebelief.planning.evaluation import Evaluation, make_bounds, make_domain, run_episodes, summarize
 
 def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
@@ -64,7 +64,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     with open(run_dir / "episodes.jsonl", "w") as handle:
         for record in records:
             handle.write(json.dumps(record) + "\n")
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_run_summary(run_dir, summary)
     return summary
 
 

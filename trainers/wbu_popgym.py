@@ -55,7 +55,6 @@ checkpointed).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -90,6 +89,8 @@ from torchrl_statebelief.experiment import (
     run_directory,
     save_checkpoint,
     seed_everything,
+    spent_run_summary,
+    write_run_summary,
 )
 from torchrl_statebelief.experiment.evaluation import evaluate_greedy
 from torchrl_statebelief.keys import RNN_EMBEDDING
@@ -466,8 +467,10 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         counters.update(saved["counters"])
         logger_state = saved["logger"]
         run_dir = checkpoint_path.parent
-        spent = _nothing_left_to_train(cfg, counters, run_dir)
+        spent = spent_run_summary(run_dir, frames=counters["frames"], total_frames=int(cfg.collector.total_frames),
+                                  elapsed_s=counters["elapsed"], time_limit_minutes=cfg.get("time_limit_minutes"))
         if spent is not None:
+            print(f"RUN_DIR={run_dir}")
             return spent
         counters["starts"] += 1
         base = make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + 7919 * counters["starts"])
@@ -613,27 +616,10 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         **{f"final_{name}": value for name, value in last_eval.items()},
         "run_dir": str(run_dir),
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_run_summary(run_dir, summary)
     print("SUMMARY " + " ".join(f"{name}={value}" for name, value in summary.items()))
     print(f"RUN_DIR={run_dir}")
     return summary
-
-
-def _nothing_left_to_train(cfg: DictConfig, counters: dict[str, Any], run_dir: Path) -> dict[str, Any] | None:
-    """The run's summary when a resume has nothing to do (budget or time limit spent), else ``None``.
-
-    Such a resume leaves the run directory as it is, instead of evaluating and saving again.
-    """
-    summary_path = run_dir / "summary.json"
-    time_limit = cfg.get("time_limit_minutes")
-    spent = counters["frames"] >= int(cfg.collector.total_frames) or (
-        time_limit is not None and counters["elapsed"] >= 60.0 * float(time_limit))
-    if not (spent and summary_path.is_file()):
-        return None
-    print(f"{run_dir}: nothing to resume ({counters['frames']} frames, {counters['elapsed'] / 60:.1f} min trained; "
-          f"collector.total_frames={cfg.collector.total_frames}, time_limit_minutes={time_limit}).", file=sys.stderr)
-    print(f"RUN_DIR={run_dir}")
-    return json.loads(summary_path.read_text())
 
 
 @hydra.main(config_path="../configs", config_name="wbu_popgym", version_base="1.3")

@@ -23,12 +23,14 @@ from torchrl_statebelief.experiment.config import (
 from torchrl_statebelief.experiment.loggers import CSV_SUBDIR, MultiLogger, make_logger, read_scalars
 from torchrl_statebelief.experiment.plots import plot_learning_curves
 from torchrl_statebelief.experiment.progress import is_quiet, progress_bar
+from torchrl_statebelief.experiment.run_summary import SUMMARY_FILENAME, spent_run_summary, write_run_summary
 from torchrl_statebelief.experiment.seeding import seed_everything
 
 __all__ = [
     "CHECKPOINT_FILENAME",
     "CSV_SUBDIR",
     "CheckpointError",
+    "SUMMARY_FILENAME",
     "MultiLogger",
     "config_to_dict",
     "is_quiet",
@@ -42,4 +44,6 @@ __all__ = [
     "save_checkpoint",
     "save_config",
     "seed_everything",
+    "spent_run_summary",
+    "write_run_summary",
 ]
