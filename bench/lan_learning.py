@@ -300,6 +300,12 @@ def _median_curves(seeds: list[dict]) -> dict[int, tuple[float, float]]:
             for step in steps}
 
 
+def _train_minutes_range(seeds: list[dict]) -> str:
+    """``"12.4–35.5"``: the fastest and slowest seed's training time in minutes (one number for one seed)."""
+    fastest, slowest = (f"{extreme(row['train_elapsed_s'] for row in seeds) / 60:.1f}" for extreme in (min, max))
+    return fastest if fastest == slowest else f"{fastest}–{slowest}"
+
+
 def _markdown(result: dict, final_episodes: int) -> str:
     lines = ["# LAN learning on MicroBattle", "", f"Last command: `{result['command']}`", ""]
     for name, comparison in result.get("comparisons", {}).items():
@@ -308,7 +314,7 @@ def _markdown(result: dict, final_episodes: int) -> str:
                   f"(last 32-episode evaluation, and {final_episodes} episodes of the saved model).", "",
                   f"| algorithm | seeds | frames | final win, median (q1–q3) | final win {final_episodes} ep., "
                   f"median (q1–q3) | best win (median) | final return {final_episodes} ep., median (q1–q3) "
-                  "| train time (min, max) |",
+                  "| train time, fastest–slowest seed (min) |",
                   "|---|---|---|---|---|---|---|---|"]
         for algorithm, label in comparison["experiments"].items():
             experiment = result["experiments"][label]
@@ -318,7 +324,7 @@ def _markdown(result: dict, final_episodes: int) -> str:
             r1, r2, r3 = _quartiles([row["final_return"] for row in experiment["seeds"]])
             lines.append(f"| {algorithm} | {len(experiment['seeds'])} | {frames} | {q['median']:.3f} "
                          f"({q['q1']:.3f}–{q['q3']:.3f}) | {large['median']:.3f} ({large['q1']:.3f}–{large['q3']:.3f}) "
-                         f"| {best:.3f} | {r2:.2f} ({r1:.2f}–{r3:.2f}) | {experiment['max_train_elapsed_s'] / 60:.1f} |")
+                         f"| {best:.3f} | {r2:.2f} ({r1:.2f}–{r3:.2f}) | {_train_minutes_range(experiment['seeds'])} |")
         lines += ["", "Median over seeds of the 32-episode greedy evaluations during training (win rate / return):", "",
                   "| frames | " + " | ".join(comparison["experiments"]) + " |",
                   "|---|" + "---|" * len(comparison["experiments"])]
