@@ -3,12 +3,13 @@
     python bench/microbattle_scripted.py                       # 5m_vs_6m, 1,024 battles
     python bench/microbattle_scripted.py --map 3m --battles 256 --spawn-jitter 0
     python bench/microbattle_scripted.py --enemy-ai closest smax     # both built-in AIs (MapSpec.enemy_ai)
+    python bench/microbattle_scripted.py --map 3m 8m 3s5z_vs_3s6z corridor   # several maps
 
 Every living agent attacks the enemy with the fewest hit points (+ shield) among those its
 action mask lets it attack, else moves along the larger axis towards the nearest living enemy.
 Finished battles are not reset (the win is read when a battle ends). Reports the win rate, the
 mean return, the mean battle length and the enemies and allies left. ``--spawn-jitter`` overrides
-the map's random spawn offset, ``--enemy-ai`` the built-in AI (one row per jitter and AI). Writes ``bench/results/microbattle_scripted.{json,md}``.
+the map's random spawn offset, ``--enemy-ai`` the built-in AI (one row per map, jitter and AI). Writes ``bench/results/microbattle_scripted.{json,md}``.
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def run(map_name: str, battles: int, seed: int, **env_options) -> dict[str, floa
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--map", default="5m_vs_6m")
+    parser.add_argument("--map", nargs="+", default=["5m_vs_6m"], help="maps to try (one row each)")
     parser.add_argument("--battles", type=int, default=1024)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--spawn-jitter", type=float, nargs="*", default=[None],
@@ -89,9 +90,9 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "microbattle_scripted.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [run(args.map, args.battles, args.seed, **({} if jitter is None else {"spawn_jitter": jitter}),
+    rows = [run(map_name, args.battles, args.seed, **({} if jitter is None else {"spawn_jitter": jitter}),
                 **({} if enemy_ai is None else {"enemy_ai": enemy_ai}))
-            for enemy_ai in args.enemy_ai for jitter in args.spawn_jitter]
+            for map_name in args.map for enemy_ai in args.enemy_ai for jitter in args.spawn_jitter]
     report = {"machine": machine_description(), "rows": rows}
     lines = ["# MicroBattle: a scripted focus-fire policy", "",
              f"`{shlex.join(['python', 'bench/microbattle_scripted.py', *sys.argv[1:]])}` — {report['machine']}.", "",
