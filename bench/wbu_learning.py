@@ -51,6 +51,7 @@ import time
 from pathlib import Path
 
 from report import write_text_atomic
+from torchrl_statebelief.experiment import SUMMARY_FILENAME
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "wbu_popgym.py"
@@ -80,7 +81,7 @@ def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> P
 
 def _stopped_summary(run_dir: Path) -> dict | None:
     """The run's ``summary.json`` when it says its time limit stopped the run, else ``None``."""
-    path = run_dir / "summary.json"
+    path = run_dir / SUMMARY_FILENAME
     summary = json.loads(path.read_text()) if path.is_file() else {}
     return summary if summary.get("stopped_early") else None
 

@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-__all__ = ["SUMMARY_FILENAME", "spent_run_summary", "write_run_summary"]
+__all__ = ["SUMMARY_FILENAME", "spent_run_summary", "write_run_summary", "write_text_atomic"]
 
 SUMMARY_FILENAME = "summary.json"
 """Name of the summary file trainers write in their run directory."""
@@ -34,10 +34,17 @@ def write_run_summary(run_dir: str | os.PathLike[str], summary: dict[str, Any]) 
 
     A reader, or a crash, sees the previous summary or the new one, never half of one.
     """
-    path = Path(run_dir) / SUMMARY_FILENAME
+    return write_text_atomic(Path(run_dir) / SUMMARY_FILENAME, json.dumps(summary, indent=2) + "\n")
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """Writes ``text`` to ``path`` through a temporary file beside it and ``os.replace``: a reader (or a crash)
+    sees the old file or the new one, never half of one. Parent directories are created."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        partial.write_text(json.dumps(summary, indent=2) + "\n")
+        partial.write_text(text)
         os.replace(partial, path)
     finally:
         partial.unlink(missing_ok=True)
