@@ -2,6 +2,8 @@
 
     python bench/wae_transition_oracle.py                    # the Wasserstein objective and maximum likelihood
     python bench/wae_transition_oracle.py --iterations 20000 --n-critic 5
+    python bench/wae_transition_oracle.py --codes recoded    # a card's code changes as it ages (copy + xor)
+    python bench/wae_transition_oracle.py --codes recoded --overrides wae.transition_logit_clip=7
 
 WBU's belief can only carry memory forward if the latent transition P̄ models the dynamics. This
 separates P̄ from the encoder: every RepeatPrevious state is coded by hand as 2 bits per card
@@ -18,6 +20,14 @@ The next state is the current one shifted by one card plus a random new card, so
 learned the dynamics predicts the 14 shifted bits (and the 3 constant ones) exactly and the 2 new
 bits at chance. Reported: the share of correct bits of hard P̄ samples on held-out transitions,
 per group, along the fit. Writes ``bench/results/wae_transition_oracle.{json,md}``.
+
+``--codes shift`` (default) codes every card alike, so the dynamics are a shift: each of the 14 bits
+copies a bit of the previous state. A trained WBU encoder does not: it codes each age's card its own
+way, and P̄ must re-code the card as it ages (``bench/wbu_belief_probe.py`` finds bits that are the
+exclusive or of two bits of the card's previous code). ``--codes recoded`` codes the cards of odd
+slots with ``(hi, hi ⊕ lo)`` instead of ``(hi, lo)``, so that every step of a card's life needs one
+copied bit and one exclusive or; its shifted bits are reported as two groups, ``copied`` and ``xor``.
+``--overrides`` are trainer config overrides (after ``env=repeat_previous``) that build P̄ and its critic.
 """
 
 from __future__ import annotations
@@ -41,23 +51,38 @@ CARDS, SUITS = 8, 4
 HELD_OUT = 512
 
 
-def card_codes(state: torch.Tensor, event_dim: int) -> torch.Tensor:
-    """2 bits per card of RepeatPrevious' state features (8 one-hot suits first), zero-padded to ``event_dim``."""
+CODES = ("shift", "recoded")
+
+
+def card_codes(state: torch.Tensor, event_dim: int, *, codes: str = "shift") -> torch.Tensor:
+    """2 bits per card of RepeatPrevious' state features (8 one-hot suits first), zero-padded to ``event_dim``.
+
+    ``codes="shift"``: ``(hi, lo)`` of the suit's index for every card; ``"recoded"``: ``(hi, hi ⊕ lo)`` for the
+    cards of odd slots, so a card moving one slot keeps its first bit and exclusive-ors the second.
+    """
+    if codes not in CODES:
+        raise ValueError(f"codes must be one of {CODES}, got {codes!r}.")
     suits = state[..., : CARDS * SUITS].reshape(*state.shape[:-1], CARDS, SUITS).argmax(-1)
-    bits = torch.stack([suits // 2, suits % 2], -1).reshape(*state.shape[:-1], 2 * CARDS).to(state.dtype)
+    high, low = suits // 2, suits % 2
+    if codes == "recoded":
+        odd = torch.arange(CARDS, device=state.device) % 2 == 1
+        low = torch.where(odd, high ^ low, low)
+    bits = torch.stack([high, low], -1).reshape(*state.shape[:-1], 2 * CARDS).to(state.dtype)
     return torch.cat([bits, bits.new_zeros(*bits.shape[:-1], event_dim - 2 * CARDS)], -1)
 
 
-def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int, seed: int, points: int) -> dict:
-    """One fit of a fresh P̄; returns its accuracy curve."""
+def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int, seed: int, points: int,
+        codes: str = "shift", overrides: tuple[str, ...] = ()) -> dict:
+    """One fit of a fresh P̄ on ``codes`` (:func:`card_codes`), built from the trainer's config with ``overrides``;
+    returns its accuracy curve."""
     with initialize_config_dir(config_dir=str(trainer.CONFIG_DIR), version_base=None):
-        cfg = compose(config_name="wbu_popgym", overrides=["env=repeat_previous"])
+        cfg = compose(config_name="wbu_popgym", overrides=["env=repeat_previous", *overrides])
     torch.manual_seed(seed)
     env = TransformedEnv(trainer.make_base_env(cfg, num_envs=16, seed=seed), InitTracker())
     wae = trainer.build_agent(cfg, env).wae_loss.wae_mdp
     data = env.rollout(frames // 16, break_when_any_done=False).reshape(-1)
-    z = wae.with_reset_bit(card_codes(data["state"], wae.event_dim), 0.0)
-    z_next = card_codes(data["next", "state"], wae.event_dim)
+    z = wae.with_reset_bit(card_codes(data["state"], wae.event_dim, codes=codes), 0.0)
+    z_next = card_codes(data["next", "state"], wae.event_dim, codes=codes)
     action = wae.one_hot(data["action"], data.batch_size)
     train, held = slice(0, len(z) - HELD_OUT), slice(len(z) - HELD_OUT, len(z))
     critic = LipschitzCritic(wae.event_dim, context_dim=wae.latent_dim + wae.num_actions, hidden=tuple(cfg.model.hidden))
@@ -69,8 +94,13 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
         with torch.random.fork_rng(), torch.no_grad():
             predicted = wae.transition_distribution(z[held], action[held]).sample_hard((8,))
         right = (predicted == z_next[held]).float().mean((0, 1))
-        return {"iteration": iteration, "shifted": float(right[: 2 * CARDS - 2].mean()),
-                "new_card": float(right[2 * CARDS - 2: 2 * CARDS].mean()), "constant": float(right[2 * CARDS:].mean())}
+        shifted = right[: 2 * CARDS - 2]
+        point = {"iteration": iteration, "shifted": float(shifted.mean()),
+                 "new_card": float(right[2 * CARDS - 2: 2 * CARDS].mean()), "constant": float(right[2 * CARDS:].mean())}
+        if codes == "recoded":  # a card's first bit is copied as it moves a slot, its second exclusive-ored
+            point.update(copied=float(shifted[0::2].mean()), xor=float(shifted[1::2].mean()),
+                         xor_by_bit=[round(float(v), 4) for v in shifted[1::2]])
+        return point
 
     curve = [accuracy(0)]
     began = time.perf_counter()
@@ -100,8 +130,9 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
                 optimizer.step()
         if iteration % max(1, iterations // points) == 0:
             curve.append(accuracy(iteration))
-    return {"objective": objective, "iterations": iterations, "n_critic": n_critic if objective != "likelihood" else 1,
-            "curve": curve, "seconds": time.perf_counter() - began}
+    return {"objective": objective, "codes": codes, "iterations": iterations,
+            "n_critic": n_critic if objective != "likelihood" else 1, "curve": curve,
+            "seconds": time.perf_counter() - began}
 
 
 def main() -> None:
@@ -111,38 +142,52 @@ def main() -> None:
     parser.add_argument("--n-critic", type=int, default=5)
     parser.add_argument("--frames", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--output", type=Path, default=RESULTS / "wae_transition_oracle.json")
+    parser.add_argument("--codes", choices=CODES, default="shift")
+    parser.add_argument("--overrides", nargs="*", default=[], help="trainer config overrides, e.g. "
+                        "wae.transition_logit_clip=7")
+    parser.add_argument("--output", type=Path, default=None,
+                        help="defaults to bench/results/wae_transition_oracle[_recoded].json")
     args = parser.parse_args()
     torch.set_num_threads(1)
     trainer = load_trainer()
     load_before = os.getloadavg()[0]
+    output = args.output or RESULTS / ("wae_transition_oracle" + ("" if args.codes == "shift" else "_recoded") + ".json")
     runs = [
         fit(trainer, "wasserstein", frames=args.frames, iterations=args.iterations, n_critic=args.n_critic,
-            seed=args.seed, points=10),
+            seed=args.seed, points=10, codes=args.codes, overrides=tuple(args.overrides)),
         fit(trainer, "likelihood", frames=args.frames, iterations=args.likelihood_iterations, n_critic=1,
-            seed=args.seed, points=10),
+            seed=args.seed, points=10, codes=args.codes, overrides=tuple(args.overrides)),
     ]
     machine = machine_description()
-    report = {"frames": args.frames, "seed": args.seed, "machine": machine,
+    report = {"frames": args.frames, "seed": args.seed, "codes": args.codes, "overrides": args.overrides,
+              "machine": machine,
               "load_average": [load_before, os.getloadavg()[0]], "runs": runs}
     lines = [
         "# P̄ on known codes: can the latent transition learn RepeatPrevious' dynamics?",
         "",
-        f"`python bench/wae_transition_oracle.py --iterations {args.iterations} --n-critic {args.n_critic}` — "
-        f"{machine}; load average {load_before:.2f} before, {report['load_average'][1]:.2f} after; "
-        f"{args.frames:,} random-policy transitions, seed {args.seed}. Codes by hand: 2 bits per card, 3 constant bits. "
+        f"`python bench/wae_transition_oracle.py --iterations {args.iterations} --n-critic {args.n_critic} "
+        f"--codes {args.codes}" + "".join(f" {o}" for o in (["--overrides", *args.overrides] if args.overrides else []))
+        + f"` — {machine}; load average {load_before:.2f} before, "
+        f"{report['load_average'][1]:.2f} after; {args.frames:,} random-policy transitions, seed {args.seed}. "
+        "Codes by hand: 2 bits per card"
+        + (" ((hi, hi ⊕ lo) on odd slots: a card moving a slot copies one bit and exclusive-ors the other)"
+           if args.codes == "recoded" else "") + ", 3 constant bits. "
         "Share of correct bits of hard P̄ samples on 512 held-out transitions (ideal: shifted and constant 1.0, "
         "new card 0.5).",
         "",
     ]
+    groups = ["shifted", *(("copied", "xor") if args.codes == "recoded" else ()), "new_card", "constant"]
     for run in runs:
         steps = "P̄ steps every " + (f"{run['n_critic']}-th iteration" if run["n_critic"] > 1 else "iteration")
         lines += [f"## {run['objective']} ({steps}, {run['seconds']:.0f} s)", "",
-                  "| iteration | shifted bits | new card bits | constant bits |", "|---|---|---|---|"]
-        lines += [f"| {p['iteration']} | {p['shifted']:.3f} | {p['new_card']:.3f} | {p['constant']:.3f} |"
-                  for p in run["curve"]]
+                  "| iteration | " + " | ".join(g.replace("_", " ") + " bits" for g in groups) + " |",
+                  "|---|" + "---|" * len(groups)]
+        lines += [f"| {p['iteration']} | " + " | ".join(f"{p[g]:.3f}" for g in groups) + " |" for p in run["curve"]]
+        if args.codes == "recoded":  # a bit stuck at 0.75 has learned a monotone stand-in for its exclusive or
+            lines += ["", "Exclusive-or bits one by one at the end: "
+                      + ", ".join(f"{v:.2f}" for v in run["curve"][-1]["xor_by_bit"])]
         lines.append("")
-    print(write_report(args.output, report, lines))
+    print(write_report(output, report, lines))
 
 
 if __name__ == "__main__":

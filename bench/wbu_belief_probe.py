@@ -18,7 +18,10 @@ samples, chance 0.25, and the belief's accuracy for the card of every age in bet
 memory reaches). A belief that matches the encoder on these is doing its job; one at chance is
 not, whatever the return. The belief can only carry what P̄ carries: **P̄ one step ahead**, hard
 samples of ``P̄(· | φ_hard(s_t, o_t), a_t)`` decoded, against ``s_{t+1}`` (state error, and on
-RepeatPrevious the oldest suit, which is the previous state's second oldest). Also the sub-belief's saturation (share of ``|β| > 0.99``) and spread (its
+RepeatPrevious the oldest suit, which is the previous state's second oldest, and the suit of every age: P̄ carries
+the card of age a - 1 at t to age a at t + 1). On RepeatPrevious also **how the encoder re-codes a card** as it ages:
+the latent bits that hold each age's suit, and per bit of age a whether it copies a bit of age a - 1 (or its
+negation) or is the exclusive or of two, with P̄'s error on it. Also the sub-belief's saturation (share of ``|β| > 0.99``) and spread (its
 standard deviation over envs and steps, mean over units): a saturated updater with no spread gives the
 same belief for every history (the collapse of docs/wbu.md). And the **belief loss** under the run's frozen
 WAE-MDP: the KL of Eq. 5.13 (``BeliefLoss``'s ``belief_kl``) over the rollout, for the run's updater and for the
@@ -56,11 +59,13 @@ def load_run(trainer, run_dir: Path, *, envs: int, seed: int) -> tuple:
     """``(cfg, agent, base_env, frames)`` of a WBU run directory: its config, its modules restored, a fresh env."""
     cfg = OmegaConf.load(run_dir / "logs" / "config.yaml")
     # runs from before these keys trained with the defaults of the time: reconstruction weight 1, raw belief logits,
-    # the sigmoid encoder, a steady state over latent states, a transition critic on (z, a), no WAE gradient clip
+    # the sigmoid encoder, a steady state over latent states, a transition critic on (z, a), no WAE gradient clip,
+    # raw P̄ logits
     cfg.wae.setdefault("reconstruction_coef", 1.0)
     cfg.belief.setdefault("logit_clip", None)
     for key, value in (("encoder_relaxation", "sigmoid"), ("steady_state_over_transitions", False),
-                       ("transition_critic_context", "latent"), ("max_grad_norm", None)):
+                       ("transition_critic_context", "latent"), ("max_grad_norm", None),
+                       ("transition_logit_clip", None)):
         cfg.wae.setdefault(key, value)
     if cfg.algorithm != "wbu":
         raise ValueError(f"{run_dir}: algorithm={cfg.algorithm!r}; the probe reads a WBU run's latent space and belief.")
@@ -96,6 +101,62 @@ def suit_accuracy_by_age(believed: torch.Tensor, state: torch.Tensor) -> list[fl
     return [float((suit_vote(believed, slice(SUIT * slot, SUIT * (slot + 1)))
                    == state[:, DEALT, SUIT * slot: SUIT * (slot + 1)].argmax(-1)).float().mean())
             for slot in reversed(range(cards))]
+
+
+def suit_codes(code: torch.Tensor, state: torch.Tensor, *, contrast: float = 0.6) -> list[list[int]]:
+    """RepeatPrevious: the latent bits that encode each card's suit, by the card's age (0 the newest).
+
+    A bit belongs to a card's code when its mean over the steps differs by more than ``contrast`` between two of
+    the card's suits. ``code`` ``[envs, steps, bits]`` hard encoder codes of ``state`` ``[envs, steps, state]``.
+    """
+    cards = state.shape[-1] // SUIT - 1
+    code, state = code[:, DEALT].flatten(0, 1), state[:, DEALT].flatten(0, 1)
+    codes = []
+    for slot in reversed(range(cards)):
+        suit = state[:, SUIT * slot: SUIT * (slot + 1)].argmax(-1)
+        means = torch.stack([code[suit == s].mean(0) for s in range(SUIT) if (suit == s).any()])
+        codes.append([int(b) for b in torch.nonzero(means.amax(0) - means.amin(0) > contrast).flatten()])
+    return codes
+
+
+def recoding(previous: torch.Tensor, following: torch.Tensor, predicted: torch.Tensor, codes: list[list[int]],
+             *, agreement: float = 0.95) -> list[list[dict]]:
+    """How the encoder re-codes a card as it ages one step, and how well P̄ follows, bit by bit.
+
+    For the card of age ``a ≥ 1`` at ``t + 1`` (age ``a - 1`` at ``t``), each bit of its code in ``φ(s_{t+1})``
+    is compared with the bits of its code in ``φ(s_t)``: ``"copy"`` when one of them (or its negation) agrees on
+    ``agreement`` of the steps, ``"xor"`` when the exclusive or of two of them (or its negation) does, ``"other"``
+    otherwise; and P̄'s error on it: the share of hard samples of ``P̄(· | φ(s_t), a_t)`` that differ from
+    ``φ(s_{t+1})``'s bit.
+
+    Args:
+        previous: ``[envs, steps, bits]`` hard codes ``φ(s_t, o_t)``.
+        following: ``[envs, steps, bits]`` hard codes ``φ(s_{t+1}, o_{t+1})``.
+        predicted: ``[samples, envs, steps, bits]`` hard samples of ``P̄`` from ``previous``.
+        codes: :func:`suit_codes` of the cards by age.
+
+    Returns:
+        By age ``1 .. k - 1``, one ``{"bit", "relation", "transition_error"}`` per bit of the card's code.
+    """
+    previous, following = previous[:, DEALT].flatten(0, 1), following[:, DEALT].flatten(0, 1)
+    predicted = predicted[:, :, DEALT].flatten(1, 2)
+    out = []
+    for age in range(1, len(codes)):
+        sources = [previous[:, b] for b in codes[age - 1]]
+        pairs = [x != y for i, x in enumerate(sources) for y in sources[i + 1:]]
+        bits = []
+        for bit in codes[age]:
+            target = following[:, bit]
+
+            def agrees(candidates: list[torch.Tensor]) -> bool:
+                return any(max(m, 1.0 - m) >= agreement
+                           for m in ((c == target).float().mean().item() for c in candidates))
+
+            relation = "copy" if agrees(sources) else "xor" if agrees(pairs) else "other"
+            error = float((predicted[..., bit] != target).float().mean())
+            bits.append({"bit": bit, "relation": relation, "transition_error": error})
+        out.append(bits)
+    return out
 
 
 def belief_kl(trainer: ModuleType, cfg: DictConfig, agent: Any, *, steps: int, envs: int, seed: int) -> float:
@@ -170,6 +231,12 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
             # the next oldest suit is the previous step's second oldest: P̄ knows it if it models the shift
             truth = state[:, DEALT, : SUIT].argmax(-1)
             row["oldest_suit_transition"] = float((suit_vote(predicted, slice(0, SUIT)) == truth).float().mean())
+            # P̄'s card of age a at t + 1 is its age a - 1 card at t carried one step (age 0: the new card, chance)
+            row["transition_suit_by_age"] = suit_accuracy_by_age(predicted, state)
+            following = wae.encode(state, observation, hard=True)[..., : wae.event_dim]
+            codes = suit_codes(following, state)
+            row["suit_code_bits_by_age"] = codes
+            row["recoding_by_age"] = recoding(previous[..., : wae.event_dim], following, predicted_bits, codes)
     row["belief_kl"] = belief_kl(trainer, cfg, agent, steps=steps, envs=envs, seed=seed)
     row["belief_kl_untrained"] = belief_kl(trainer, cfg, untrained(agent, seed=seed), steps=steps, envs=envs, seed=seed)
     return row
@@ -225,6 +292,20 @@ def main() -> None:
                   "| run | frames | " + " | ".join(str(age) for age in range(ages)) + " |", "|---|---|" + "---|" * ages]
         lines += [f"| `{row['run']}` | {row['frames']:,} | " + " | ".join(f"{v:.2f}" for v in row["belief_suit_by_age"])
                   + " |" for row in by_age]
+    if by_age:
+        lines += ["", "P̄ one step ahead, suit accuracy by the card's age at t + 1 (the card one step younger at t, "
+                  "carried by P̄; age 0 is the new card, chance 0.25):", "",
+                  "| run | frames | " + " | ".join(str(age) for age in range(ages)) + " |", "|---|---|" + "---|" * ages]
+        lines += [f"| `{row['run']}` | {row['frames']:,} | "
+                  + " | ".join(f"{v:.2f}" for v in row["transition_suit_by_age"]) + " |" for row in by_age]
+        lines += ["", "How the encoder re-codes a card as it ages by one step: per bit of its code at age a, `copy` "
+                  "(one bit of its code at age a − 1, or its negation), `xor` (the exclusive or of two), `other`; "
+                  "in brackets P̄'s error on that bit (hard samples against φ(s_{t+1})):", "",
+                  "| run | " + " | ".join(f"{age - 1}→{age}" for age in range(1, ages)) + " |",
+                  "|---|" + "---|" * (ages - 1)]
+        lines += [f"| `{row['run']}` | " + " | ".join(
+            ", ".join(f"{b['relation']} ({b['transition_error']:.2f})" for b in bits) for bits in row["recoding_by_age"])
+            + " |" for row in by_age]
     write_report(args.output.with_suffix(".json"), report, lines)
     print(f"wrote {args.output.with_suffix('.md')}")
 

@@ -46,6 +46,10 @@ wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   # codes from the Wasserstein loss alone (bench/results/wae_transition_oracle.md).
   encoder_relaxation: straight_through
   transition_temperature: 0.5
+  # P̄'s logits soft-clipped to c tanh(l / c); null (the authors'): raw logits. A raw logit can run to ±12 for one
+  # context and then gets no gradient through the relaxed samples, so P̄ keeps a wrong bit for good: on RepeatPrevious
+  # it merges two suits of a card where the encoder re-codes the card by an exclusive or (bench/wbu_belief_probe.py).
+  transition_logit_clip: null
   min_observation_variance: 1.0e-3
   # Weight of the reconstruction term (Euclidean norms, FACTS.md). 1000, not 1: with our cost at weight 1 the
   # authors' alpha_ss / alpha_P (80-100) collapse the encoder to one saturated code (RepeatPrevious: 0 latent

@@ -86,6 +86,22 @@ def test_encoder_relaxed_bits_hard_bits_and_reset_bit():
     assert wae.reset_latent(torch.Size([2]))[:, -1].tolist() == [1.0, 1.0]
 
 
+def test_transition_logit_clip_bounds_the_transitions_logits_only():
+    raw, clipped = _wae(), _wae(transition_logit_clip=2.0)
+    clipped.load_state_dict(raw.state_dict())
+    with torch.no_grad():
+        for wae in (raw, clipped):
+            wae.transition.output_layer.bias.fill_(30.0)
+            wae.prior.output_layer.bias.fill_(30.0)
+    z, action, bits = raw.reset_latent(torch.Size([3])), torch.tensor([0, 1, 1]), torch.zeros(3, 4)
+    raw_logits = raw.transition_distribution(z, action).logits(bits)
+    clipped_logits = clipped.transition_distribution(z, action).logits(bits)
+    assert raw_logits.min() > 20.0
+    assert torch.allclose(clipped_logits, 2.0 * torch.tanh(raw_logits / 2.0))
+    assert torch.equal(raw.prior_distribution(torch.Size([3])).logits(bits),
+                       clipped.prior_distribution(torch.Size([3])).logits(bits))     # the prior stays raw
+
+
 def test_tabular_indices_are_one_hot_encoded():
     wae = _wae(state_dim=5, observation_dim=3)
     by_index = wae.encode(torch.tensor([4, 0]), torch.tensor([1, 2]), hard=False)

@@ -34,3 +34,23 @@ def test_fit_reports_a_curve_of_accuracies(bench, objective):
     assert [point["iteration"] for point in run["curve"]] == [0, 2, 4]
     for point in run["curve"]:
         assert all(0.0 <= point[group] <= 1.0 for group in ("shifted", "new_card", "constant"))
+
+
+def test_recoded_codes_exclusive_or_the_odd_cards(bench):
+    state = torch.zeros(1, 36)
+    for card, suit in enumerate([0, 1, 2, 3, 3, 2, 1, 0]):
+        state[0, 4 * card + suit] = 1.0
+    codes = bench.card_codes(state, 19, codes="recoded")
+    # (hi, lo) on even slots, (hi, hi xor lo) on odd ones: suits 1 (01) and 3 (11) on odd slots become 01 and 10
+    assert codes[0, :16].tolist() == [0, 0, 0, 1, 1, 0, 1, 0, 1, 1, 1, 1, 0, 1, 0, 0]
+    with pytest.raises(ValueError, match="codes must be one of"):
+        bench.card_codes(state, 19, codes="gray")
+
+
+def test_recoded_fit_reports_copied_and_xor_bits(bench):
+    run = bench.fit(bench.load_trainer(), "likelihood", frames=1024, iterations=2, n_critic=1, seed=0, points=1,
+                    codes="recoded")
+    point = run["curve"][-1]
+    assert run["codes"] == "recoded" and 0.0 <= point["copied"] <= 1.0 and 0.0 <= point["xor"] <= 1.0
+    assert abs((point["copied"] + point["xor"]) / 2 - point["shifted"]) < 1e-6
+    assert len(point["xor_by_bit"]) == 7 and abs(sum(point["xor_by_bit"]) / 7 - point["xor"]) < 1e-3

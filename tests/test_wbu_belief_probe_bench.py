@@ -31,6 +31,10 @@ def test_probe_of_a_smoke_run(bench, tmp_path):
         assert 0.0 <= row[key] <= 1.0
     assert len(row["belief_suit_by_age"]) == 8 and all(0.0 <= v <= 1.0 for v in row["belief_suit_by_age"])
     assert row["belief_suit_by_age"][0] == row["newest_suit_belief"] and row["belief_suit_by_age"][-1] == row["oldest_suit_belief"]
+    assert len(row["transition_suit_by_age"]) == 8 and all(0.0 <= v <= 1.0 for v in row["transition_suit_by_age"])
+    assert len(row["recoding_by_age"]) == 7 and len(row["suit_code_bits_by_age"]) == 8
+    assert all(b["relation"] in ("copy", "xor", "other") and 0.0 <= b["transition_error"] <= 1.0
+               for bits in row["recoding_by_age"] for b in bits)
     assert 0.0 <= row["sub_belief_saturation"] <= 1.0 and row["sub_belief_spread"] >= 0.0
     assert math.isfinite(row["belief_kl"]) and math.isfinite(row["belief_kl_untrained"])
     assert row["belief_kl"] != row["belief_kl_untrained"]
@@ -56,3 +60,31 @@ def test_the_untrained_copy_resets_the_updater_only(bench, tmp_path):
     trainer.train(compose_config("wbu_popgym", "preset=smoke", "algorithm=r_a2c"), tmp_path / "r_a2c")
     with pytest.raises(ValueError, match="algorithm='r_a2c'"):
         bench.probe(trainer, tmp_path / "r_a2c", steps=5, envs=2, samples=2, seed=0)
+
+
+def test_recoding_names_copies_and_exclusive_ors(bench):
+    envs, steps = 4, 60                        # steps 0-9 are dropped (DEALT), as in the probe
+    generator = torch.Generator().manual_seed(0)
+    old = torch.randint(0, 2, (envs, steps, 2), generator=generator).float()
+    noise = torch.randint(0, 2, (envs, steps), generator=generator).float()
+    previous = torch.cat([old, torch.zeros(envs, steps, 3)], -1)     # bits 0, 1: the card's code at age 0
+    following = torch.zeros(envs, steps, 5)
+    following[..., 2] = 1.0 - old[..., 0]                           # negated copy
+    following[..., 3] = (old[..., 0] != old[..., 1]).float()        # exclusive or
+    following[..., 4] = noise                                        # unrelated
+    predicted = following.expand(3, envs, steps, 5).clone()
+    predicted[0, ..., 3] = 1.0 - predicted[0, ..., 3]               # P̄ wrong on bit 3 in one sample of three
+    out = bench.recoding(previous, following, predicted, [[0, 1], [2, 3, 4]])
+    assert [b["relation"] for b in out[0]] == ["copy", "xor", "other"]
+    assert [b["bit"] for b in out[0]] == [2, 3, 4]
+    assert [round(b["transition_error"], 6) for b in out[0]] == [0.0, round(1 / 3, 6), 0.0]
+
+
+def test_suit_codes_find_each_cards_bits(bench):
+    envs, steps, cards = 2, 40, 8
+    suits = torch.randint(0, 4, (envs, steps, cards), generator=torch.Generator().manual_seed(1))
+    state = torch.cat([torch.nn.functional.one_hot(suits, 4).flatten(-2).float(), torch.zeros(envs, steps, 4)], -1)
+    # card of slot j (age 7 - j) coded on bits 2j (suit's high bit) and 2j + 1 (its low bit)
+    code = torch.stack([suits // 2, suits % 2], -1).flatten(-2).float()
+    codes = bench.suit_codes(code, state)
+    assert codes == [[2 * (cards - 1 - age), 2 * (cards - 1 - age) + 1] for age in range(cards)]

@@ -250,6 +250,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
             encoder_temperature=float(cfg.wae.encoder_temperature),
             encoder_relaxation=str(cfg.wae.encoder_relaxation),
             transition_temperature=float(cfg.wae.transition_temperature),
+            transition_logit_clip=None if cfg.wae.transition_logit_clip is None else float(cfg.wae.transition_logit_clip),
             min_observation_variance=float(cfg.wae.min_observation_variance),
             activation=activation,
         )

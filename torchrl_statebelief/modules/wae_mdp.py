@@ -274,6 +274,10 @@ class WAEMDP(nn.Module):
         encoder_temperature: ``λ_enc``. Defaults to 0.67 (RepeatPrevious).
         transition_temperature: ``λ_P`` of P̄. Defaults to 0.5 (RepeatPrevious).
         prior_temperature: temperature of the prior ξ̄. Defaults to ``transition_temperature``.
+        transition_logit_clip: soft bound ``c`` on P̄'s logits, ``l ↦ c · tanh(l / c)`` (as the authors' belief
+            MADE, :class:`AutoregressiveRelaxedBernoulli`'s ``logit_clip``). A P̄ whose logit for some context
+            has run to ±12 gets no gradient through its relaxed samples there (``∂y/∂l ≈ σ'(l)``), so a wrong
+            bit stays wrong: a bound keeps it learnable. ``None`` (default, the authors' P̄): raw logits.
         latent_policy_temperature: temperature of π̄'s relaxed one-hot samples. Defaults to the
             authors' ``1 / (1.5 (num_actions - 1))`` (1 with a single action).
         min_observation_variance: the variance floor of Ō. Defaults to ``1e-3``.
@@ -316,6 +320,7 @@ class WAEMDP(nn.Module):
         encoder_temperature: float = 0.67,
         transition_temperature: float = 0.5,
         prior_temperature: float | None = None,
+        transition_logit_clip: float | None = None,
         latent_policy_temperature: float | None = None,
         min_observation_variance: float = 1e-3,
         encoder_relaxation: str = "sigmoid",
@@ -367,6 +372,7 @@ class WAEMDP(nn.Module):
             hidden=made_hidden,
             temperature=transition_temperature,
             activation=activation,
+            logit_clip=transition_logit_clip,
         )
         self.prior = AutoregressiveRelaxedBernoulli(
             self.event_dim, 0, hidden=made_hidden, temperature=prior_temperature, activation=activation
