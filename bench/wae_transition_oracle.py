@@ -3,7 +3,8 @@
     python bench/wae_transition_oracle.py                    # the Wasserstein objective and maximum likelihood
     python bench/wae_transition_oracle.py --iterations 20000 --n-critic 5
     python bench/wae_transition_oracle.py --codes recoded    # a card's code changes as it ages (copy + xor)
-    python bench/wae_transition_oracle.py --codes recoded --overrides wae.transition_logit_clip=7
+    python bench/wae_transition_oracle.py --codes recoded --pretrain-codes shift   # the code changes mid-fit
+    python bench/wae_transition_oracle.py --codes recoded --pretrain-codes shift --overrides wae.transition_logit_clip=7
 
 WBU's belief can only carry memory forward if the latent transition P̄ models the dynamics. This
 separates P̄ from the encoder: every RepeatPrevious state is coded by hand as 2 bits per card
@@ -28,6 +29,8 @@ exclusive or of two bits of the card's previous code). ``--codes recoded`` codes
 slots with ``(hi, hi ⊕ lo)`` instead of ``(hi, lo)``, so that every step of a card's life needs one
 copied bit and one exclusive or; its shifted bits are reported as two groups, ``copied`` and ``xor``.
 ``--overrides`` are trainer config overrides (after ``env=repeat_previous``) that build P̄ and its critic.
+``--pretrain-codes shift --codes recoded`` first fits the shift codes, then re-codes the odd cards: can a P̄
+trained on one code (its logits grown large) follow an encoder that changes it, as a WBU encoder does?
 """
 
 from __future__ import annotations
@@ -72,17 +75,27 @@ def card_codes(state: torch.Tensor, event_dim: int, *, codes: str = "shift") -> 
 
 
 def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int, seed: int, points: int,
-        codes: str = "shift", overrides: tuple[str, ...] = ()) -> dict:
+        codes: str = "shift", overrides: tuple[str, ...] = (), pretrain_codes: str | None = None,
+        pretrain_iterations: int = 0) -> dict:
     """One fit of a fresh P̄ on ``codes`` (:func:`card_codes`), built from the trainer's config with ``overrides``;
-    returns its accuracy curve."""
+    returns its accuracy curve.
+
+    With ``pretrain_codes``, P̄ and its critic first fit those codes for ``pretrain_iterations`` (same objective,
+    same optimizers), and the curve, measured on ``codes``, starts when the codes change: how a P̄ trained on one
+    code follows an encoder that re-codes the cards, as a WBU encoder does during training.
+    """
     with initialize_config_dir(config_dir=str(trainer.CONFIG_DIR), version_base=None):
         cfg = compose(config_name="wbu_popgym", overrides=["env=repeat_previous", *overrides])
     torch.manual_seed(seed)
     env = TransformedEnv(trainer.make_base_env(cfg, num_envs=16, seed=seed), InitTracker())
     wae = trainer.build_agent(cfg, env).wae_loss.wae_mdp
     data = env.rollout(frames // 16, break_when_any_done=False).reshape(-1)
-    z = wae.with_reset_bit(card_codes(data["state"], wae.event_dim, codes=codes), 0.0)
-    z_next = card_codes(data["next", "state"], wae.event_dim, codes=codes)
+
+    def coded(name: str) -> tuple[torch.Tensor, torch.Tensor]:
+        return (wae.with_reset_bit(card_codes(data["state"], wae.event_dim, codes=name), 0.0),
+                card_codes(data["next", "state"], wae.event_dim, codes=name))
+
+    z, z_next = coded(codes)
     action = wae.one_hot(data["action"], data.batch_size)
     train, held = slice(0, len(z) - HELD_OUT), slice(len(z) - HELD_OUT, len(z))
     critic = LipschitzCritic(wae.event_dim, context_dim=wae.latent_dim + wae.num_actions, hidden=tuple(cfg.model.hidden))
@@ -92,19 +105,20 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
 
     def accuracy(iteration: int) -> dict:
         with torch.random.fork_rng(), torch.no_grad():
-            predicted = wae.transition_distribution(z[held], action[held]).sample_hard((8,))
+            distribution = wae.transition_distribution(z[held], action[held])
+            predicted = distribution.sample_hard((8,))
+            logits = distribution.logits(z_next[held])
         right = (predicted == z_next[held]).float().mean((0, 1))
         shifted = right[: 2 * CARDS - 2]
         point = {"iteration": iteration, "shifted": float(shifted.mean()),
-                 "new_card": float(right[2 * CARDS - 2: 2 * CARDS].mean()), "constant": float(right[2 * CARDS:].mean())}
+                 "new_card": float(right[2 * CARDS - 2: 2 * CARDS].mean()), "constant": float(right[2 * CARDS:].mean()),
+                 "shifted_abs_logit": float(logits[:, : 2 * CARDS - 2].abs().mean())}
         if codes == "recoded":  # a card's first bit is copied as it moves a slot, its second exclusive-ored
             point.update(copied=float(shifted[0::2].mean()), xor=float(shifted[1::2].mean()),
                          xor_by_bit=[round(float(v), 4) for v in shifted[1::2]])
         return point
 
-    curve = [accuracy(0)]
-    began = time.perf_counter()
-    for iteration in range(1, iterations + 1):
+    def step(iteration: int, z: torch.Tensor, z_next: torch.Tensor) -> None:
         rows = torch.randint(train.stop, (int(cfg.wae.batch_size),))
         context = torch.cat([z[rows], action[rows]], -1)
         distribution = wae.transition_distribution(z[rows], action[rows])
@@ -113,24 +127,34 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-        else:
-            fake = distribution.rsample()
-            real = z_next[rows]
-            critic_loss = -(critic(real, context) - critic(fake.detach(), context)).mean()
-            critic_loss = critic_loss + penalty * gradient_penalty(critic, real, fake, context)
-            critic_optimizer.zero_grad()
-            optimizer.zero_grad()
-            step_model = iteration % n_critic == 0
-            total = critic_loss
-            if step_model:  # P̄ raises the frozen critic at its samples
-                total = total - call_with_detached_parameters(critic, fake, context).mean()
-            total.backward()
-            critic_optimizer.step()
-            if step_model:
-                optimizer.step()
+            return
+        fake = distribution.rsample()
+        real = z_next[rows]
+        critic_loss = -(critic(real, context) - critic(fake.detach(), context)).mean()
+        critic_loss = critic_loss + penalty * gradient_penalty(critic, real, fake, context)
+        critic_optimizer.zero_grad()
+        optimizer.zero_grad()
+        step_model = iteration % n_critic == 0
+        total = critic_loss
+        if step_model:  # P̄ raises the frozen critic at its samples
+            total = total - call_with_detached_parameters(critic, fake, context).mean()
+        total.backward()
+        critic_optimizer.step()
+        if step_model:
+            optimizer.step()
+
+    began = time.perf_counter()
+    if pretrain_codes is not None:
+        first, first_next = coded(pretrain_codes)
+        for iteration in range(1, pretrain_iterations + 1):
+            step(iteration, first, first_next)
+    curve = [accuracy(0)]
+    for iteration in range(1, iterations + 1):
+        step(iteration, z, z_next)
         if iteration % max(1, iterations // points) == 0:
             curve.append(accuracy(iteration))
     return {"objective": objective, "codes": codes, "iterations": iterations,
+            "pretrain_codes": pretrain_codes, "pretrain_iterations": pretrain_iterations if pretrain_codes else 0,
             "n_critic": n_critic if objective != "likelihood" else 1, "curve": curve,
             "seconds": time.perf_counter() - began}
 
@@ -143,6 +167,10 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--codes", choices=CODES, default="shift")
+    parser.add_argument("--pretrain-codes", choices=CODES, default=None,
+                        help="fit these codes first (--pretrain-iterations; the likelihood fit 1/n_critic of them, "
+                        "the same number of P̄ steps), then switch to --codes")
+    parser.add_argument("--pretrain-iterations", type=int, default=20_000)
     parser.add_argument("--overrides", nargs="*", default=[], help="trainer config overrides, e.g. "
                         "wae.transition_logit_clip=7")
     parser.add_argument("--output", type=Path, default=None,
@@ -151,38 +179,51 @@ def main() -> None:
     torch.set_num_threads(1)
     trainer = load_trainer()
     load_before = os.getloadavg()[0]
-    output = args.output or RESULTS / ("wae_transition_oracle" + ("" if args.codes == "shift" else "_recoded") + ".json")
+    name = "wae_transition_oracle" + ("" if args.codes == "shift" else "_recoded")
+    if args.pretrain_codes:
+        name += f"_after_{args.pretrain_codes}"
+    output = args.output or RESULTS / f"{name}.json"
+    common = {"frames": args.frames, "seed": args.seed, "points": 10, "codes": args.codes,
+              "overrides": tuple(args.overrides), "pretrain_codes": args.pretrain_codes}
     runs = [
-        fit(trainer, "wasserstein", frames=args.frames, iterations=args.iterations, n_critic=args.n_critic,
-            seed=args.seed, points=10, codes=args.codes, overrides=tuple(args.overrides)),
-        fit(trainer, "likelihood", frames=args.frames, iterations=args.likelihood_iterations, n_critic=1,
-            seed=args.seed, points=10, codes=args.codes, overrides=tuple(args.overrides)),
+        fit(trainer, "wasserstein", iterations=args.iterations, n_critic=args.n_critic,
+            pretrain_iterations=args.pretrain_iterations, **common),
+        fit(trainer, "likelihood", iterations=args.likelihood_iterations, n_critic=1,
+            pretrain_iterations=args.pretrain_iterations // args.n_critic, **common),
     ]
     machine = machine_description()
     report = {"frames": args.frames, "seed": args.seed, "codes": args.codes, "overrides": args.overrides,
+              "pretrain_codes": args.pretrain_codes,
               "machine": machine,
               "load_average": [load_before, os.getloadavg()[0]], "runs": runs}
     lines = [
         "# P̄ on known codes: can the latent transition learn RepeatPrevious' dynamics?",
         "",
         f"`python bench/wae_transition_oracle.py --iterations {args.iterations} --n-critic {args.n_critic} "
-        f"--codes {args.codes}" + "".join(f" {o}" for o in (["--overrides", *args.overrides] if args.overrides else []))
+        f"--codes {args.codes}"
+        + (f" --pretrain-codes {args.pretrain_codes} --pretrain-iterations {args.pretrain_iterations}"
+           if args.pretrain_codes else "")
+        + "".join(f" {o}" for o in (["--overrides", *args.overrides] if args.overrides else []))
         + f"` — {machine}; load average {load_before:.2f} before, "
         f"{report['load_average'][1]:.2f} after; {args.frames:,} random-policy transitions, seed {args.seed}. "
         "Codes by hand: 2 bits per card"
         + (" ((hi, hi ⊕ lo) on odd slots: a card moving a slot copies one bit and exclusive-ors the other)"
            if args.codes == "recoded" else "") + ", 3 constant bits. "
         "Share of correct bits of hard P̄ samples on 512 held-out transitions (ideal: shifted and constant 1.0, "
-        "new card 0.5).",
+        "new card 0.5); |logit|: P̄'s mean absolute logit on the shifted bits (teacher-forced)."
+        + (f" P̄ first fitted the `{args.pretrain_codes}` codes ({args.pretrain_iterations:,} iterations; the "
+           "likelihood fit the same number of P̄ steps); the iterations count from the switch." if args.pretrain_codes
+           else ""),
         "",
     ]
     groups = ["shifted", *(("copied", "xor") if args.codes == "recoded" else ()), "new_card", "constant"]
     for run in runs:
         steps = "P̄ steps every " + (f"{run['n_critic']}-th iteration" if run["n_critic"] > 1 else "iteration")
         lines += [f"## {run['objective']} ({steps}, {run['seconds']:.0f} s)", "",
-                  "| iteration | " + " | ".join(g.replace("_", " ") + " bits" for g in groups) + " |",
-                  "|---|" + "---|" * len(groups)]
-        lines += [f"| {p['iteration']} | " + " | ".join(f"{p[g]:.3f}" for g in groups) + " |" for p in run["curve"]]
+                  "| iteration | " + " | ".join(g.replace("_", " ") + " bits" for g in groups) + " | \\|logit\\| |",
+                  "|---|" + "---|" * (len(groups) + 1)]
+        lines += [f"| {p['iteration']} | " + " | ".join(f"{p[g]:.3f}" for g in groups)
+                  + f" | {p['shifted_abs_logit']:.1f} |" for p in run["curve"]]
         if args.codes == "recoded":  # a bit stuck at 0.75 has learned a monotone stand-in for its exclusive or
             lines += ["", "Exclusive-or bits one by one at the end: "
                       + ", ".join(f"{v:.2f}" for v in run["curve"][-1]["xor_by_bit"])]

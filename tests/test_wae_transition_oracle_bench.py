@@ -54,3 +54,15 @@ def test_recoded_fit_reports_copied_and_xor_bits(bench):
     assert run["codes"] == "recoded" and 0.0 <= point["copied"] <= 1.0 and 0.0 <= point["xor"] <= 1.0
     assert abs((point["copied"] + point["xor"]) / 2 - point["shifted"]) < 1e-6
     assert len(point["xor_by_bit"]) == 7 and abs(sum(point["xor_by_bit"]) / 7 - point["xor"]) < 1e-3
+
+
+def test_pretraining_on_other_codes_starts_the_curve_at_the_switch(bench):
+    trainer = bench.load_trainer()
+    fresh = bench.fit(trainer, "likelihood", frames=1024, iterations=2, n_critic=1, seed=0, points=1, codes="recoded")
+    switched = bench.fit(trainer, "likelihood", frames=1024, iterations=2, n_critic=1, seed=0, points=1,
+                         codes="recoded", pretrain_codes="shift", pretrain_iterations=800)
+    assert switched["pretrain_iterations"] == 800 and fresh["pretrain_iterations"] == 0
+    assert [p["iteration"] for p in switched["curve"]] == [0, 2]
+    # 800 likelihood steps on the shift codes already copy the cards: the copied bits start far above chance
+    assert switched["curve"][0]["copied"] > fresh["curve"][0]["copied"] + 0.1
+    assert switched["curve"][0]["shifted_abs_logit"] > fresh["curve"][0]["shifted_abs_logit"]
