@@ -17,6 +17,9 @@ the trainer's P̄ (``build_agent`` of ``trainers/wbu_popgym.py``, the env's conf
   ``--n-critic``-th, Adam at the config's rates;
 * ``likelihood``: maximum likelihood of the hard next codes (``log_prob_hard``), one step per iteration.
 
+With ``--overrides wae.transition_likelihood_coef=β`` the ``wasserstein`` fit adds ``WAEMDPLoss``'s likelihood
+term to P̄'s steps, weighed ``β / α_P`` against its Wasserstein term as in the trainer.
+
 The next state is the current one shifted by one card plus a random new card, so a P̄ that has
 learned the dynamics predicts the 14 shifted bits (and the 3 constant ones) exactly and the 2 new
 bits at chance. Reported: the share of correct bits of hard P̄ samples on held-out transitions,
@@ -102,6 +105,9 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
     critic_optimizer = torch.optim.Adam(critic.parameters(), lr=float(cfg.wae.lr_max))
     optimizer = torch.optim.Adam(wae.transition.parameters(), lr=float(cfg.wae.lr_min))
     penalty = float(cfg.wae.gradient_penalty_coef)
+    # WAEMDPLoss weighs the transition Wasserstein by α_P and the likelihood term by β: here P̄'s Wasserstein has
+    # weight 1, so the likelihood gets β / α_P
+    likelihood_weight = float(cfg.wae.transition_likelihood_coef) / float(cfg.wae.transition_coef)
 
     def accuracy(iteration: int) -> dict:
         with torch.random.fork_rng(), torch.no_grad():
@@ -138,6 +144,8 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
         total = critic_loss
         if step_model:  # P̄ raises the frozen critic at its samples
             total = total - call_with_detached_parameters(critic, fake, context).mean()
+            if likelihood_weight > 0:
+                total = total - likelihood_weight * distribution.log_prob_hard(real).mean()
         total.backward()
         critic_optimizer.step()
         if step_model:

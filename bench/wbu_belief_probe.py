@@ -65,7 +65,7 @@ def load_run(trainer, run_dir: Path, *, envs: int, seed: int) -> tuple:
     cfg.belief.setdefault("logit_clip", None)
     for key, value in (("encoder_relaxation", "sigmoid"), ("steady_state_over_transitions", False),
                        ("transition_critic_context", "latent"), ("max_grad_norm", None),
-                       ("transition_logit_clip", None)):
+                       ("transition_logit_clip", None), ("transition_likelihood_coef", 0.0)):
         cfg.wae.setdefault(key, value)
     if cfg.algorithm != "wbu":
         raise ValueError(f"{run_dir}: algorithm={cfg.algorithm!r}; the probe reads a WBU run's latent space and belief.")

@@ -67,6 +67,10 @@ wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   # (z ~ prior, a ~ latent policy, z' ~ P̄): the WAE-MDP's objective, which also trains P̄ (the authors' distillation).
   steady_state_over_transitions: true
   transition_critic_context: state   # state: the critic reads (s, o, a, z), as the authors'; latent: (z, a)
+  # beta of loss_transition_nll (ours, not the thesis'): P̄ also fits the hard next codes by maximum likelihood. The
+  # Wasserstein term alone cannot unlearn a confidently wrong P̄ bit after the encoder re-codes a card
+  # (bench/results/wae_transition_oracle_recoded_after_shift.md); 0: the thesis' objective.
+  transition_likelihood_coef: 0.0
   max_grad_norm: 100.0  # global-norm clip of the model's and of the critics' gradients (the authors'); null: none
   batch_size: 256
   lr_min: 3.0e-4        # the model

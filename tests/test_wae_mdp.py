@@ -151,6 +151,35 @@ def test_loss_outputs_and_gradient_routing():
     assert all(p.grad is not None for p in critics)
 
 
+def test_transition_likelihood_term_is_the_hard_codes_nll_of_every_pair():
+    torch.manual_seed(0)
+    wae = _wae(encoder_relaxation="straight_through")
+    td = _batch()
+    assert "loss_transition_nll" not in WAEMDPLoss(wae, critic_hidden=(16,))(td).keys()     # off by default
+    loss = WAEMDPLoss(wae, critic_hidden=(16,), transition_likelihood_coef=0.5)
+    out = loss(td)
+    assert set(loss.out_keys) == set(out.keys())
+    # by hand: the data pairs (z, a) -> z', then the reset pairs z_I --0--> z of the is_init rows
+    z = wae.encode(td["state"], td["observation"], hard=True)
+    z_next = wae.encode(td["next", "state"], td["next", "observation"], hard=True)
+    first = td["is_init"].squeeze(-1)
+    latents = torch.cat([z, wae.reset_latent(torch.Size([int(first.sum())]))])
+    # the reset transition's action is the zero vector, not action 0
+    actions = torch.cat([torch.nn.functional.one_hot(td["action"], 2).float(), torch.zeros(int(first.sum()), 2)])
+    targets = torch.cat([z_next[:, :-1], z[first][:, :-1]])
+    expected = -wae.transition_distribution(latents, actions).log_prob_hard(targets).mean()
+    assert torch.allclose(out["loss_transition_nll"], 0.5 * expected, atol=1e-5)
+    # it is a minimiser term: P̄ and the encoder (through P̄'s context) get its gradient, no critic does
+    assert torch.allclose(WAEMDPLoss.minimizer_objective(out),
+                          sum(out[k] for k in (*WAEMDPLoss.MINIMIZER_KEYS, "loss_transition_nll")))
+    out["loss_transition_nll"].backward()
+    assert wae.transition.output_layer.weight.grad.abs().sum() > 0
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wae.encoder.parameters())
+    assert all(p.grad is None for p in loss.maximizer_parameters())
+    with pytest.raises(ValueError, match="transition_likelihood_coef"):
+        WAEMDPLoss(wae, transition_likelihood_coef=-1.0)
+
+
 def test_logistic_encoder_draws_relaxed_bernoulli_bits():
     torch.manual_seed(0)
     wae = _wae(encoder_relaxation="logistic", encoder_temperature=0.5)

@@ -66,3 +66,12 @@ def test_pretraining_on_other_codes_starts_the_curve_at_the_switch(bench):
     # 800 likelihood steps on the shift codes already copy the cards: the copied bits start far above chance
     assert switched["curve"][0]["copied"] > fresh["curve"][0]["copied"] + 0.1
     assert switched["curve"][0]["shifted_abs_logit"] > fresh["curve"][0]["shifted_abs_logit"]
+
+
+def test_the_likelihood_override_adds_to_the_wasserstein_fit(bench):
+    trainer = bench.load_trainer()
+    runs = [bench.fit(trainer, "wasserstein", frames=1024, iterations=2, n_critic=1, seed=0, points=1,
+                      overrides=overrides) for overrides in ((), ("wae.transition_likelihood_coef=80",))]
+    # the same seed, data and first step; only P̄'s objective differs
+    assert runs[0]["curve"][0] == runs[1]["curve"][0]
+    assert runs[0]["curve"][-1]["shifted_abs_logit"] != runs[1]["curve"][-1]["shifted_abs_logit"]

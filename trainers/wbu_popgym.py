@@ -266,6 +266,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
             critic_activation=activation,
             steady_state_over_transitions=bool(cfg.wae.steady_state_over_transitions),
             transition_critic_context=str(cfg.wae.transition_critic_context),
+            transition_likelihood_coef=float(cfg.wae.transition_likelihood_coef),
         )
         updater = BeliefUpdater(
             observation_dim,

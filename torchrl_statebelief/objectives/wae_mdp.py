@@ -22,6 +22,12 @@ key                        term (batch mean)
                            state and observation context is zeros, the reset bit tells it apart)
 ``loss_observation``       ``w_O · [F_Ω(o') - F_Ω(õ')]``, ``õ' ~ N(sg Ō_μ(z'), Ō_σ²(sg z'))``: trains the
                            variance network Ō_σ only (Algorithm 7, ``L_O``)
+``loss_transition_nll``    only with ``transition_likelihood_coef`` ``β > 0`` (ours, not the thesis'):
+                           ``β · -log P̄(⌊z'⌉ | z, a)``, the hard next code's log-probability (same pairs, reset
+                           transitions included). The same optimum as ``L_P`` (P̄ equal to the encoded
+                           dynamics), another gradient: the Wasserstein term passes back ``∂y/∂l ≈ σ'(l)``
+                           through P̄'s relaxed samples, nothing once a logit is confidently wrong, the
+                           likelihood ``σ(l) - b``, most then
 =========================  =================================================================================
 
 and the *maximiser* (the three critics) gets ``loss_critic = -(W_ss + W_P + W_O) + λ_GP (GP_ξ + GP_P)
@@ -180,6 +186,10 @@ class WAEMDPLoss(LossModule):
         transition_critic_context: what the transition critic is conditioned on: ``"state"``, the
             raw ``(s, o, a)`` and ``z`` (the authors'), or ``"latent"``, ``(z, a)``. Defaults to
             ``"state"``.
+        transition_likelihood_coef: ``β`` of ``loss_transition_nll`` (module docstring): P̄ also fits the
+            hard next codes by maximum likelihood. A P̄ trained by the Wasserstein term alone keeps a bit
+            it has learned confidently after the encoder re-codes it (``bench/wae_transition_oracle.py
+            --pretrain-codes shift --codes recoded``). Defaults to 0 (the thesis' objective; no key).
 
     Keys (``set_keys``): ``state``, ``observation``, ``action``, ``reward`` (read under
     ``"next"``), ``is_init``. ``state`` and ``observation`` are read at the root and under ``"next"``.
@@ -223,6 +233,8 @@ class WAEMDPLoss(LossModule):
     default_value_estimator = None
 
     MINIMIZER_KEYS = ("loss_reconstruction", "loss_reward", "loss_steady_state", "loss_transition", "loss_observation")
+    OPTIONAL_MINIMIZER_KEYS = ("loss_transition_nll",)
+    """Minimiser terms a forward writes only when switched on (``transition_likelihood_coef > 0``)."""
     MAXIMIZER_KEYS = ("loss_critic",)
 
     def __init__(
@@ -242,6 +254,7 @@ class WAEMDPLoss(LossModule):
         initial_transitions: bool = True,
         steady_state_over_transitions: bool = True,
         transition_critic_context: str = "state",
+        transition_likelihood_coef: float = 0.0,
     ) -> None:
         super().__init__()
         if isinstance(n_critic, bool) or not isinstance(n_critic, int) or n_critic < 1:
@@ -250,7 +263,10 @@ class WAEMDPLoss(LossModule):
             raise ValueError(
                 f"transition_critic_context must be 'state' or 'latent', got {transition_critic_context!r}."
             )
+        if not float(transition_likelihood_coef) >= 0.0:
+            raise ValueError(f"transition_likelihood_coef must be >= 0, got {transition_likelihood_coef!r}.")
         self.wae_mdp = wae_mdp
+        self.transition_likelihood_coef = float(transition_likelihood_coef)
         self.steady_state_coef = float(steady_state_coef)
         self.transition_coef = float(transition_coef)
         self.reconstruction_coef = float(reconstruction_coef)
@@ -291,6 +307,7 @@ class WAEMDPLoss(LossModule):
     def out_keys(self) -> list[str]:
         return [
             *self.MINIMIZER_KEYS,
+            *(self.OPTIONAL_MINIMIZER_KEYS if self.transition_likelihood_coef > 0 else ()),
             *self.MAXIMIZER_KEYS,
             "wasserstein_steady_state",
             "wasserstein_transition",
@@ -319,7 +336,8 @@ class WAEMDPLoss(LossModule):
     @classmethod
     def minimizer_objective(cls, out: TensorDictBase) -> Tensor:
         """The sum of the minimiser's ``loss_*`` terms of a forward's output."""
-        return sum(out.get(k) for k in cls.MINIMIZER_KEYS)
+        optional = [k for k in cls.OPTIONAL_MINIMIZER_KEYS if k in out.keys()]
+        return sum(out.get(k) for k in (*cls.MINIMIZER_KEYS, *optional))
 
     @classmethod
     def maximizer_objective(cls, out: TensorDictBase) -> Tensor:
@@ -408,7 +426,8 @@ class WAEMDPLoss(LossModule):
                 targets = torch.cat([targets, z[first][..., :-1]], 0)
                 inputs = [torch.cat([x, x.new_zeros(count, x.shape[-1])], 0) for x in inputs]
         with model_grad():
-            predicted = wae.transition_distribution(latents, actions).rsample()
+            transition = wae.transition_distribution(latents, actions)
+            predicted = transition.rsample()
         context = torch.cat([latents, actions], -1)
         if self.transition_critic_context == "state":
             context = torch.cat([*inputs, context], -1)
@@ -448,6 +467,9 @@ class WAEMDPLoss(LossModule):
             + self.gradient_penalty_coef * gp_latent
             + self.observation_gradient_penalty_coef * gp_obs
         )
+        if minimizer and self.transition_likelihood_coef > 0:
+            nll = -transition.log_prob_hard((targets > 0.5).to(targets.dtype)).mean()
+            out["loss_transition_nll"] = self.transition_likelihood_coef * nll
         if minimizer:
             out.update({
                 "loss_steady_state": self.steady_state_coef * w_steady_min,
