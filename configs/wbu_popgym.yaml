@@ -46,9 +46,9 @@ wae:                    # the WAE-MDP (thesis §5.3, Algorithm 7)
   # codes from the Wasserstein loss alone (bench/results/wae_transition_oracle.md).
   encoder_relaxation: straight_through
   transition_temperature: 0.5
-  # P̄'s logits soft-clipped to c tanh(l / c); null (the authors'): raw logits. A raw logit can run to ±12 for one
-  # context and then gets no gradient through the relaxed samples, so P̄ keeps a wrong bit for good: on RepeatPrevious
-  # it merges two suits of a card where the encoder re-codes the card by an exclusive or (bench/wbu_belief_probe.py).
+  # P̄'s logits soft-clipped to c tanh(l / c); null (the authors'): raw logits. Measured not to free a P̄ bit stuck
+  # after a re-coding (7: bench/results/wae_transition_oracle_recoded_after_shift_clip7.md); transition_likelihood_coef
+  # below is what does.
   transition_logit_clip: null
   min_observation_variance: 1.0e-3
   # Weight of the reconstruction term (Euclidean norms, FACTS.md). 1000, not 1: with our cost at weight 1 the

@@ -275,9 +275,10 @@ class WAEMDP(nn.Module):
         transition_temperature: ``λ_P`` of P̄. Defaults to 0.5 (RepeatPrevious).
         prior_temperature: temperature of the prior ξ̄. Defaults to ``transition_temperature``.
         transition_logit_clip: soft bound ``c`` on P̄'s logits, ``l ↦ c · tanh(l / c)`` (as the authors' belief
-            MADE, :class:`AutoregressiveRelaxedBernoulli`'s ``logit_clip``). A P̄ whose logit for some context
-            has run to ±12 gets no gradient through its relaxed samples there (``∂y/∂l ≈ σ'(l)``), so a wrong
-            bit stays wrong: a bound keeps it learnable. ``None`` (default, the authors' P̄): raw logits.
+            MADE, :class:`AutoregressiveRelaxedBernoulli`'s ``logit_clip``). It bounds the logits, not the
+            pre-activations, so it does not free a bit that the Wasserstein term can no longer move
+            (``bench/results/wae_transition_oracle_recoded_after_shift_clip7.md``; see ``WAEMDPLoss``'s
+            ``transition_likelihood_coef``). ``None`` (default, the authors' P̄): raw logits.
         latent_policy_temperature: temperature of π̄'s relaxed one-hot samples. Defaults to the
             authors' ``1 / (1.5 (num_actions - 1))`` (1 with a single action).
         min_observation_variance: the variance floor of Ō. Defaults to ``1e-3``.
