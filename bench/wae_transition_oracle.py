@@ -18,7 +18,8 @@ the trainer's P̄ (``build_agent`` of ``trainers/wbu_popgym.py``, the env's conf
 * ``likelihood``: maximum likelihood of the hard next codes (``log_prob_hard``), one step per iteration.
 
 With ``--overrides wae.transition_likelihood_coef=β`` the ``wasserstein`` fit adds ``WAEMDPLoss``'s likelihood
-term to P̄'s steps, weighed ``β / α_P`` against its Wasserstein term as in the trainer.
+term to P̄'s steps, weighed ``β / α_P`` against its Wasserstein term as in the trainer's loss (where P̄ also
+gets the steady-state term's gradient, which this fit leaves out).
 
 The next state is the current one shifted by one card plus a random new card, so a P̄ that has
 learned the dynamics predicts the 14 shifted bits (and the 3 constant ones) exactly and the 2 new
@@ -156,6 +157,7 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
         first, first_next = coded(pretrain_codes)
         for iteration in range(1, pretrain_iterations + 1):
             step(iteration, first, first_next)
+    pretrain_seconds, began = time.perf_counter() - began, time.perf_counter()
     curve = [accuracy(0)]
     for iteration in range(1, iterations + 1):
         step(iteration, z, z_next)
@@ -164,7 +166,7 @@ def fit(trainer, objective: str, *, frames: int, iterations: int, n_critic: int,
     return {"objective": objective, "codes": codes, "iterations": iterations,
             "pretrain_codes": pretrain_codes, "pretrain_iterations": pretrain_iterations if pretrain_codes else 0,
             "n_critic": n_critic if objective != "likelihood" else 1, "curve": curve,
-            "seconds": time.perf_counter() - began}
+            "seconds": time.perf_counter() - began, "pretrain_seconds": pretrain_seconds}
 
 
 def main() -> None:
@@ -212,6 +214,7 @@ def main() -> None:
         + (f" --pretrain-codes {args.pretrain_codes} --pretrain-iterations {args.pretrain_iterations}"
            if args.pretrain_codes else "")
         + "".join(f" {o}" for o in (["--overrides", *args.overrides] if args.overrides else []))
+        + (f" --output {args.output}" if args.output else "")
         + f"` — {machine}; load average {load_before:.2f} before, "
         f"{report['load_average'][1]:.2f} after; {args.frames:,} random-policy transitions, seed {args.seed}. "
         "Codes by hand: 2 bits per card"
@@ -227,7 +230,9 @@ def main() -> None:
     groups = ["shifted", *(("copied", "xor") if args.codes == "recoded" else ()), "new_card", "constant"]
     for run in runs:
         steps = "P̄ steps every " + (f"{run['n_critic']}-th iteration" if run["n_critic"] > 1 else "iteration")
-        lines += [f"## {run['objective']} ({steps}, {run['seconds']:.0f} s)", "",
+        seconds = f"{run['seconds']:.0f} s" + (f" after {run['pretrain_seconds']:.0f} s of pretraining"
+                                              if run["pretrain_iterations"] else "")
+        lines += [f"## {run['objective']} ({steps}, {seconds})", "",
                   "| iteration | " + " | ".join(g.replace("_", " ") + " bits" for g in groups) + " | \\|logit\\| |",
                   "|---|" + "---|" * (len(groups) + 1)]
         lines += [f"| {p['iteration']} | " + " | ".join(f"{p[g]:.3f}" for g in groups)

@@ -52,7 +52,7 @@ from torchrl_statebelief.experiment import load_checkpoint  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 SUIT = 4  # RepeatPrevious: suits one-hot, the last k = 8 of them first in the state (oldest first)
-DEALT = slice(10, None)  # from the 10th card on every slot holds a dealt card
+DEALT_FROM = 10  # from an episode's 10th step on every slot of the state holds a dealt card (8 are needed)
 
 
 def load_run(trainer, run_dir: Path, *, envs: int, seed: int) -> tuple:
@@ -87,30 +87,47 @@ def load_run(trainer, run_dir: Path, *, envs: int, seed: int) -> tuple:
     return cfg, agent, base, frames
 
 
-def suit_vote(decoded: torch.Tensor, block: slice) -> torch.Tensor:
-    """Majority suit over the samples (dim 0) of decoded RepeatPrevious states, in ``block``, from the 10th card on."""
-    return torch.nn.functional.one_hot(decoded[:, :, DEALT, block].argmax(-1), SUIT).sum(0).argmax(-1)
+def dealt_rows(is_init: torch.Tensor) -> torch.Tensor:
+    """``[envs, steps]``: the rollout rows whose state (and next state) hold dealt cards only.
+
+    At an episode's start RepeatPrevious pads the cards not dealt yet with suit index 0, which would count as
+    right or wrong guesses of a card that does not exist; rows from the episode's ``DEALT_FROM``-th step on
+    (counted from the last ``is_init``, ``[envs, steps(, 1)]``) have none.
+    """
+    is_init = is_init.reshape(*is_init.shape[:2])
+    index = torch.arange(is_init.shape[1], device=is_init.device).expand_as(is_init)
+    last_reset = torch.where(is_init, index, torch.zeros_like(index)).cummax(dim=1).values
+    return index - last_reset >= DEALT_FROM
 
 
-def suit_accuracy_by_age(believed: torch.Tensor, state: torch.Tensor) -> list[float]:
+def suit_vote(decoded: torch.Tensor, block: slice, rows: torch.Tensor) -> torch.Tensor:
+    """Majority suit over the samples (dim 0) of decoded RepeatPrevious states ``[samples, envs, steps, state]``,
+    in ``block``, at the ``rows`` (:func:`dealt_rows`): ``[rows]``."""
+    return torch.nn.functional.one_hot(decoded[:, rows][..., block].argmax(-1), SUIT).sum(0).argmax(-1)
+
+
+def suit_accuracy_by_age(believed: torch.Tensor, state: torch.Tensor, rows: torch.Tensor) -> list[float]:
     """RepeatPrevious: the voted suit's accuracy for the card of each age (0 the newest, k - 1 the oldest).
 
-    ``believed`` ``[samples, envs, steps, state]`` decoded samples, ``state`` ``[envs, steps, state]`` the truth.
+    ``believed`` ``[samples, envs, steps, state]`` decoded samples, ``state`` ``[envs, steps, state]`` the truth,
+    scored at the ``rows`` (:func:`dealt_rows`).
     """
     cards = state.shape[-1] // SUIT - 1  # k suit slots, then the dealt fractions
-    return [float((suit_vote(believed, slice(SUIT * slot, SUIT * (slot + 1)))
-                   == state[:, DEALT, SUIT * slot: SUIT * (slot + 1)].argmax(-1)).float().mean())
-            for slot in reversed(range(cards))]
+    blocks = [slice(SUIT * slot, SUIT * (slot + 1)) for slot in reversed(range(cards))]
+    return [float((suit_vote(believed, block, rows) == state[rows][:, block].argmax(-1)).float().mean())
+            for block in blocks]
 
 
-def suit_codes(code: torch.Tensor, state: torch.Tensor, *, contrast: float = 0.6) -> list[list[int]]:
+def suit_codes(code: torch.Tensor, state: torch.Tensor, rows: torch.Tensor, *, contrast: float = 0.6
+               ) -> list[list[int]]:
     """RepeatPrevious: the latent bits that encode each card's suit, by the card's age (0 the newest).
 
-    A bit belongs to a card's code when its mean over the steps differs by more than ``contrast`` between two of
-    the card's suits. ``code`` ``[envs, steps, bits]`` hard encoder codes of ``state`` ``[envs, steps, state]``.
+    A bit belongs to a card's code when its mean over the ``rows`` (:func:`dealt_rows`) differs by more than
+    ``contrast`` between two of the card's suits. ``code`` ``[envs, steps, bits]`` hard encoder codes of ``state``
+    ``[envs, steps, state]``.
     """
     cards = state.shape[-1] // SUIT - 1
-    code, state = code[:, DEALT].flatten(0, 1), state[:, DEALT].flatten(0, 1)
+    code, state = code[rows], state[rows]
     codes = []
     for slot in reversed(range(cards)):
         suit = state[:, SUIT * slot: SUIT * (slot + 1)].argmax(-1)
@@ -120,7 +137,7 @@ def suit_codes(code: torch.Tensor, state: torch.Tensor, *, contrast: float = 0.6
 
 
 def recoding(previous: torch.Tensor, following: torch.Tensor, predicted: torch.Tensor, codes: list[list[int]],
-             *, agreement: float = 0.95) -> list[list[dict]]:
+             rows: torch.Tensor, *, agreement: float = 0.95) -> list[list[dict]]:
     """How the encoder re-codes a card as it ages one step, and how well P̄ follows, bit by bit.
 
     For the card of age ``a ≥ 1`` at ``t + 1`` (age ``a - 1`` at ``t``), each bit of its code in ``φ(s_{t+1})``
@@ -134,12 +151,12 @@ def recoding(previous: torch.Tensor, following: torch.Tensor, predicted: torch.T
         following: ``[envs, steps, bits]`` hard codes ``φ(s_{t+1}, o_{t+1})``.
         predicted: ``[samples, envs, steps, bits]`` hard samples of ``P̄`` from ``previous``.
         codes: :func:`suit_codes` of the cards by age.
+        rows: the ``[envs, steps]`` rows to compare (:func:`dealt_rows`).
 
     Returns:
         By age ``1 .. k - 1``, one ``{"bit", "relation", "transition_error"}`` per bit of the card's code.
     """
-    previous, following = previous[:, DEALT].flatten(0, 1), following[:, DEALT].flatten(0, 1)
-    predicted = predicted[:, :, DEALT].flatten(1, 2)
+    previous, following, predicted = previous[rows], following[rows], predicted[:, rows]
     out = []
     for age in range(1, len(codes)):
         sources = [previous[:, b] for b in codes[age - 1]]
@@ -203,7 +220,8 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
     with torch.no_grad():
         td = env.rollout(steps, break_when_any_done=False)
         state, observation = td["next", "state"], td["next", "observation"]
-        encoded = wae.decode_state(wae.encode(state, observation, hard=True))
+        following = wae.encode(state, observation, hard=True)
+        encoded = wae.decode_state(following)
         bits = agent.updater.belief(td["next", "sub_belief"]).sample_hard((samples,))
         believed = wae.decode_state(wae.with_reset_bit(bits, 0.0))  # [samples, envs, steps, state]
         row = {
@@ -223,20 +241,20 @@ def probe(trainer, run_dir: Path, *, steps: int, envs: int, samples: int, seed: 
         predicted = wae.decode_state(wae.with_reset_bit(predicted_bits, 0.0))
         row["state_error_transition"] = float((state - predicted).norm(dim=-1).mean())
         if cfg.env.name == "RepeatPrevious":
+            rows = dealt_rows(td["is_init"])
             for label, block in (("oldest", slice(0, SUIT)), ("newest", slice(wae.state_dim - 8, wae.state_dim - SUIT))):
-                truth = state[:, DEALT, block].argmax(-1)
-                row[f"{label}_suit_encoder"] = float((encoded[:, DEALT, block].argmax(-1) == truth).float().mean())
-                row[f"{label}_suit_belief"] = float((suit_vote(believed, block) == truth).float().mean())
-            row["belief_suit_by_age"] = suit_accuracy_by_age(believed, state)
-            # the next oldest suit is the previous step's second oldest: P̄ knows it if it models the shift
-            truth = state[:, DEALT, : SUIT].argmax(-1)
-            row["oldest_suit_transition"] = float((suit_vote(predicted, slice(0, SUIT)) == truth).float().mean())
-            # P̄'s card of age a at t + 1 is its age a - 1 card at t carried one step (age 0: the new card, chance)
-            row["transition_suit_by_age"] = suit_accuracy_by_age(predicted, state)
-            following = wae.encode(state, observation, hard=True)[..., : wae.event_dim]
-            codes = suit_codes(following, state)
+                truth = state[rows][:, block].argmax(-1)
+                row[f"{label}_suit_encoder"] = float((encoded[rows][:, block].argmax(-1) == truth).float().mean())
+                row[f"{label}_suit_belief"] = float((suit_vote(believed, block, rows) == truth).float().mean())
+            row["belief_suit_by_age"] = suit_accuracy_by_age(believed, state, rows)
+            # P̄'s card of age a at t + 1 is its age a - 1 card at t carried one step (age 0: the new card, chance);
+            # the oldest is the previous step's second oldest: P̄ knows it if it models the shift
+            row["transition_suit_by_age"] = suit_accuracy_by_age(predicted, state, rows)
+            row["oldest_suit_transition"] = row["transition_suit_by_age"][-1]
+            codes = suit_codes(following[..., : wae.event_dim], state, rows)
             row["suit_code_bits_by_age"] = codes
-            row["recoding_by_age"] = recoding(previous[..., : wae.event_dim], following, predicted_bits, codes)
+            row["recoding_by_age"] = recoding(previous[..., : wae.event_dim], following[..., : wae.event_dim],
+                                              predicted_bits, codes, rows)
     row["belief_kl"] = belief_kl(trainer, cfg, agent, steps=steps, envs=envs, seed=seed)
     row["belief_kl_untrained"] = belief_kl(trainer, cfg, untrained(agent, seed=seed), steps=steps, envs=envs, seed=seed)
     return row
@@ -272,7 +290,7 @@ def main() -> None:
              f"`python bench/wbu_belief_probe.py` — {report['machine']}, load average {load_before:.2f} before and "
              f"{report['load_average'][1]:.2f} after; {args.envs} envs × {args.steps} steps of "
              f"uniform random actions, {args.samples} hard belief samples per step, seed {args.seed}. Errors are "
-             "Euclidean norms of state − Ψ^S(z); suit accuracies from the 10th card on (chance 0.25).", "",
+             "Euclidean norms of state − Ψ^S(z); suit accuracies from each episode's 10th step on (chance 0.25).", "",
              header, rule]
     by_age = [row for row in rows if "belief_suit_by_age" in row]
     for row in rows:
@@ -292,7 +310,6 @@ def main() -> None:
                   "| run | frames | " + " | ".join(str(age) for age in range(ages)) + " |", "|---|---|" + "---|" * ages]
         lines += [f"| `{row['run']}` | {row['frames']:,} | " + " | ".join(f"{v:.2f}" for v in row["belief_suit_by_age"])
                   + " |" for row in by_age]
-    if by_age:
         lines += ["", "P̄ one step ahead, suit accuracy by the card's age at t + 1 (the card one step younger at t, "
                   "carried by P̄; age 0 is the new card, chance 0.25):", "",
                   "| run | frames | " + " | ".join(str(age) for age in range(ages)) + " |", "|---|---|" + "---|" * ages]
@@ -300,11 +317,12 @@ def main() -> None:
                   + " | ".join(f"{v:.2f}" for v in row["transition_suit_by_age"]) + " |" for row in by_age]
         lines += ["", "How the encoder re-codes a card as it ages by one step: per bit of its code at age a, `copy` "
                   "(one bit of its code at age a − 1, or its negation), `xor` (the exclusive or of two), `other`; "
-                  "in brackets P̄'s error on that bit (hard samples against φ(s_{t+1})):", "",
+                  "then the bit (z_i of the code at age a) and in brackets P̄'s error on it (hard samples against φ(s_{t+1})):", "",
                   "| run | " + " | ".join(f"{age - 1}→{age}" for age in range(1, ages)) + " |",
                   "|---|" + "---|" * (ages - 1)]
         lines += [f"| `{row['run']}` | " + " | ".join(
-            ", ".join(f"{b['relation']} ({b['transition_error']:.2f})" for b in bits) for bits in row["recoding_by_age"])
+            ", ".join(f"{b['relation']} z{b['bit']} ({b['transition_error']:.2f})" for b in bits)
+            for bits in row["recoding_by_age"])
             + " |" for row in by_age]
     write_report(args.output.with_suffix(".json"), report, lines)
     print(f"wrote {args.output.with_suffix('.md')}")

@@ -31,6 +31,7 @@ def test_probe_of_a_smoke_run(bench, tmp_path):
         assert 0.0 <= row[key] <= 1.0
     assert len(row["belief_suit_by_age"]) == 8 and all(0.0 <= v <= 1.0 for v in row["belief_suit_by_age"])
     assert row["belief_suit_by_age"][0] == row["newest_suit_belief"] and row["belief_suit_by_age"][-1] == row["oldest_suit_belief"]
+    assert row["transition_suit_by_age"][-1] == row["oldest_suit_transition"]
     assert len(row["transition_suit_by_age"]) == 8 and all(0.0 <= v <= 1.0 for v in row["transition_suit_by_age"])
     assert len(row["recoding_by_age"]) == 7 and len(row["suit_code_bits_by_age"]) == 8
     assert all(b["relation"] in ("copy", "xor", "other") and 0.0 <= b["transition_error"] <= 1.0
@@ -62,8 +63,17 @@ def test_the_untrained_copy_resets_the_updater_only(bench, tmp_path):
         bench.probe(trainer, tmp_path / "r_a2c", steps=5, envs=2, samples=2, seed=0)
 
 
+def test_dealt_rows_restart_at_every_reset(bench):
+    is_init = torch.zeros(2, 30, 1, dtype=torch.bool)
+    is_init[:, 0] = True
+    is_init[1, 15] = True                                      # env 1 starts a new episode at step 15
+    rows = bench.dealt_rows(is_init)
+    assert rows[0].tolist() == [False] * 10 + [True] * 20
+    assert rows[1].tolist() == [False] * 10 + [True] * 5 + [False] * 10 + [True] * 5
+
+
 def test_recoding_names_copies_and_exclusive_ors(bench):
-    envs, steps = 4, 60                        # steps 0-9 are dropped (DEALT), as in the probe
+    envs, steps = 4, 60
     generator = torch.Generator().manual_seed(0)
     old = torch.randint(0, 2, (envs, steps, 2), generator=generator).float()
     noise = torch.randint(0, 2, (envs, steps), generator=generator).float()
@@ -74,10 +84,46 @@ def test_recoding_names_copies_and_exclusive_ors(bench):
     following[..., 4] = noise                                        # unrelated
     predicted = following.expand(3, envs, steps, 5).clone()
     predicted[0, ..., 3] = 1.0 - predicted[0, ..., 3]               # P̄ wrong on bit 3 in one sample of three
-    out = bench.recoding(previous, following, predicted, [[0, 1], [2, 3, 4]])
+    rows = torch.ones(envs, steps, dtype=torch.bool)
+    out = bench.recoding(previous, following, predicted, [[0, 1], [2, 3, 4]], rows)
     assert [b["relation"] for b in out[0]] == ["copy", "xor", "other"]
     assert [b["bit"] for b in out[0]] == [2, 3, 4]
     assert [round(b["transition_error"], 6) for b in out[0]] == [0.0, round(1 / 3, 6), 0.0]
+
+
+def _shifted_deck(envs: int, steps: int, cards: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """RepeatPrevious states ``s_t`` and ``s_{t+1}`` of a dealt deck (oldest card first, then 4 fractions)."""
+    deck = torch.randint(0, 4, (envs, steps + cards), generator=torch.Generator().manual_seed(2))
+    windows = deck.unfold(1, cards, 1)                                  # [envs, steps + 1, cards]
+
+    def states(w):
+        return torch.cat([torch.nn.functional.one_hot(w, 4).flatten(-2).float(), torch.zeros(*w.shape[:2], 4)], -1)
+
+    return states(windows[:, :steps]), states(windows[:, 1: steps + 1])
+
+
+def test_the_probe_pairs_each_cards_code_with_its_code_one_step_younger(bench):
+    # a card's code (hi, lo) on even slots, (hi, hi xor lo) on odd ones: every step of its life copies hi and
+    # exclusive-ors lo; pairing a card with another age's code would compare two independent cards ("other")
+    envs, steps = 3, 80
+    state, next_state = _shifted_deck(envs, steps)
+
+    def code(s):
+        suits = s[..., :32].reshape(*s.shape[:-1], 8, 4).argmax(-1)
+        high, low = suits // 2, suits % 2
+        low = torch.where(torch.arange(8) % 2 == 1, high ^ low, low)
+        return torch.stack([high, low], -1).flatten(-2).float()
+
+    previous, following = code(state), code(next_state)
+    rows = torch.ones(envs, steps, dtype=torch.bool)
+    codes = bench.suit_codes(following, next_state, rows)
+    assert codes == [[2 * (7 - age), 2 * (7 - age) + 1] for age in range(8)]
+    out = bench.recoding(previous, following, following.unsqueeze(0), codes, rows)
+    assert [[b["relation"] for b in bits] for bits in out] == [["copy", "xor"]] * 7
+    assert all(b["transition_error"] == 0.0 for bits in out for b in bits)
+    # P̄ that carries the cards exactly scores 1 at every age but the new card's
+    decoded = next_state.unsqueeze(0)
+    assert bench.suit_accuracy_by_age(decoded, next_state, rows) == [1.0] * 8
 
 
 def test_suit_codes_find_each_cards_bits(bench):
@@ -86,5 +132,5 @@ def test_suit_codes_find_each_cards_bits(bench):
     state = torch.cat([torch.nn.functional.one_hot(suits, 4).flatten(-2).float(), torch.zeros(envs, steps, 4)], -1)
     # card of slot j (age 7 - j) coded on bits 2j (suit's high bit) and 2j + 1 (its low bit)
     code = torch.stack([suits // 2, suits % 2], -1).flatten(-2).float()
-    codes = bench.suit_codes(code, state)
+    codes = bench.suit_codes(code, state, torch.ones(envs, steps, dtype=torch.bool))
     assert codes == [[2 * (cards - 1 - age), 2 * (cards - 1 - age) + 1] for age in range(cards)]

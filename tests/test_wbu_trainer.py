@@ -146,6 +146,17 @@ def test_the_training_env_passes_check_env_specs(trainer, algorithm):
     assert carried in env.observation_spec.keys() and "state" in env.observation_spec.keys()
 
 
+def test_transition_options_reach_the_model_and_its_loss(trainer):
+    base_cfg = _config("preset=smoke")
+    base = trainer.make_base_env(base_cfg, num_envs=2, seed=0)
+    default = trainer.build_agent(base_cfg, base)
+    assert default.wae_loss.wae_mdp.transition.logit_clip is None and default.wae_loss.transition_likelihood_coef == 0.0
+    cfg = _config("preset=smoke", "wae.transition_logit_clip=7", "wae.transition_likelihood_coef=0.5")
+    agent = trainer.build_agent(cfg, trainer.make_base_env(cfg, num_envs=2, seed=0))
+    assert agent.wae_loss.wae_mdp.transition.logit_clip == 7.0 and agent.wae_loss.wae_mdp.prior.logit_clip is None
+    assert agent.wae_loss.transition_likelihood_coef == 0.5 and "loss_transition_nll" in agent.wae_loss.out_keys
+
+
 def test_gradients_go_where_algorithm_6_says(trainer):
     cfg = _config("preset=smoke")
     base = trainer.make_base_env(cfg, num_envs=4, seed=0)

@@ -23,8 +23,9 @@ key                        term (batch mean)
 ``loss_observation``       ``w_O · [F_Ω(o') - F_Ω(õ')]``, ``õ' ~ N(sg Ō_μ(z'), Ō_σ²(sg z'))``: trains the
                            variance network Ō_σ only (Algorithm 7, ``L_O``)
 ``loss_transition_nll``    only with ``transition_likelihood_coef`` ``β > 0`` (ours, not the thesis'):
-                           ``β · -log P̄(⌊z'⌉ | z, a)``, the hard next code's log-probability (same pairs, reset
-                           transitions included). The same optimum as ``L_P`` (P̄ equal to the encoded
+                           ``β · -log P̄(⌊z'⌉ | z, a)``, the log-probability of the rounded next encoding (the
+                           hard code for the sigmoid and straight-through encoders, a Bernoulli draw of it for
+                           the logistic one; same pairs as ``L_P``, reset transitions included). The same optimum as ``L_P`` (P̄ equal to the encoded
                            dynamics), another gradient: the Wasserstein term passes back ``∂y/∂l ≈ σ'(l)``
                            through P̄'s relaxed samples, nothing once a logit is confidently wrong, the
                            likelihood ``σ(l) - b``, most then
