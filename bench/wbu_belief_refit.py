@@ -31,7 +31,7 @@ from torchrl.envs.utils import RandomPolicy
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import machine_description, write_report  # noqa: E402
 from wae_mdp_fit import load_trainer  # noqa: E402
-from wbu_belief_probe import load_run, suit_accuracy_by_age  # noqa: E402
+from wbu_belief_probe import dealt_rows, load_run, suit_accuracy_by_age  # noqa: E402
 
 from torchrl_statebelief.objectives import BeliefLoss  # noqa: E402
 
@@ -47,7 +47,7 @@ def belief_memory(trainer, cfg, agent, *, steps: int, envs: int, samples: int, s
         td = env.rollout(steps, break_when_any_done=False)
         bits = agent.updater.belief(td["next", "sub_belief"]).sample_hard((samples,))
         believed = wae.decode_state(wae.with_reset_bit(bits, 0.0))
-    return suit_accuracy_by_age(believed, td["next", "state"])
+    return suit_accuracy_by_age(believed, td["next", "state"], dealt_rows(td["is_init"]))
 
 
 def refit(trainer, run_dir: Path, *, learning_rate: float, belief_samples: int, updates: int, measure_every: int,
