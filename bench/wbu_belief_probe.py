@@ -136,6 +136,11 @@ def suit_codes(code: torch.Tensor, state: torch.Tensor, rows: torch.Tensor, *, c
     return codes
 
 
+def _agrees(candidates: list[torch.Tensor], target: torch.Tensor, agreement: float) -> bool:
+    """Whether one of ``candidates`` (or its negation) equals ``target`` on at least ``agreement`` of the rows."""
+    return any(max(m, 1.0 - m) >= agreement for m in ((c == target).float().mean().item() for c in candidates))
+
+
 def recoding(previous: torch.Tensor, following: torch.Tensor, predicted: torch.Tensor, codes: list[list[int]],
              rows: torch.Tensor, *, agreement: float = 0.95) -> list[list[dict]]:
     """How the encoder re-codes a card as it ages one step, and how well P̄ follows, bit by bit.
@@ -164,12 +169,8 @@ def recoding(previous: torch.Tensor, following: torch.Tensor, predicted: torch.T
         bits = []
         for bit in codes[age]:
             target = following[:, bit]
-
-            def agrees(candidates: list[torch.Tensor]) -> bool:
-                return any(max(m, 1.0 - m) >= agreement
-                           for m in ((c == target).float().mean().item() for c in candidates))
-
-            relation = "copy" if agrees(sources) else "xor" if agrees(pairs) else "other"
+            relation = ("copy" if _agrees(sources, target, agreement)
+                        else "xor" if _agrees(pairs, target, agreement) else "other")
             error = float((predicted[..., bit] != target).float().mean())
             bits.append({"bit": bit, "relation": relation, "transition_error": error})
         out.append(bits)
