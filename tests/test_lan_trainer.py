@@ -115,6 +115,12 @@ def test_a_spent_resume_changes_nothing_and_a_longer_budget_continues(trainer, t
     assert trainer.train(_config("preset=smoke", f"resume={tmp_path}"), tmp_path) == done  # the budget is spent
 
 
+def test_a_resume_with_another_algorithm_is_refused(trainer, tmp_path):
+    trainer.train(_config("preset=smoke", "time_limit_minutes=0"), tmp_path)
+    with pytest.raises(ValueError, match=r"algorithm='vdn' \(the run: algorithm='lan'\)"):
+        trainer.train(_config("preset=smoke", "algorithm=vdn", f"resume={tmp_path}"), tmp_path)
+
+
 def test_docs_python_snippets_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     text = (REPO_ROOT / "docs" / "lan.md").read_text()

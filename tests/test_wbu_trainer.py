@@ -312,6 +312,19 @@ def test_a_time_limited_seed_continues_to_its_budget_and_its_record_is_replaced(
     assert again == done                                     # the budget is spent too
 
 
+def test_a_resume_that_would_change_the_runs_settings_is_refused_before_anything_is_touched(trainer, tmp_path):
+    started = ("preset=smoke", "algorithm=r_a2c", "a2c.entropy_coef=0.01")
+    cut = trainer.train(_config(*started, "time_limit_minutes=0"), tmp_path)
+    first_start = (tmp_path / "run_config.yaml").read_text()
+    written = {name: (tmp_path / name).stat().st_mtime_ns for name in ("checkpoint.pt", "summary.json")}
+    with pytest.raises(ValueError, match=r"a2c.entropy_coef=0.001 \(the run: a2c.entropy_coef=0.01\)"):
+        trainer.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={tmp_path}"), tmp_path)
+    assert {name: (tmp_path / name).stat().st_mtime_ns for name in written} == written
+    done = trainer.train(_config(*started, f"resume={tmp_path}"), tmp_path)   # the same overrides continue it
+    assert done["frames"] > cut["frames"]
+    assert (tmp_path / "run_config.yaml").read_text() == first_start         # a resume never rewrites it
+
+
 def test_bench_keeps_the_checkpoint_of_a_time_limited_seed_only(bench, tmp_path):
     jobs = []
     for seed, stopped_early in ((0, True), (1, False)):

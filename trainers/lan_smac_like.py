@@ -41,6 +41,7 @@ from torchrl.objectives import HardUpdate
 from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import (
     CHECKPOINT_FILENAME,
+    check_resume_config,
     load_checkpoint,
     make_logger,
     plot_learning_curves,
@@ -48,6 +49,7 @@ from torchrl_statebelief.experiment import (
     resolve_resume_path,
     run_directory,
     save_checkpoint,
+    save_run_config,
     seed_everything,
     spent_run_summary,
     write_run_summary,
@@ -249,6 +251,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     logger_state = None
     if cfg.resume:
         checkpoint_path = resolve_resume_path(cfg.resume)
+        check_resume_config(cfg, checkpoint_path.parent)
         saved = load_checkpoint(checkpoint_path, loss=loss, optim=optim, buffer=buffer, egreedy=egreedy)
         counters.update(saved["counters"])
         logger_state = saved["logger"]
@@ -263,6 +266,8 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         seed = int(cfg.seed) + 7919 * counters["starts"]
         base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=seed)
         env = transformed(base, agent)
+    if not cfg.resume:
+        save_run_config(cfg, run_dir)
     logger = make_logger(cfg, log_dir=run_dir, state=logger_state)
     total = int(cfg.collector.total_frames)
     crash_at = cfg.get("crash_at_frames")

@@ -80,6 +80,7 @@ from torchrl.objectives.value import GAE
 from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import (
     CHECKPOINT_FILENAME,
+    check_resume_config,
     load_checkpoint,
     make_logger,
     plot_learning_curves,
@@ -88,6 +89,7 @@ from torchrl_statebelief.experiment import (
     resolve_resume_path,
     run_directory,
     save_checkpoint,
+    save_run_config,
     seed_everything,
     spent_run_summary,
     write_run_summary,
@@ -465,6 +467,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         state_targets["buffer"] = buffer
     if cfg.resume:
         checkpoint_path = resolve_resume_path(cfg.resume)
+        check_resume_config(cfg, checkpoint_path.parent)
         saved = load_checkpoint(checkpoint_path, **state_targets)
         counters.update(saved["counters"])
         logger_state = saved["logger"]
@@ -478,6 +481,8 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         base = make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + 7919 * counters["starts"])
     env = transformed(base, agent)
     eval_env = transformed(make_base_env(cfg, num_envs=int(cfg.eval.num_envs), seed=int(cfg.seed) + 10_000), agent)
+    if not cfg.resume:
+        save_run_config(cfg, run_dir)
     logger = make_logger(cfg, log_dir=run_dir, state=logger_state)
 
     random_frames = int(cfg.wae.random_frames) if agent.wae_loss is not None else 0

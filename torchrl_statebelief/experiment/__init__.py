@@ -23,6 +23,12 @@ from torchrl_statebelief.experiment.config import (
 from torchrl_statebelief.experiment.loggers import CSV_SUBDIR, MultiLogger, make_logger, read_scalars
 from torchrl_statebelief.experiment.plots import plot_learning_curves
 from torchrl_statebelief.experiment.progress import is_quiet, progress_bar
+from torchrl_statebelief.experiment.resume import (
+    RESUME_MAY_CHANGE,
+    RUN_CONFIG_FILENAME,
+    check_resume_config,
+    save_run_config,
+)
 from torchrl_statebelief.experiment.run_summary import SUMMARY_FILENAME, spent_run_summary, write_run_summary
 from torchrl_statebelief.experiment.seeding import seed_everything
 
@@ -30,8 +36,11 @@ __all__ = [
     "CHECKPOINT_FILENAME",
     "CSV_SUBDIR",
     "CheckpointError",
+    "RESUME_MAY_CHANGE",
+    "RUN_CONFIG_FILENAME",
     "SUMMARY_FILENAME",
     "MultiLogger",
+    "check_resume_config",
     "config_to_dict",
     "is_quiet",
     "load_checkpoint",
@@ -43,6 +52,7 @@ __all__ = [
     "run_directory",
     "save_checkpoint",
     "save_config",
+    "save_run_config",
     "seed_everything",
     "spent_run_summary",
     "write_run_summary",

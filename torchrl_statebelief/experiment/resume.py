@@ -1,0 +1,111 @@
+"""A resume continues the run it names with that run's settings, or refuses.
+
+``resume=<run>`` composes the config from the command line like any start, so a run started with
+``wae.lr=1e-4`` and resumed without that override would silently continue with the default. A trainer
+therefore writes the config of a run's first start to ``<run_dir>/run_config.yaml`` once
+(:func:`save_run_config`; resumes never rewrite it) and, before it restores a checkpoint, compares the
+resuming config with it (:func:`check_resume_config`). Only the keys of :data:`RESUME_MAY_CHANGE` (the
+resume itself, the frame budget, the time limit, threads, device, logging, the crash hook of the tests) may
+differ. A run from before this file existed is compared with its ``logs/config.yaml`` (the config of its
+latest start).
+
+Examples:
+    >>> import tempfile
+    >>> from omegaconf import OmegaConf
+    >>> run_dir = tempfile.mkdtemp()
+    >>> _ = save_run_config(OmegaConf.create({"lr": 1e-3, "time_limit_minutes": 30}), run_dir)
+    >>> check_resume_config(OmegaConf.create({"lr": 1e-3, "time_limit_minutes": 300}), run_dir).name
+    'run_config.yaml'
+    >>> check_resume_config(OmegaConf.create({"lr": 1e-4, "time_limit_minutes": 300}), run_dir)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: resume=... would change the run's settings: lr=0.0001 (the run: lr=0.001). ...
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_statebelief.experiment.config import config_to_dict
+from torchrl_statebelief.experiment.loggers import CSV_SUBDIR
+from torchrl_statebelief.experiment.run_summary import write_text_atomic
+
+__all__ = ["RESUME_MAY_CHANGE", "RUN_CONFIG_FILENAME", "check_resume_config", "save_run_config"]
+
+RUN_CONFIG_FILENAME = "run_config.yaml"
+"""The config of a run's first start, in its run directory."""
+
+RESUME_MAY_CHANGE = (
+    "resume",
+    "collector.total_frames",
+    "time_limit_minutes",
+    "crash_at_frames",
+    "num_threads",
+    "device",
+    "logger",
+)
+"""Config keys (and sections) a resume may set to other values than the run's first start."""
+
+
+def save_run_config(cfg: DictConfig | Mapping[str, Any], run_dir: str | os.PathLike[str]) -> Path:
+    """Writes the resolved config of a run's first start to ``<run_dir>/run_config.yaml`` (atomically)."""
+    return write_text_atomic(Path(run_dir) / RUN_CONFIG_FILENAME, OmegaConf.to_yaml(config_to_dict(cfg)))
+
+
+def check_resume_config(
+    cfg: DictConfig | Mapping[str, Any],
+    run_dir: str | os.PathLike[str],
+    *,
+    may_change: Iterable[str] = RESUME_MAY_CHANGE,
+) -> Path | None:
+    """Refuses a resume whose config differs from the run's own outside ``may_change``.
+
+    Keys that only one of the two configs has are not compared: an option added to the trainer after the
+    run started, or one removed since.
+
+    Args:
+        cfg: the resuming config.
+        run_dir: the run directory the resume continues.
+
+    Keyword Args:
+        may_change: keys, or section prefixes, allowed to differ. Defaults to :data:`RESUME_MAY_CHANGE`.
+
+    Returns:
+        The file compared against: ``run_config.yaml``, else the older runs' ``logs/config.yaml``; ``None``
+        when the run directory has neither (nothing to compare).
+
+    Raises:
+        ValueError: some key differs; the message lists each with both values.
+    """
+    run_dir = Path(run_dir)
+    reference = next((path for path in (run_dir / RUN_CONFIG_FILENAME, run_dir / CSV_SUBDIR / "config.yaml")
+                      if path.is_file()), None)
+    if reference is None:
+        return None
+    saved = _leaves(OmegaConf.to_container(OmegaConf.load(reference), resolve=True))
+    given = _leaves(config_to_dict(cfg))
+    allowed = tuple(may_change)
+    changed = sorted(key for key in saved.keys() & given.keys()
+                     if saved[key] != given[key] and not any(key == a or key.startswith(a + ".") for a in allowed))
+    if changed:
+        listed = ", ".join(f"{key}={given[key]!r} (the run: {key}={saved[key]!r})" for key in changed)
+        raise ValueError(
+            f"resume=... would change the run's settings: {listed}. Resume with the run's own values (pass "
+            f"the overrides it was started with; its config is {str(reference)!r}), or start a new run to "
+            f"train with other settings. Only {', '.join(allowed)} may change on a resume."
+        )
+    return reference
+
+
+def _leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(tree, Mapping):
+        return {prefix: tree}
+    leaves: dict[str, Any] = {}
+    for key, value in tree.items():
+        leaves.update(_leaves(value, f"{prefix}.{key}" if prefix else str(key)))
+    return leaves
