@@ -119,6 +119,8 @@ def test_a_resume_with_another_algorithm_is_refused(trainer, tmp_path):
     trainer.train(_config("preset=smoke", "time_limit_minutes=0"), tmp_path)
     with pytest.raises(ValueError, match=r"algorithm='vdn' \(the run: algorithm='lan'\)"):
         trainer.train(_config("preset=smoke", "algorithm=vdn", f"resume={tmp_path}"), tmp_path)
+    with pytest.raises(ValueError, match=r"env.map='nowhere' \(the run: env.map='3m'\)"):  # before the env exists
+        trainer.train(_config("preset=smoke", "env.map=nowhere", f"resume={tmp_path}"), tmp_path)
 
 
 def test_docs_python_snippets_run(tmp_path, monkeypatch):

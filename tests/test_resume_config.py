@@ -28,7 +28,8 @@ def test_the_budget_limits_and_logging_may_change(tmp_path):
     resumed = _cfg(resume=str(tmp_path), time_limit_minutes=300, collector__total_frames=5000,
                    logger__backends=["csv", "wandb"], logger__wandb__mode="disabled")
     assert check_resume_config(resumed, tmp_path) == tmp_path / RUN_CONFIG_FILENAME
-    assert {"resume", "time_limit_minutes", "collector.total_frames", "logger"} <= set(RESUME_MAY_CHANGE)
+    assert {"resume", "time_limit_minutes", "collector.total_frames", "logger", "checkpoint_every"} <= set(
+        RESUME_MAY_CHANGE)
 
 
 @pytest.mark.parametrize("key, value", [("wae__lr", 1e-4), ("wae__hidden", [64]), ("collector__steps", 16),
@@ -54,7 +55,8 @@ def test_extra_allowed_keys_and_keys_one_side_lacks(tmp_path):
 
 
 def test_older_runs_compare_with_their_csv_config_and_bare_directories_with_nothing(tmp_path):
-    assert check_resume_config(_cfg(wae__lr=0.5), tmp_path) is None
+    with pytest.warns(UserWarning, match="cannot be compared"):
+        assert check_resume_config(_cfg(wae__lr=0.5), tmp_path) is None
     save_config(_cfg(), tmp_path / "logs")
     assert check_resume_config(_cfg(), tmp_path) == tmp_path / "logs" / "config.yaml"
     with pytest.raises(ValueError, match="wae.lr"):

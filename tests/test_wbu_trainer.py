@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from conftest import REPO_ROOT, bench_module, compose_config, script_module
-from torchrl_statebelief.experiment import read_scalars
+from torchrl_statebelief.experiment import load_checkpoint, read_scalars
 
 pytest.importorskip("popgym")
 
@@ -302,8 +302,10 @@ def test_a_time_limited_seed_continues_to_its_budget_and_its_record_is_replaced(
     assert spent == cut                                      # a spent limit: nothing resumed, nothing rewritten
     assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=0"]) == []
     assert bench.can_continue(run_dir, ["time_limit_minutes=null"])
+    trained_s = load_checkpoint(run_dir / "checkpoint.pt", restore_rng=False)["counters"]["elapsed"]
     done = trainer.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={run_dir}"), run_dir)
-    assert done["frames"] == 480 and not done["stopped_early"] and done["elapsed_s"] > cut["elapsed_s"]
+    # the clock goes on from the checkpoint's (the cut run's summary also counts its final evaluation and plot)
+    assert done["frames"] == 480 and not done["stopped_early"] and done["elapsed_s"] > trained_s
     assert not bench.can_continue(run_dir, ["time_limit_minutes=null"])
     assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=null"]) == [first]
     record = json.loads(first.read_text())
@@ -320,9 +322,20 @@ def test_a_resume_that_would_change_the_runs_settings_is_refused_before_anything
     with pytest.raises(ValueError, match=r"a2c.entropy_coef=0.001 \(the run: a2c.entropy_coef=0.01\)"):
         trainer.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={tmp_path}"), tmp_path)
     assert {name: (tmp_path / name).stat().st_mtime_ns for name in written} == written
-    done = trainer.train(_config(*started, f"resume={tmp_path}"), tmp_path)   # the same overrides continue it
+    with pytest.raises(ValueError, match=r"env.num_envs=0 \(the run: env.num_envs="):  # before check_config's error
+        trainer.train(_config(*started, "env.num_envs=0", f"resume={tmp_path}"), tmp_path)
+    assert {name: (tmp_path / name).stat().st_mtime_ns for name in written} == written
+    allowed = ("num_threads=2", "checkpoint_every=1000", "log_every=7", "logger.backends=[csv]")
+    done = trainer.train(_config(*started, *allowed, f"resume={tmp_path}"), tmp_path)  # the run's own settings
     assert done["frames"] > cut["frames"]
     assert (tmp_path / "run_config.yaml").read_text() == first_start         # a resume never rewrites it
+
+
+def test_a_run_older_than_run_config_is_compared_with_its_logged_config(trainer, tmp_path):
+    trainer.train(_config("preset=smoke", "algorithm=r_a2c", "seed=3", "time_limit_minutes=0"), tmp_path)
+    (tmp_path / "run_config.yaml").unlink()
+    with pytest.raises(ValueError, match=r"seed=0 \(the run: seed=3\).*logs/config.yaml"):
+        trainer.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={tmp_path}"), tmp_path)
 
 
 def test_bench_keeps_the_checkpoint_of_a_time_limited_seed_only(bench, tmp_path):

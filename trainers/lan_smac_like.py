@@ -5,7 +5,7 @@ Run from anywhere (runs go to ``runs/lan_smac_like/<timestamp>/`` under the work
     python trainers/lan_smac_like.py                        # LAN on MicroBattle 3m, < 15 min on 2 CPU cores
     python trainers/lan_smac_like.py preset=paper env.map=5m_vs_6m algorithm=qmix seed=3 logger=wandb
     python trainers/lan_smac_like.py env=checkers algorithm=vdn
-    python trainers/lan_smac_like.py resume=runs/lan_smac_like/<timestamp>
+    python trainers/lan_smac_like.py <the run's overrides> resume=runs/lan_smac_like/<timestamp>
 
 The protocol is PyMARL's (thesis Table 3.2): a TorchRL ``Collector`` steps ``env.num_envs``
 battles with an ε-greedy policy over the legal actions; an
@@ -19,6 +19,9 @@ Resuming restores the networks, targets, optimizer, replay buffer, ε, counters,
 the episodes that were running when the checkpoint was written are dropped and the battles start
 afresh (a collector's in-flight env state is not checkpointed). A run ends with ``summary.json`` (what the last line
 prints); a resume whose frame budget or time limit is already spent returns that summary and changes nothing.
+A resume takes the overrides the run was started with: one that would change any setting but the budget, time limit,
+threads, device, logging or checkpoint cadence is refused before anything is built (see
+:mod:`torchrl_statebelief.experiment.resume`).
 """
 
 from __future__ import annotations
@@ -219,6 +222,9 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     if cfg.get("reuse_freed_memory", True):
         reuse_freed_memory()
     run_dir = Path(run_dir) if run_dir is not None else run_directory("lan_smac_like")
+    checkpoint_path = resolve_resume_path(cfg.resume) if cfg.resume else None
+    if checkpoint_path is not None:
+        check_resume_config(cfg, checkpoint_path.parent)
     seed_everything(int(cfg.seed))
 
     base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=int(cfg.seed))
@@ -249,9 +255,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     counters = {"frames": 0, "updates": 0, "episodes": 0, "credit": 0.0, "next_eval": 0, "next_log": 0,
                 "next_checkpoint": int(cfg.checkpoint_every), "elapsed": 0.0, "starts": 0}
     logger_state = None
-    if cfg.resume:
-        checkpoint_path = resolve_resume_path(cfg.resume)
-        check_resume_config(cfg, checkpoint_path.parent)
+    if checkpoint_path is not None:
         saved = load_checkpoint(checkpoint_path, loss=loss, optim=optim, buffer=buffer, egreedy=egreedy)
         counters.update(saved["counters"])
         logger_state = saved["logger"]
@@ -266,7 +270,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         seed = int(cfg.seed) + 7919 * counters["starts"]
         base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=seed)
         env = transformed(base, agent)
-    if not cfg.resume:
+    if checkpoint_path is None:
         save_run_config(cfg, run_dir)
     logger = make_logger(cfg, log_dir=run_dir, state=logger_state)
     total = int(cfg.collector.total_frames)

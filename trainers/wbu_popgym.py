@@ -6,7 +6,7 @@ Run from anywhere (runs go to ``runs/wbu_popgym/<timestamp>/`` under the working
     python trainers/wbu_popgym.py algorithm=r_a2c                  # the GRU A2C baseline, same budget
     python trainers/wbu_popgym.py preset=paper env=position_only_cartpole seed=3 logger=wandb
     python trainers/wbu_popgym.py env=space_invaders preset=paper  # POMinAtar, 2M steps
-    python trainers/wbu_popgym.py resume=runs/wbu_popgym/<timestamp>
+    python trainers/wbu_popgym.py <the run's overrides> resume=runs/wbu_popgym/<timestamp>
 
 Environments (``configs/wbu/env/``): ``repeat_previous``, ``position_only_cartpole``,
 ``noisy_position_only_cartpole`` (POPGym, extra ``popgym``), ``space_invaders``,
@@ -443,9 +443,12 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     Raises:
         ValueError: a bad config (see :func:`check_config`).
     """
+    run_dir = Path(run_dir) if run_dir is not None else run_directory("wbu_popgym")
+    checkpoint_path = resolve_resume_path(cfg.resume) if cfg.resume else None
+    if checkpoint_path is not None:
+        check_resume_config(cfg, checkpoint_path.parent)
     check_config(cfg)
     torch.set_num_threads(int(cfg.num_threads))
-    run_dir = Path(run_dir) if run_dir is not None else run_directory("wbu_popgym")
     seed_everything(int(cfg.seed))
     num_envs = int(cfg.env.num_envs)
 
@@ -465,9 +468,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     state_targets: dict[str, Any] = {**agent.modules(), **{f"optim_{k}": v for k, v in agent.optimizers.items()}}
     if buffer is not None:
         state_targets["buffer"] = buffer
-    if cfg.resume:
-        checkpoint_path = resolve_resume_path(cfg.resume)
-        check_resume_config(cfg, checkpoint_path.parent)
+    if checkpoint_path is not None:
         saved = load_checkpoint(checkpoint_path, **state_targets)
         counters.update(saved["counters"])
         logger_state = saved["logger"]
@@ -481,7 +482,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         base = make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + 7919 * counters["starts"])
     env = transformed(base, agent)
     eval_env = transformed(make_base_env(cfg, num_envs=int(cfg.eval.num_envs), seed=int(cfg.seed) + 10_000), agent)
-    if not cfg.resume:
+    if checkpoint_path is None:
         save_run_config(cfg, run_dir)
     logger = make_logger(cfg, log_dir=run_dir, state=logger_state)
 

@@ -5,8 +5,8 @@
 therefore writes the config of a run's first start to ``<run_dir>/run_config.yaml`` once
 (:func:`save_run_config`; resumes never rewrite it) and, before it restores a checkpoint, compares the
 resuming config with it (:func:`check_resume_config`). Only the keys of :data:`RESUME_MAY_CHANGE` (the
-resume itself, the frame budget, the time limit, threads, device, logging, the crash hook of the tests) may
-differ. A run from before this file existed is compared with its ``logs/config.yaml`` (the config of its
+resume itself, the frame budget, the time limit, threads, device, logging and checkpoint cadence, the crash hook
+of the tests) may differ. A run from before this file existed is compared with its ``logs/config.yaml`` (the config of its
 latest start).
 
 Examples:
@@ -25,6 +25,7 @@ Examples:
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -46,10 +47,14 @@ RESUME_MAY_CHANGE = (
     "time_limit_minutes",
     "crash_at_frames",
     "num_threads",
+    "reuse_freed_memory",
     "device",
     "logger",
+    "log_every",
+    "checkpoint_every",
 )
-"""Config keys (and sections) a resume may set to other values than the run's first start."""
+"""Config keys (and sections) a resume may set to other values than the run's first start: what bounds, paces,
+logs or saves the training without changing what it computes."""
 
 
 def save_run_config(cfg: DictConfig | Mapping[str, Any], run_dir: str | os.PathLike[str]) -> Path:
@@ -77,7 +82,7 @@ def check_resume_config(
 
     Returns:
         The file compared against: ``run_config.yaml``, else the older runs' ``logs/config.yaml``; ``None``
-        when the run directory has neither (nothing to compare).
+        (with a warning) when the run directory has neither, e.g. a checkpoint copied out of its run.
 
     Raises:
         ValueError: some key differs; the message lists each with both values.
@@ -86,6 +91,9 @@ def check_resume_config(
     reference = next((path for path in (run_dir / RUN_CONFIG_FILENAME, run_dir / CSV_SUBDIR / "config.yaml")
                       if path.is_file()), None)
     if reference is None:
+        warnings.warn(f"resume=...: {str(run_dir)!r} holds neither {RUN_CONFIG_FILENAME} nor "
+                      f"{CSV_SUBDIR}/config.yaml, so the resumed settings cannot be compared with the run's own.",
+                      stacklevel=2)
         return None
     saved = _leaves(OmegaConf.to_container(OmegaConf.load(reference), resolve=True))
     given = _leaves(config_to_dict(cfg))
