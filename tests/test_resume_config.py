@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import pytest
+import torch
 from omegaconf import OmegaConf
 
 from torchrl_statebelief.experiment import (
     RESUME_MAY_CHANGE,
     RUN_CONFIG_FILENAME,
     check_resume_config,
+    restore_run,
+    save_checkpoint,
     save_config,
     save_run_config,
+    write_run_summary,
 )
 
 
@@ -63,3 +67,19 @@ def test_older_runs_compare_with_their_csv_config_and_bare_directories_with_noth
         check_resume_config(_cfg(wae__lr=0.5), tmp_path)
     save_run_config(_cfg(wae__lr=0.5), tmp_path)                   # the first start's config wins over the log's
     assert check_resume_config(_cfg(wae__lr=0.5), tmp_path) == tmp_path / RUN_CONFIG_FILENAME
+
+
+def test_restore_run_loads_the_targets_and_counts_a_start_only_when_training_is_left(tmp_path):
+    net = torch.nn.Linear(2, 1)
+    save_checkpoint(tmp_path / "checkpoint.pt", net=net, logger={"step": 7},
+                    counters={"frames": 1000, "elapsed": 90.0, "starts": 2})
+    write_run_summary(tmp_path, {"frames": 1000})
+    fresh, counters = torch.nn.Linear(2, 1), {"frames": 0, "elapsed": 0.0, "starts": 0, "episodes": 0}
+    logger_state, spent = restore_run(_cfg(collector__total_frames=5000, time_limit_minutes=None),
+                                      tmp_path / "checkpoint.pt", counters, net=fresh)
+    assert torch.equal(fresh.weight, net.weight) and logger_state == {"step": 7} and spent is None
+    assert counters == {"frames": 1000, "elapsed": 90.0, "starts": 3, "episodes": 0}
+    counters = {"frames": 0, "elapsed": 0.0, "starts": 0}
+    _, spent = restore_run(_cfg(collector__total_frames=5000, time_limit_minutes=1.5), tmp_path / "checkpoint.pt",
+                           counters, net=fresh)                 # 90 s trained: a 1.5-minute limit is spent
+    assert spent == {"frames": 1000} and counters["starts"] == 2

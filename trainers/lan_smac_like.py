@@ -45,16 +45,15 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import (
     CHECKPOINT_FILENAME,
     check_resume_config,
-    load_checkpoint,
     make_logger,
     plot_learning_curves,
     progress_bar,
     resolve_resume_path,
+    restore_run,
     run_directory,
     save_checkpoint,
     save_run_config,
     seed_everything,
-    spent_run_summary,
     write_run_summary,
 )
 from torchrl_statebelief.experiment.episodes import (
@@ -256,16 +255,12 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
                 "next_checkpoint": int(cfg.checkpoint_every), "elapsed": 0.0, "starts": 0}
     logger_state = None
     if checkpoint_path is not None:
-        saved = load_checkpoint(checkpoint_path, loss=loss, optim=optim, buffer=buffer, egreedy=egreedy)
-        counters.update(saved["counters"])
-        logger_state = saved["logger"]
+        logger_state, spent = restore_run(cfg, checkpoint_path, counters, loss=loss, optim=optim, buffer=buffer,
+                                          egreedy=egreedy)
         run_dir = checkpoint_path.parent
-        spent = spent_run_summary(run_dir, frames=counters["frames"], total_frames=int(cfg.collector.total_frames),
-                                  elapsed_s=counters["elapsed"], time_limit_minutes=cfg.get("time_limit_minutes"))
         if spent is not None:
             print(f"RUN_DIR={run_dir}")
             return spent
-        counters["starts"] += 1
         # the battles restart: fresh envs, seeded apart from the first start
         seed = int(cfg.seed) + 7919 * counters["starts"]
         base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=seed)

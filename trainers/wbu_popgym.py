@@ -81,17 +81,16 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import (
     CHECKPOINT_FILENAME,
     check_resume_config,
-    load_checkpoint,
     make_logger,
     plot_learning_curves,
     progress_bar,
     read_scalars,
     resolve_resume_path,
+    restore_run,
     run_directory,
     save_checkpoint,
     save_run_config,
     seed_everything,
-    spent_run_summary,
     write_run_summary,
 )
 from torchrl_statebelief.experiment.evaluation import evaluate_greedy
@@ -469,16 +468,11 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     if buffer is not None:
         state_targets["buffer"] = buffer
     if checkpoint_path is not None:
-        saved = load_checkpoint(checkpoint_path, **state_targets)
-        counters.update(saved["counters"])
-        logger_state = saved["logger"]
+        logger_state, spent = restore_run(cfg, checkpoint_path, counters, **state_targets)
         run_dir = checkpoint_path.parent
-        spent = spent_run_summary(run_dir, frames=counters["frames"], total_frames=int(cfg.collector.total_frames),
-                                  elapsed_s=counters["elapsed"], time_limit_minutes=cfg.get("time_limit_minutes"))
         if spent is not None:
             print(f"RUN_DIR={run_dir}")
             return spent
-        counters["starts"] += 1
         base = make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + 7919 * counters["starts"])
     env = transformed(base, agent)
     eval_env = transformed(make_base_env(cfg, num_envs=int(cfg.eval.num_envs), seed=int(cfg.seed) + 10_000), agent)

@@ -27,6 +27,7 @@ from torchrl_statebelief.experiment.resume import (
     RESUME_MAY_CHANGE,
     RUN_CONFIG_FILENAME,
     check_resume_config,
+    restore_run,
     save_run_config,
 )
 from torchrl_statebelief.experiment.run_summary import SUMMARY_FILENAME, spent_run_summary, write_run_summary
@@ -49,6 +50,7 @@ __all__ = [
     "progress_bar",
     "read_scalars",
     "resolve_resume_path",
+    "restore_run",
     "run_directory",
     "save_checkpoint",
     "save_config",

@@ -32,11 +32,12 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_statebelief.experiment.checkpoint import load_checkpoint
 from torchrl_statebelief.experiment.config import config_to_dict
 from torchrl_statebelief.experiment.loggers import CSV_SUBDIR
-from torchrl_statebelief.experiment.run_summary import write_text_atomic
+from torchrl_statebelief.experiment.run_summary import spent_run_summary, write_text_atomic
 
-__all__ = ["RESUME_MAY_CHANGE", "RUN_CONFIG_FILENAME", "check_resume_config", "save_run_config"]
+__all__ = ["RESUME_MAY_CHANGE", "RUN_CONFIG_FILENAME", "check_resume_config", "restore_run", "save_run_config"]
 
 RUN_CONFIG_FILENAME = "run_config.yaml"
 """The config of a run's first start, in its run directory."""
@@ -108,6 +109,33 @@ def check_resume_config(
             f"train with other settings. Only {', '.join(allowed)} may change on a resume."
         )
     return reference
+
+
+def restore_run(
+    cfg: DictConfig | Mapping[str, Any],
+    checkpoint_path: str | os.PathLike[str],
+    counters: dict[str, Any],
+    /,
+    **targets: Any,
+) -> tuple[Any, dict[str, Any] | None]:
+    """Restores a resumed run from its checkpoint: ``targets`` in place, ``counters`` updated from the saved ones.
+
+    The trainers' checkpoints hold ``counters`` (with ``frames``, ``elapsed`` in seconds and ``starts``) and
+    ``logger`` (the logger's state) beside the ``targets``. A run with training left (see
+    :func:`~torchrl_statebelief.experiment.run_summary.spent_run_summary`, against ``cfg.collector.total_frames``
+    and ``cfg.time_limit_minutes``) counts one more start in ``counters["starts"]``.
+
+    Returns:
+        The logger's saved state, and the run's summary when it has nothing left to train (else ``None``).
+    """
+    saved = load_checkpoint(checkpoint_path, **targets)
+    counters.update(saved["counters"])
+    spent = spent_run_summary(Path(checkpoint_path).parent, frames=counters["frames"],
+                              total_frames=int(cfg["collector"]["total_frames"]), elapsed_s=counters["elapsed"],
+                              time_limit_minutes=cfg.get("time_limit_minutes"))
+    if spent is None:
+        counters["starts"] += 1
+    return saved["logger"], spent
 
 
 def _leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
