@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -289,12 +291,11 @@ def test_target_parameters_stay_fixed_until_the_updater_runs():
 def test_missing_entries_raise_naming_the_key():
     td = _episode_batch()
     loss = _lan()
-    with pytest.raises(KeyError, match="reward"):
-        loss(td.exclude(("next", "reward")))
-    with pytest.raises(KeyError, match="action"):
-        loss(td.exclude(("agents", "action")))
-    with pytest.raises(KeyError, match="action_mask"):
-        loss(td.exclude(("next", "agents", "action_mask"), ("agents", "action_mask")))
+    cases = [([("next", "reward")], ("next", "reward")), ([("agents", "action")], ("agents", "action")),
+             ([("next", "agents", "action_mask"), ("agents", "action_mask")], ("agents", "action_mask"))]
+    for excluded, named in cases:
+        with pytest.raises(KeyError, match=re.escape(f"has no entry {named}")):
+            loss(td.exclude(*excluded))
 
 
 def test_set_keys_and_options_are_validated():
