@@ -115,6 +115,20 @@ def test_make_mpe2_spread_wiring_with_a_stand_in_package(monkeypatch):
 
 
 @pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested")
+def test_make_mpe2_spread_takes_the_newest_scenario_version(monkeypatch):
+    calls: list[dict] = []
+    fake = _fake_mpe2(calls)
+    fake.simple_spread_v4 = types.SimpleNamespace(parallel_env=lambda **kwargs: calls.append({"v4": kwargs}) or
+                                                  fake.simple_spread_v3.parallel_env(**kwargs))
+    monkeypatch.setitem(sys.modules, "mpe2", fake)
+    adapters.make_mpe2_spread(n_agents=2, max_cycles=3)
+    assert "v4" in calls[0] and calls[1]["N"] == 2
+    del fake.simple_spread_v3, fake.simple_spread_v4
+    with pytest.raises(ImportError, match="simple_spread_v4"):
+        adapters.make_mpe2_spread(n_agents=2)
+
+
+@pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested")
 def test_make_mpe2_spread_with_mpe2():
     pytest.importorskip("mpe2")
     from torchrl.envs.utils import check_env_specs

@@ -26,9 +26,11 @@ root dones, while ``SMACv2Env`` writes a root team reward like the library's env
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -63,7 +65,10 @@ def make_mpe2_spread(
     seed: int | None = None,
     **scenario_kwargs: Any,
 ) -> PettingZooWrapper:
-    """MPE's ``simple_spread_v3`` (``mpe2``) as a TorchRL env with the global ``"state"``.
+    """MPE's Simple Spread (``mpe2``) as a TorchRL env with the global ``"state"``.
+
+    The newest scenario version ``mpe2`` ships is used: ``simple_spread_v4`` (``mpe2`` ≥ 1.2; success on the final
+    cycle ends the episode as a termination, not a truncation), else ``simple_spread_v3``.
 
     Keyword Args:
         n_agents: ``N``, the number of agents and landmarks. Defaults to 3.
@@ -95,7 +100,7 @@ def make_mpe2_spread(
         ...     assert env.reset()["state"].shape == (54,)
     """
     try:
-        from mpe2 import simple_spread_v3
+        import mpe2
     except ImportError as error:
         raise ImportError(
             "make_mpe2_spread needs the `mpe2` package (MPE left PettingZoo in 1.26); install the "
@@ -103,7 +108,8 @@ def make_mpe2_spread(
         ) from error
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
-    parallel = simple_spread_v3.parallel_env(
+    simple_spread = _newest_module(mpe2, ("simple_spread_v4", "simple_spread_v3"))
+    parallel = simple_spread.parallel_env(
         N=n_agents,
         local_ratio=local_ratio,
         max_cycles=max_cycles,
@@ -119,6 +125,20 @@ def make_mpe2_spread(
         device=device,
     )
     return env
+
+
+def _newest_module(package: ModuleType, names: tuple[str, ...]) -> ModuleType:
+    """The first of ``package``'s submodules ``names`` that it has (a missing dependency inside one still raises)."""
+    for name in names:
+        if hasattr(package, name):
+            return getattr(package, name)
+        try:
+            return importlib.import_module(f"{package.__name__}.{name}")
+        except ModuleNotFoundError as error:
+            if error.name not in (package.__name__, f"{package.__name__}.{name}"):
+                raise
+    raise ImportError(f"{package.__name__} {getattr(package, '__version__', '')} has none of {list(names)}; "
+                      f"install a release that does: {MPE_INSTALL_HINT}.")
 
 
 def _sc2_path() -> Path:
