@@ -301,10 +301,11 @@ class LocalAdvantageNetwork(TensorDictSequential):
         """The :class:`MultiAgentGRU` inside."""
         return self.module[1]
 
-    def make_tensordict_primer(self):
+    def make_tensordict_primer(self, *, reset_key: NestedKey | None = None):
         """A :class:`~torchrl.envs.TensorDictPrimer` for the carried hidden state and previous action.
 
-        Append it (after an :class:`~torchrl.envs.InitTracker`) to the env the policy collects from.
+        Append it (after an :class:`~torchrl.envs.InitTracker`) to the env the policy collects from. An env with
+        several reset entries (TorchRL's ``PettingZooWrapper``) needs ``reset_key="_reset"``.
 
         Examples:
             >>> net = LocalAdvantageNetwork(6, 4, n_agents=3)
@@ -317,6 +318,7 @@ class LocalAdvantageNetwork(TensorDictSequential):
                 self.prev_action_key: (self.n_agents, self.n_actions),
             },
             self.n_agents,
+            reset_key=reset_key,
         )
 
 

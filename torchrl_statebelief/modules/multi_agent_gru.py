@@ -76,8 +76,11 @@ def set_with_groups(tensordict: TensorDictBase, key: NestedKey, value: torch.Ten
     parent.set(key[-1], value)
 
 
-def agent_primer(entries: dict[NestedKey, tuple[int, ...]], n_agents: int):
+def agent_primer(entries: dict[NestedKey, tuple[int, ...]], n_agents: int, *, reset_key: NestedKey | None = None):
     """A :class:`~torchrl.envs.TensorDictPrimer` for per-agent entries ``{key: (n_agents, *features)}``.
+
+    ``reset_key`` names the env's reset entry where it has several (TorchRL's ``PettingZooWrapper`` has a root
+    ``"_reset"`` and one per group): ``"_reset"`` resets the entries when the whole env resets.
 
     Nested keys get group composites of shape ``(n_agents,)``, so that the env's specs (and the
     tensordicts collectors pre-allocate from them) keep the agent dimension of the group: a primer
@@ -100,7 +103,7 @@ def agent_primer(entries: dict[NestedKey, tuple[int, ...]], n_agents: int):
                 parent[name] = Composite(shape=(n_agents,))
             parent = parent[name]
         parent[key[-1]] = Unbounded(shape=tuple(shape))
-    return TensorDictPrimer(root, expand_specs=True)
+    return TensorDictPrimer(root, expand_specs=True, reset_key=reset_key)
 
 
 def _as_key(key: NestedKey) -> NestedKey:
@@ -204,18 +207,18 @@ class MultiAgentGRU(TensorDictModuleBase):
         mode = recurrent_mode()
         return self.default_recurrent_mode if mode is None else bool(mode)
 
-    def make_tensordict_primer(self):
+    def make_tensordict_primer(self, *, reset_key: NestedKey | None = None):
         """A :class:`~torchrl.envs.TensorDictPrimer` registering the hidden state in an env.
 
         Append it to a :class:`~torchrl.envs.TransformedEnv` (with an
         :class:`~torchrl.envs.InitTracker`) so the hidden state starts at zero and travels from
-        step to step in collectors.
+        step to step in collectors. ``reset_key``: see :func:`agent_primer`.
 
         Examples:
             >>> MultiAgentGRU(4, 8, n_agents=3).make_tensordict_primer().primers["agents", "hidden"].shape
             torch.Size([3, 8])
         """
-        return agent_primer({self.in_keys[1]: (self.n_agents, self.hidden_size)}, self.n_agents)
+        return agent_primer({self.in_keys[1]: (self.n_agents, self.hidden_size)}, self.n_agents, reset_key=reset_key)
 
     def _run(self, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
         """GRU over ``x [M, T, N, F]`` from ``h0 [M, N, H]``; returns ``[M, T, N, H]``."""
