@@ -298,6 +298,26 @@ def test_missing_entries_raise_naming_the_key():
             loss(td.exclude(*excluded))
 
 
+def test_action_mask_and_padding_mask_can_be_switched_off():
+    td = _episode_batch()
+    everything_legal = td.clone()
+    everything_legal["agents", "action_mask"].fill_(True)
+    everything_legal["next", "agents", "action_mask"].fill_(True)
+    everything_valid = td.clone()
+    everything_valid["collector", "mask"].fill_(True)
+    loss = _lan()
+    loss.set_keys(action_mask=None)                       # not TorchRL's "back to the default": no mask at all
+    assert loss.tensor_keys.action_mask is None
+    without_masks = td.exclude(("agents", "action_mask"), ("next", "agents", "action_mask"))
+    assert loss(without_masks)["loss_td"].item() == pytest.approx(_lan()(everything_legal)["loss_td"].item())
+    loss = _lan()
+    loss.set_keys(mask=None)
+    assert loss(td.exclude(("collector", "mask")))["loss_td"].item() == pytest.approx(
+        _lan()(everything_valid)["loss_td"].item())
+    loss.set_keys(reward=None)                            # other keys keep TorchRL's meaning
+    assert loss.tensor_keys.reward == "reward" and loss.tensor_keys.mask is None
+
+
 def test_set_keys_and_options_are_validated():
     td = _episode_batch()
     renamed = td.clone()

@@ -123,6 +123,16 @@ def test_a_resume_with_another_algorithm_is_refused(trainer, tmp_path):
         trainer.train(_config("preset=smoke", "env.map=nowhere", f"resume={tmp_path}"), tmp_path)
 
 
+@pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested")
+def test_docs_pettingzoo_snippet_runs(tmp_path, monkeypatch):
+    pytest.importorskip("mpe2")
+    monkeypatch.chdir(tmp_path)
+    (block,) = re.findall(r"```python mpe2\n(.*?)```", (REPO_ROOT / "docs" / "lan.md").read_text(), flags=re.DOTALL)
+    namespace: dict = {}
+    exec(compile(block, "docs/lan.md", "exec"), namespace)
+    assert namespace["out"]["loss_td"].ndim == 0 and namespace["loss"].tensor_keys.action_mask is None
+
+
 def test_docs_python_snippets_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     text = (REPO_ROOT / "docs" / "lan.md").read_text()

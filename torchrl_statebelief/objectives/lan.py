@@ -34,7 +34,7 @@ from torchrl.objectives.utils import ValueEstimators, distance_loss
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.multi_agent_gru import AGENT_HISTORY
 
-__all__ = ["LANLoss", "PADDING_MASK"]
+__all__ = ["LANLoss", "OptionalKeysLoss", "PADDING_MASK"]
 
 PADDING_MASK = ("collector", "mask")
 """Default validity-mask key: ``True`` on real steps, ``False`` on padding (TorchRL's collector name)."""
@@ -194,7 +194,24 @@ def split_time(value: torch.Tensor, time_dim: int, steps: int) -> tuple[torch.Te
     return value.narrow(time_dim, 0, steps), value.narrow(time_dim, 1, steps)
 
 
-class LANLoss(LossModule):
+class OptionalKeysLoss(LossModule):
+    """A :class:`~torchrl.objectives.LossModule` whose ``action_mask`` and padding ``mask`` keys can be switched off.
+
+    TorchRL's ``set_keys(name=None)`` restores a key's default. For these two keys ``None`` means "not in the data":
+    every action is legal (an env without action masks, such as MPE) or every step is valid (unpadded batches).
+    """
+
+    OPTIONAL_KEYS = ("action_mask", "mask")
+
+    def set_keys(self, **kwargs) -> None:
+        """As :meth:`LossModule.set_keys`; ``action_mask=None`` / ``mask=None`` stop the loss reading that entry."""
+        switched_off = [name for name in self.OPTIONAL_KEYS if name in kwargs and kwargs[name] is None]
+        super().set_keys(**kwargs)
+        for name in switched_off:
+            setattr(self.tensor_keys, name, None)
+
+
+class LANLoss(OptionalKeysLoss):
     """The LAN loss: DQN on each agent's proxy ``Q̃_i = V + A_i`` with the Eq. 3.7 target.
 
     Args:
@@ -268,10 +285,12 @@ class LANLoss(LossModule):
             state_value: the centralized value. Defaults to ``"state_value"``.
             agent_features: the τ_i the value reads. Defaults to ``("agents", "history")``.
             action: the agents' actions. Defaults to ``("agents", "action")``.
-            action_mask: legal actions (read at the next step). Defaults to ``("agents", "action_mask")``.
+            action_mask: legal actions (read at the next step). Defaults to ``("agents", "action_mask")``;
+                ``set_keys(action_mask=None)``: every action is legal.
             reward: the team reward, under ``"next"``. Defaults to ``"reward"``.
             terminated: the termination flag, under ``"next"``. Defaults to ``"terminated"``.
-            mask: the padding mask. Defaults to ``("collector", "mask")``.
+            mask: the padding mask. Defaults to ``("collector", "mask")``; ``set_keys(mask=None)``: every step
+                is valid.
         """
 
         advantage: NestedKey = keys.AGENT_ADVANTAGE

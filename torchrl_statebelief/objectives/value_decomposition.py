@@ -23,12 +23,12 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.modules.tensordict_module.rnn import set_recurrent_mode
-from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.objectives.lan import (
     PADDING_MASK,
+    OptionalKeysLoss,
     _check_action_space,
     _check_loss_function,
     chosen_values,
@@ -94,7 +94,7 @@ def make_mixer(
     return TensorDictModule(mixer, in_keys=[local_value_key, state_key], out_keys=[out_key])
 
 
-class ValueDecompositionLoss(LossModule):
+class ValueDecompositionLoss(OptionalKeysLoss):
     """Double-Q TD loss for IQL (no mixer), VDN and QMIX on episode sequences with a padding mask.
 
     Args:
