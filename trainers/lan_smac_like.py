@@ -44,11 +44,10 @@ from torchrl.objectives import HardUpdate
 from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import (
     CHECKPOINT_FILENAME,
-    check_resume_config,
+    checked_resume_path,
     make_logger,
     plot_learning_curves,
     progress_bar,
-    resolve_resume_path,
     restore_run,
     run_directory,
     save_checkpoint,
@@ -221,9 +220,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     if cfg.get("reuse_freed_memory", True):
         reuse_freed_memory()
     run_dir = Path(run_dir) if run_dir is not None else run_directory("lan_smac_like")
-    checkpoint_path = resolve_resume_path(cfg.resume) if cfg.resume else None
-    if checkpoint_path is not None:
-        check_resume_config(cfg, checkpoint_path.parent)
+    checkpoint_path = checked_resume_path(cfg)
     seed_everything(int(cfg.seed))
 
     base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=int(cfg.seed))
@@ -265,7 +262,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         seed = int(cfg.seed) + 7919 * counters["starts"]
         base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=seed)
         env = transformed(base, agent)
-    if checkpoint_path is None:
+    else:
         save_run_config(cfg, run_dir)
     logger = make_logger(cfg, log_dir=run_dir, state=logger_state)
     total = int(cfg.collector.total_frames)

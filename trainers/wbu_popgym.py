@@ -80,12 +80,11 @@ from torchrl.objectives.value import GAE
 from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import (
     CHECKPOINT_FILENAME,
-    check_resume_config,
+    checked_resume_path,
     make_logger,
     plot_learning_curves,
     progress_bar,
     read_scalars,
-    resolve_resume_path,
     restore_run,
     run_directory,
     save_checkpoint,
@@ -443,9 +442,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         ValueError: a bad config (see :func:`check_config`).
     """
     run_dir = Path(run_dir) if run_dir is not None else run_directory("wbu_popgym")
-    checkpoint_path = resolve_resume_path(cfg.resume) if cfg.resume else None
-    if checkpoint_path is not None:
-        check_resume_config(cfg, checkpoint_path.parent)
+    checkpoint_path = checked_resume_path(cfg)
     check_config(cfg)
     torch.set_num_threads(int(cfg.num_threads))
     seed_everything(int(cfg.seed))

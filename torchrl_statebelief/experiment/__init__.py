@@ -27,6 +27,7 @@ from torchrl_statebelief.experiment.resume import (
     RESUME_MAY_CHANGE,
     RUN_CONFIG_FILENAME,
     check_resume_config,
+    checked_resume_path,
     restore_run,
     save_run_config,
 )
@@ -42,6 +43,7 @@ __all__ = [
     "SUMMARY_FILENAME",
     "MultiLogger",
     "check_resume_config",
+    "checked_resume_path",
     "config_to_dict",
     "is_quiet",
     "load_checkpoint",

@@ -33,11 +33,12 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_statebelief.experiment.checkpoint import load_checkpoint
-from torchrl_statebelief.experiment.config import config_to_dict
+from torchrl_statebelief.experiment.config import config_to_dict, resolve_resume_path
 from torchrl_statebelief.experiment.loggers import CSV_SUBDIR
 from torchrl_statebelief.experiment.run_summary import spent_run_summary, write_text_atomic
 
-__all__ = ["RESUME_MAY_CHANGE", "RUN_CONFIG_FILENAME", "check_resume_config", "restore_run", "save_run_config"]
+__all__ = ["RESUME_MAY_CHANGE", "RUN_CONFIG_FILENAME", "check_resume_config", "checked_resume_path", "restore_run",
+           "save_run_config"]
 
 RUN_CONFIG_FILENAME = "run_config.yaml"
 """The config of a run's first start, in its run directory."""
@@ -96,7 +97,7 @@ def check_resume_config(
                       f"{CSV_SUBDIR}/config.yaml, so the resumed settings cannot be compared with the run's own.",
                       stacklevel=2)
         return None
-    saved = _leaves(OmegaConf.to_container(OmegaConf.load(reference), resolve=True))
+    saved = _leaves(config_to_dict(OmegaConf.load(reference)))
     given = _leaves(config_to_dict(cfg))
     allowed = tuple(may_change)
     changed = sorted(key for key in saved.keys() & given.keys()
@@ -109,6 +110,16 @@ def check_resume_config(
             f"train with other settings. Only {', '.join(allowed)} may change on a resume."
         )
     return reference
+
+
+def checked_resume_path(cfg: DictConfig | Mapping[str, Any]) -> Path | None:
+    """The checkpoint ``cfg.resume`` names, its run's config checked (:func:`check_resume_config`); ``None``
+    for a first start. Trainers call it before they build anything."""
+    if not cfg.get("resume"):
+        return None
+    checkpoint_path = resolve_resume_path(cfg["resume"])
+    check_resume_config(cfg, checkpoint_path.parent)
+    return checkpoint_path
 
 
 def restore_run(
