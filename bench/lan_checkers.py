@@ -6,7 +6,9 @@ Each seed trains ``trainers/lan_smac_like.py env=checkers preset=checkers`` (64 
 300k frames, 2 updates per episode, 600k frames; ``--overrides`` on top), then the saved model plays one greedy episode (the task is
 deterministic). The episode is replayed to attribute every eaten item to the agent standing on
 its cell, and the report gives, per run: the team return, the episode length, the apples and
-lemons each agent ate, and the final board.
+lemons each agent ate, the step at which the last item was eaten (the rest of the episode is
+spent without eating), the final board, and (in the JSON) each agent's moves and every eaten item
+with its step.
 
 The optimum (Fig. 3.6): agent 2 (+1 / −1) clears the lemons that stand between agent 1 (+10 /
 −10) and the apples, agent 1 eats all 9 apples. Since every apple's grid neighbours are lemons,
@@ -35,6 +37,8 @@ from torchrl_statebelief.envs import CheckersEnv
 
 APPLES = 9
 MIN_CLEARED_LEMONS = 3
+MOVE_LETTERS = ".NSEW"
+"""One letter per action (``CheckersEnv`` order: stop, north, south, east, west)."""
 
 
 def _decode(state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[tuple[int, int]]]:
@@ -52,12 +56,19 @@ def replay(episode: TensorDictBase) -> dict:
     eaten = {"agent1_apples": 0, "agent1_lemons": 0, "agent2_apples": 0, "agent2_lemons": 0}
     done = episode["next", keys.DONE].reshape(-1)
     steps = int(done.nonzero()[0].item()) + 1 if done.any() else episode.shape[0]
+    timeline, last_item_step = [], 0
     for t in range(steps):
         apples, lemons, _ = _decode(episode[keys.STATE][t])
         next_apples, next_lemons, cells = _decode(episode["next", keys.STATE][t])
         for agent, (row, col) in enumerate(cells, start=1):
-            eaten[f"agent{agent}_apples"] += int(apples[row, col] and not next_apples[row, col])
-            eaten[f"agent{agent}_lemons"] += int(lemons[row, col] and not next_lemons[row, col])
+            for item, before, after in (("apple", apples, next_apples), ("lemon", lemons, next_lemons)):
+                if before[row, col] and not after[row, col]:
+                    eaten[f"agent{agent}_{item}s"] += 1
+                    timeline.append(f"{t + 1}:{agent}{item[0].upper()}({row},{col})")
+                    last_item_step = t + 1
+    actions = episode[keys.AGENT_ACTION][:steps].reshape(steps, CheckersEnv.N_AGENTS)
+    moves = {f"agent{agent}_moves": "".join(MOVE_LETTERS[a] for a in actions[:, agent - 1].tolist())
+             for agent in (1, 2)}
     final_apples, final_lemons, cells = _decode(episode["next", keys.STATE][steps - 1])
     board = []
     for row in range(CheckersEnv.HEIGHT):
@@ -69,7 +80,8 @@ def replay(episode: TensorDictBase) -> dict:
     team_return = episode["next", keys.REWARD].reshape(-1)[:steps].sum().item()
     divided = eaten["agent1_apples"] == APPLES and eaten["agent1_lemons"] == 0 and eaten["agent2_apples"] == 0
     return {"return": team_return, "steps": steps, **eaten, "final_board": board, "division_of_labour": divided,
-            "return_upper_bound": APPLES * 10 - MIN_CLEARED_LEMONS - CheckersEnv.STEP_COST * steps}
+            "return_upper_bound": APPLES * 10 - MIN_CLEARED_LEMONS - CheckersEnv.STEP_COST * steps,
+            "items_eaten": timeline, "last_item_step": last_item_step, **moves}
 
 
 def _greedy_episode(trainer, run_dir: Path) -> dict:
@@ -121,16 +133,19 @@ def main() -> None:
              f"optimum (exhaustive search) is {CheckersEnv.OPTIMAL_RETURN} in {CheckersEnv.OPTIMAL_STEPS} steps.",
              "",
              "| algorithm | seed | frames | return | bound | steps | agent 1 apples / lemons | "
-             "agent 2 apples / lemons | division of labour | train min |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "agent 2 apples / lemons | last item at step | division of labour | train min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         lines.append(f"| {row['algorithm']} | {row['seed']} | {row['frames']} | {row['return']:.2f} | "
                      f"{row['return_upper_bound']:.2f} | {row['steps']} | {row['agent1_apples']} / "
                      f"{row['agent1_lemons']} | {row['agent2_apples']} / {row['agent2_lemons']} | "
-                     f"{'yes' if row['division_of_labour'] else 'no'} | {row['train_elapsed_s'] / 60:.1f} |")
+                     f"{row['last_item_step']} | {'yes' if row['division_of_labour'] else 'no'} | "
+                     f"{row['train_elapsed_s'] / 60:.1f} |")
     lines += ["", "Final boards (`1`, `2`: the agents; `A` apple, `L` lemon, `.` empty):", ""]
     for row in rows:
-        lines += [f"{row['algorithm']} seed {row['seed']}:", "", "```", *row["final_board"], "```", ""]
+        lines += [f"{row['algorithm']} seed {row['seed']}:", "", "```", *row["final_board"], "```", "",
+                  "moves (`.` stop, `N` `S` `E` `W`): agent 1 `" + row["agent1_moves"] + "`, agent 2 `"
+                  + row["agent2_moves"] + "`", ""]
     args.output.with_suffix(".md").write_text("\n".join(lines))
     print("\n".join(lines))
 

@@ -39,3 +39,5 @@ def test_replay_credits_each_item_to_the_agent_on_its_cell(bench):
     assert result["final_board"][0][5] == "L" and result["final_board"][0][4] == "A"
     assert not result["division_of_labour"]
     assert result["return_upper_bound"] == pytest.approx(90 - 3 - 0.02)
+    assert result["items_eaten"] == ["1:2L(2,5)", "2:1A(1,5)"] and result["last_item_step"] == 2
+    assert (result["agent1_moves"], result["agent2_moves"]) == ("SW", "W.")

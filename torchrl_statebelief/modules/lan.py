@@ -406,8 +406,9 @@ class CentralizedValue(TensorDictModuleBase):
         per_agent_bias = weight[:, h + o + a :].t() + bias  # [n_agents, hidden]
         local = torch.cat([obs.to(history.dtype), prev.to(history.dtype)], dim=-1)
         embedded = nn.functional.linear(local, weight[:, h : h + o + a], per_agent_bias)
-        embedded = torch.addmm(embedded.reshape(-1, embedded.shape[-1]), history.reshape(-1, h), weight[:, :h].t())
-        joint = torch.relu(embedded).view(*local.shape[:-1], -1).sum(dim=-2)
+        # in place: linear's backward does not read its output, and this saves a copy of the largest activation
+        embedded.view(-1, embedded.shape[-1]).addmm_(history.reshape(-1, h), weight[:, :h].t())
+        joint = torch.relu(embedded).sum(dim=-2)
         tensordict.set(self.out_keys[0], self.head(torch.cat([joint, state.to(joint.dtype)], dim=-1)))
         return tensordict
 

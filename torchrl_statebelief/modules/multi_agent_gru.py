@@ -197,7 +197,7 @@ class MultiAgentGRU(TensorDictModuleBase):
         self.default_recurrent_mode = bool(default_recurrent_mode)
         n_cells = 1 if self.share_params else self.n_agents
         self.grus = nn.ModuleList(
-            nn.GRU(self.input_size, self.hidden_size, batch_first=True, device=device) for _ in range(n_cells)
+            nn.GRU(self.input_size, self.hidden_size, device=device) for _ in range(n_cells)
         )
 
     # ------------------------------------------------------------------ helpers
@@ -223,12 +223,14 @@ class MultiAgentGRU(TensorDictModuleBase):
     def _run(self, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
         """GRU over ``x [M, T, N, F]`` from ``h0 [M, N, H]``; returns ``[M, T, N, H]``."""
         M, T, N, F = x.shape
+        # time-major: a step (T = 1, collection) is a plain reshape, and a sequence needs no
+        # batch-first transposes inside nn.GRU
         if self.share_params:
-            flat = x.transpose(1, 2).reshape(M * N, T, F)
+            flat = x.transpose(0, 1).reshape(T, M * N, F)
             out, _ = self.grus[0](flat, h0.reshape(1, M * N, self.hidden_size))
-            return out.reshape(M, N, T, self.hidden_size).transpose(1, 2)
-        outs = [self.grus[i](x[:, :, i], h0[:, i].unsqueeze(0).contiguous())[0] for i in range(N)]
-        return torch.stack(outs, dim=2)
+            return out.view(T, M, N, self.hidden_size).transpose(0, 1)
+        outs = [self.grus[i](x[:, :, i].transpose(0, 1), h0[:, i].unsqueeze(0).contiguous())[0] for i in range(N)]
+        return torch.stack(outs, dim=2).transpose(0, 1)
 
     def _check_agents(self, x: torch.Tensor, key: NestedKey) -> None:
         if x.ndim < 2 or x.shape[-2] != self.n_agents or x.shape[-1] != self.input_size:
