@@ -311,7 +311,10 @@ def _fmt(mean: float | None, se: float | None, digits: int = 3) -> str:
 def markdown(result: dict, command: str) -> str:
     """The results table as markdown."""
     lines = [
-        f"# WBU vs R-A2C (`{command}`)",
+        f"# WBU vs R-A2C: `{result['name']}`",
+        "",
+        f"Last command: `{command}`. Runs recorded by earlier commands of this experiment are kept (each record,",
+        f"`bench/results/records/{result['name']}/<env>/<algorithm>/seed<s>.json`, holds the overrides it ran with).",
         "",
         "Final returns are mean ± standard error over the seeds listed (sample std / √n). *Eval*: the last",
         "greedy evaluation of the run; *train*: the mean of the last `final_episodes` collected episodes",
