@@ -91,6 +91,25 @@ def test_gru_step_by_step_equals_sequence_pass_with_resets(share_params):
     torch.testing.assert_close(restarted[0], whole[0, 4:], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("share_params", [True, False])
+def test_gru_sequence_pass_equals_a_per_agent_gru_cell_loop(share_params):
+    """Each agent's τ_i is its own GRU recursion over its own inputs: no mixing of agents or steps."""
+    torch.manual_seed(0)
+    gru = MultiAgentGRU(O, 8, N, share_params=share_params)
+    batch, steps = 3, 5
+    x = torch.randn(batch, steps, N, O)
+    with set_recurrent_mode(True):
+        whole = gru(TensorDict({("agents", "embedding"): x}, [batch, steps]))["agents", "history"]
+    for agent in range(N):
+        reference = gru.grus[0 if share_params else agent]
+        cell = torch.nn.GRUCell(O, 8)
+        cell.load_state_dict({name.removesuffix("_l0"): value for name, value in reference.state_dict().items()})
+        h = torch.zeros(batch, 8)
+        for t in range(steps):
+            h = cell(x[:, t, agent], h)
+            torch.testing.assert_close(whole[:, t, agent], h, rtol=1e-5, atol=1e-6)
+
+
 def test_collection_values_equal_the_training_sequence_pass():
     """Advantages computed during a rollout (one step at a time) equal a sequence pass over it."""
     torch.manual_seed(0)
