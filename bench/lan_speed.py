@@ -184,6 +184,7 @@ def main() -> None:
         "lan_over_qmix_cpu": lan["cpu_ms_median"] / qmix["cpu_ms_median"],
         "update_target_ms": UPDATE_TARGET_MS,
         "lan_update_meets_target": lan["wall_ms_median"] <= UPDATE_TARGET_MS,
+        "lan_update_every_step_valid_meets_target": updates_all_valid["lan"]["wall_ms_median"] <= UPDATE_TARGET_MS,
         "collection": collection,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
@@ -215,7 +216,9 @@ def main() -> None:
     lines += [
         "",
         f"LAN / QMIX: {result['lan_over_qmix_wall']:.2f} (wall), {result['lan_over_qmix_cpu']:.2f} (CPU). "
-        f"Target ≤ {UPDATE_TARGET_MS:.0f} ms: {'met' if result['lan_update_meets_target'] else 'NOT met'}.",
+        f"Target ≤ {UPDATE_TARGET_MS:.0f} ms: {'met' if result['lan_update_meets_target'] else 'NOT met'} on these "
+        f"episodes, {'met' if result['lan_update_every_step_valid_meets_target'] else 'NOT met'} with every step valid "
+        f"({updates_all_valid['lan']['wall_ms_median']:.1f} ms).",
         "",
         f"Collection on 3m, {collection['num_envs']} battles: "
         f"{collection['collector_with_lan_policy_frames_per_s']:.0f} frames/s through the trainer's collector "
