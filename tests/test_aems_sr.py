@@ -172,6 +172,10 @@ def test_refined_bounds_stay_valid_and_get_tighter():
 # is solved from a kept inverse (rounding differs from a fresh factorisation): in RobotDelivery-5's 1000-expansion
 # search a near tie at expansion 833 is broken the other way, expansions 833-905 come in another order and the
 # history is the same again from 906 on (same graph and final bounds); its sums are recorded anew.
+# The values are compared to a relative 1e-5: on another host of the 2-core machine type (AMD EPYC, 2026-12-23) the
+# bounds' products and Eq. 4.17's solves round differently, which moved Tag's 1000-expansion sums by 1.4e-6 and
+# RobotDelivery-5's refined history by 5e-7 (relative) with the same graph, decisions and revealed-state actions; those
+# discrete outcomes are compared exactly.
 REGRESSION = {
     ("robot_delivery_3", "50"): dict(
         size=390, request=False, action=0, known=(0, 0), sums=(43.51823298491766, 135.48076824460276),
@@ -265,7 +269,7 @@ def test_search_reproduces_the_recorded_numbers(domain, case):
     steps = len(history) - 1
     assert result.expansions == steps == planner.max_expansions
     assert (result.lower, result.upper) == history[-1]
-    close = dict(rel=1e-11, abs=1e-9)
+    close = dict(rel=1e-5, abs=1e-9)
     assert [history[i] for i in (0, steps // 4, steps // 2, 3 * steps // 4, steps)] == [
         pytest.approx(point, **close) for point in expected["history"]]
     assert np.sum(history, axis=0).tolist() == pytest.approx(expected["sums"], **close)
