@@ -308,13 +308,16 @@ def _fmt(mean: float | None, se: float | None, digits: int = 3) -> str:
     return f"{mean:.{digits}f}" + ("" if se is None else f" ± {se:.{digits}f}")
 
 
-def markdown(result: dict, command: str) -> str:
-    """The results table as markdown."""
+def markdown(result: dict, command: str, records: Path) -> str:
+    """The results table as markdown; ``records`` is the directory the runs' records are kept in."""
+    record = record_path(records, result["name"], "<env>", "<algorithm>", "<s>")
+    if record.is_relative_to(REPO):
+        record = record.relative_to(REPO)
     lines = [
         f"# WBU vs R-A2C: `{result['name']}`",
         "",
         f"Last command: `{command}`. Runs recorded by earlier commands of this experiment are kept (each record,",
-        f"`bench/results/records/{result['name']}/<env>/<algorithm>/seed<s>.json`, holds the overrides it ran with).",
+        f"`{record}`, holds the overrides it ran with).",
         "",
         "Final returns are mean ± standard error over the seeds listed (sample std / √n). *Eval*: the last",
         "greedy evaluation of the run; *train*: the mean of the last `final_episodes` collected episodes",
@@ -440,7 +443,7 @@ def main(argv: list[str] | None = None) -> dict:
                     "load_average": [round(x, 2) for x in os.getloadavg()]},
     })
     write_text_atomic(args.output / f"{name}.json", json.dumps(result, indent=2) + "\n")
-    text = markdown(result, command)
+    text = markdown(result, command, records)
     write_text_atomic(args.output / f"{name}.md", text)
     figure = plot(result, args.output / f"{name}.png")
     print(text)
