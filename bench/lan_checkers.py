@@ -111,7 +111,9 @@ def main() -> None:
         command = seed_command(seed, run_dir, overrides[algorithm])
         if command is not None:
             jobs.append((run_dir, command))
-    run_jobs(jobs, args.workers, keep_checkpoints=False)
+    failed = run_jobs(jobs, workers=args.workers, keep_checkpoints=False)
+    if failed:
+        raise SystemExit(f"training failed in {', '.join(map(str, failed))} (the same command resumes them)")
 
     from torchrl_statebelief.experiment import read_scalars
 

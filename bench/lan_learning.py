@@ -9,7 +9,8 @@
 Each seed runs ``trainers/lan_smac_like.py`` exactly as a user would (``seed=<s>`` plus
 ``--overrides``) in its own run directory under ``--runs``; a seed whose run directory already
 holds ``final_model.pt`` is not run again, so seeds can be run separately (in the background) and
-aggregated afterwards; a seed with a checkpoint but no final model resumes from it. Finished seeds
+aggregated afterwards; a seed with a checkpoint but no final model resumes from it, and one that its
+``time_limit_minutes=`` stopped continues when the call gives a longer limit (``bench/trainer_runs.py``). Finished seeds
 are kept in the JSON: a later call (another session, whose ``runs/`` is empty) for other seeds of an
 experiment with the same overrides adds its seeds to the ones recorded. With
 ``--algorithms`` every algorithm runs the same overrides (experiments ``<name>_<algorithm>``) and a
@@ -27,17 +28,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 from report import write_text_atomic
 from script_loader import load_script
+from trainer_runs import run_jobs, trainer_command
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "lan_smac_like.py"
@@ -65,39 +64,8 @@ def load_trainer():
 
 
 def seed_command(seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
-    """The trainer command for one seed: ``None`` when it already finished, a resume when it was cut off."""
-    if (run_dir / "final_model.pt").is_file():
-        return None
-    command = [sys.executable, str(TRAINER), f"seed={seed}", f"hydra.run.dir={run_dir}", *overrides]
-    if (run_dir / "checkpoint.pt").is_file():
-        command.append(f"resume={run_dir}")
-    return command
-
-
-def run_jobs(jobs: list[tuple[Path, list[str]]], workers: int, keep_checkpoints: bool) -> dict[Path, float]:
-    """Runs ``(run_dir, command)`` jobs, ``workers`` at a time; returns each run's wall time.
-
-    A finished run's ``checkpoint.pt`` (the replay buffer: hundreds of MB) is deleted unless
-    ``keep_checkpoints``; ``final_model.pt`` and the logs stay.
-    """
-    pending, running, walls = list(jobs), {}, {}
-    while pending or running:
-        while pending and len(running) < workers:
-            run_dir, command = pending.pop(0)
-            print("running:", " ".join(command), flush=True)
-            running[run_dir] = (subprocess.Popen(command, env={**os.environ, "CI": "true"}, cwd=REPO),
-                                time.perf_counter())
-        time.sleep(1.0)
-        for run_dir, (process, start) in list(running.items()):
-            if process.poll() is None:
-                continue
-            del running[run_dir]
-            if process.returncode != 0:
-                raise subprocess.CalledProcessError(process.returncode, process.args)
-            walls[run_dir] = time.perf_counter() - start
-            if not keep_checkpoints:
-                (run_dir / "checkpoint.pt").unlink(missing_ok=True)
-    return walls
+    """The trainer command for one seed (``None`` when there is nothing left to run; see :mod:`trainer_runs`)."""
+    return trainer_command(TRAINER, run_dir, [f"seed={seed}"], overrides)
 
 
 def load_greedy_policy(trainer, run_dir: Path, *, num_envs: int, seed_offset: int = 123_456):
@@ -160,15 +128,14 @@ def _parameter_rows() -> list[dict]:
     return rows
 
 
-def _seed_row(trainer, seed: int, run_dir: Path, walls: dict[Path, float], final_episodes: int) -> dict:
-    """One finished seed: its curves, final evaluations and wall times (kept in the JSON for later merges)."""
+def _seed_row(trainer, seed: int, run_dir: Path, final_episodes: int) -> dict:
+    """One finished seed: its curves, final evaluations and training time (kept in the JSON for later merges)."""
     from torchrl_statebelief.experiment import read_scalars
 
     curves = read_scalars(run_dir / "logs")
     config = (run_dir / "logs" / "config.yaml").read_text()
     final = _final_evaluation(trainer, run_dir, final_episodes)
     return {"seed": seed, "run_dir": str(run_dir.relative_to(REPO) if run_dir.is_relative_to(REPO) else run_dir),
-            "wall_s_this_invocation": walls.get(run_dir),
             "train_elapsed_s": curves["time/elapsed_s"][-1][1],
             "frames": curves["eval/win_rate"][-1][0],
             "final_win_rate_32": curves["eval/win_rate"][-1][1],
@@ -276,9 +243,11 @@ def main() -> None:
                 command = seed_command(seed, run_dirs[label][seed], overrides)
                 if command is not None:
                     jobs.append((run_dirs[label][seed], command))
-        walls = run_jobs(jobs, args.workers, args.keep_checkpoints)
+        failed = run_jobs(jobs, workers=args.workers, keep_checkpoints=args.keep_checkpoints)
+        if failed:
+            raise SystemExit(f"training failed in {', '.join(map(str, failed))} (the same command resumes them)")
         for label, overrides in experiments.items():
-            rows = [_seed_row(trainer, seed, run_dir, walls, args.final_episodes)
+            rows = [_seed_row(trainer, seed, run_dir, args.final_episodes)
                     for seed, run_dir in run_dirs[label].items()]
             seeds = merged_seeds(result.get("experiments", {}).get(label), overrides, rows)
             result.setdefault("experiments", {})[label] = _summarise(label, overrides, seeds, args.final_episodes)

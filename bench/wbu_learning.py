@@ -14,7 +14,7 @@ Each (env, algorithm, seed) runs ``trainers/wbu_popgym.py env=<env> algorithm=<a
 run again; one with a ``checkpoint.pt`` but no final model (cut off: a killed session, a crash)
 resumes from it. A run that its ``time_limit_minutes=`` stopped keeps its checkpoint, and a call
 whose overrides give a longer limit continues it (the limit counts the run's whole training time,
-over resumes), so a 1M-step run can span sessions whose ``runs/`` survives. Seeds can be run
+over resumes; ``bench/trainer_runs.py``), so a 1M-step run can span sessions whose ``runs/`` survives. Seeds can be run
 separately (one per session, in the background) and the tables rebuilt at any time from whatever
 finished. Runs go one at a time unless ``--workers``.
 
@@ -45,13 +45,10 @@ import math
 import os
 import platform
 import statistics
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 from report import write_text_atomic
-from torchrl_statebelief.experiment import SUMMARY_FILENAME
+from trainer_runs import TIME_LIMIT_OVERRIDE, run_jobs, trainer_command
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "wbu_popgym.py"
@@ -69,7 +66,6 @@ AUTHORS = {
 }
 BELIEF_CURVE = "belief/belief_kl"
 RECORDED_CURVES = ("eval/return", "train/episode_return", BELIEF_CURVE)
-TIME_LIMIT_OVERRIDE = "time_limit_minutes="
 UNCOMPARED_OVERRIDES = (TIME_LIMIT_OVERRIDE,)
 """Overrides that may differ between the records of one experiment (they change when a run stops, not what it runs)."""
 
@@ -79,70 +75,9 @@ def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> P
     return runs / name / env / algorithm / f"seed{seed}"
 
 
-def _stopped_summary(run_dir: Path) -> dict | None:
-    """The run's ``summary.json`` when it says its time limit stopped the run, else ``None``."""
-    path = run_dir / SUMMARY_FILENAME
-    summary = json.loads(path.read_text()) if path.is_file() else {}
-    return summary if summary.get("stopped_early") else None
-
-
-def can_continue(run_dir: Path, overrides: list[str]) -> bool:
-    """Whether a run that its time limit stopped can go on: its checkpoint was kept and ``overrides`` give a
-    longer ``time_limit_minutes=`` (or ``null``).
-
-    Only an explicit limit counts: a preset's own (``preset=default`` has 19 minutes) is not visible here, and
-    the trainer's limit counts the run's whole training time, over resumes.
-    """
-    limits = [o.split("=", 1)[1] for o in overrides if o.startswith(TIME_LIMIT_OVERRIDE)]
-    summary = _stopped_summary(run_dir) if limits and (run_dir / "checkpoint.pt").is_file() else None
-    if summary is None:
-        return False
-    return limits[-1] in ("null", "None") or 60.0 * float(limits[-1]) > float(summary["elapsed_s"])
-
-
 def seed_command(env: str, algorithm: str, seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
-    """The trainer command for one run.
-
-    ``None`` when it finished (or its time limit stopped it and it cannot continue, see :func:`can_continue`);
-    a resume when it was cut off (a killed session, a crash) or can continue.
-    """
-    if (run_dir / "final_model.pt").is_file() and not can_continue(run_dir, overrides):
-        return None
-    command = [sys.executable, str(TRAINER), f"env={env}", f"algorithm={algorithm}", f"seed={seed}",
-               f"hydra.run.dir={run_dir}", *overrides]
-    if (run_dir / "checkpoint.pt").is_file():
-        command.append(f"resume={run_dir}")
-    return command
-
-
-def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoints: bool) -> list[Path]:
-    """Runs ``(run_dir, command)`` jobs, ``workers`` at a time (each trainer uses one torch thread).
-
-    A finished run's ``checkpoint.pt`` (it holds the WAE-MDP replay buffer) is deleted unless
-    ``keep_checkpoints`` or its time limit stopped it (a later call may continue it, see
-    :func:`can_continue`); ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails
-    does not stop the others (its checkpoint stays, so the next call resumes it).
-
-    Returns:
-        The run directories whose trainer exited with an error.
-    """
-    pending, running, failed = list(jobs), {}, []
-    while pending or running:
-        while pending and len(running) < workers:
-            run_dir, command = pending.pop(0)
-            print("running:", " ".join(command), flush=True)
-            running[run_dir] = subprocess.Popen(command, env={**os.environ, "CI": "true"}, cwd=REPO)
-        time.sleep(0.5)
-        for run_dir, process in list(running.items()):
-            if process.poll() is None:
-                continue
-            del running[run_dir]
-            if process.returncode != 0:
-                print(f"FAILED (exit {process.returncode}): {run_dir}", file=sys.stderr, flush=True)
-                failed.append(run_dir)
-            elif not (keep_checkpoints or _stopped_summary(run_dir)):
-                (run_dir / "checkpoint.pt").unlink(missing_ok=True)
-    return failed
+    """The trainer command for one run (``None`` when there is nothing left to run; see :mod:`trainer_runs`)."""
+    return trainer_command(TRAINER, run_dir, [f"env={env}", f"algorithm={algorithm}", f"seed={seed}"], overrides)
 
 
 def mean_se(values: list[float]) -> tuple[float | None, float | None]:

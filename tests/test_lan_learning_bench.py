@@ -58,3 +58,23 @@ def test_the_comparison_table_gives_the_fastest_and_slowest_seed(bench):
     (line,) = [line for line in bench._markdown(result, 128).splitlines() if line.startswith("| lan | 2 |")]
     assert line.endswith("| 1.0–3.0 |")
     assert bench._train_minutes_range(rows[:1]) == "1.0"
+
+
+def test_a_time_limited_seed_continues_given_a_longer_limit_and_a_failed_one_does_not_stop_the_others(bench, tmp_path):
+    import json
+    import sys
+
+    stopped, finished = tmp_path / "seed0", tmp_path / "seed1"
+    for run_dir, stopped_early in ((stopped, True), (finished, False)):
+        run_dir.mkdir()
+        for name in ("checkpoint.pt", "final_model.pt"):
+            (run_dir / name).touch()
+        (run_dir / "summary.json").write_text(json.dumps({"stopped_early": stopped_early, "elapsed_s": 600.0}))
+    assert bench.seed_command(0, stopped, ["time_limit_minutes=10"]) is None      # the limit it stopped at
+    command = bench.seed_command(0, stopped, ["env.map=5m_vs_6m", "time_limit_minutes=30"])
+    assert command[2:] == ["seed=0", f"hydra.run.dir={stopped}", "env.map=5m_vs_6m", "time_limit_minutes=30",
+                           f"resume={stopped}"]
+    assert bench.seed_command(1, finished, ["time_limit_minutes=30"]) is None    # it ran to its budget
+    jobs = [(stopped, [sys.executable, "-c", "raise SystemExit(3)"]), (finished, [sys.executable, "-c", "pass"])]
+    assert bench.run_jobs(jobs, workers=1, keep_checkpoints=False) == [stopped]
+    assert (stopped / "checkpoint.pt").is_file() and not (finished / "checkpoint.pt").is_file()

@@ -301,12 +301,12 @@ def test_a_time_limited_seed_continues_to_its_budget_and_its_record_is_replaced(
                           run_dir)
     assert spent == cut                                      # a spent limit: nothing resumed, nothing rewritten
     assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=0"]) == []
-    assert bench.can_continue(run_dir, ["time_limit_minutes=null"])
+    assert bench.seed_command("repeat_previous", "r_a2c", 0, run_dir, ["time_limit_minutes=null"]) is not None
     trained_s = load_checkpoint(run_dir / "checkpoint.pt", restore_rng=False)["counters"]["elapsed"]
     done = trainer.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={run_dir}"), run_dir)
     # the clock goes on from the checkpoint's (the cut run's summary also counts its final evaluation and plot)
     assert done["frames"] == 480 and not done["stopped_early"] and done["elapsed_s"] > trained_s
-    assert not bench.can_continue(run_dir, ["time_limit_minutes=null"])
+    assert bench.seed_command("repeat_previous", "r_a2c", 0, run_dir, ["time_limit_minutes=null"]) is None
     assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=null"]) == [first]
     record = json.loads(first.read_text())
     assert record["summary"]["frames"] == 480 and record["curves"]["eval/return"][-1][0] == 480

@@ -1,0 +1,92 @@
+"""Trainer seeds run by the benches: one run directory per seed, each run as a user would start it.
+
+A run whose directory holds ``final_model.pt`` is not run again; one with a ``checkpoint.pt`` but no final
+model (cut off: a killed session, a crash) resumes from it. A run that its ``time_limit_minutes=`` stopped
+keeps its checkpoint, and a call whose overrides give a longer limit continues it (both trainers count the
+limit over the run's whole training time, across resumes), so a long run can span sessions whose ``runs/``
+survives.
+
+    >>> from pathlib import Path
+    >>> trainer_command(Path("trainers/lan_smac_like.py"), Path("/nonexistent/seed0"), ["seed=0"], [])[2:]
+    ['seed=0', 'hydra.run.dir=/nonexistent/seed0']
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from torchrl_statebelief.experiment import SUMMARY_FILENAME
+
+REPO = Path(__file__).resolve().parents[1]
+TIME_LIMIT_OVERRIDE = "time_limit_minutes="
+CHECKPOINT = "checkpoint.pt"
+FINAL_MODEL = "final_model.pt"
+
+
+def stopped_summary(run_dir: Path) -> dict | None:
+    """The run's ``summary.json`` when it says its time limit stopped the run, else ``None``."""
+    path = run_dir / SUMMARY_FILENAME
+    summary = json.loads(path.read_text()) if path.is_file() else {}
+    return summary if summary.get("stopped_early") else None
+
+
+def can_continue(run_dir: Path, overrides: list[str]) -> bool:
+    """Whether a run that its time limit stopped can go on: its checkpoint was kept and ``overrides`` give a
+    longer ``time_limit_minutes=`` (or ``null``).
+
+    Only an explicit limit counts: a preset's own (``preset=default`` has one) is not visible here.
+    """
+    limits = [o.split("=", 1)[1] for o in overrides if o.startswith(TIME_LIMIT_OVERRIDE)]
+    summary = stopped_summary(run_dir) if limits and (run_dir / CHECKPOINT).is_file() else None
+    if summary is None:
+        return False
+    return limits[-1] in ("null", "None") or 60.0 * float(limits[-1]) > float(summary["elapsed_s"])
+
+
+def trainer_command(trainer: Path, run_dir: Path, arguments: list[str], overrides: list[str]) -> list[str] | None:
+    """``python <trainer> <arguments> hydra.run.dir=<run_dir> <overrides>`` for one run.
+
+    ``None`` when it finished (or its time limit stopped it and it cannot continue, see :func:`can_continue`);
+    with ``resume=<run_dir>`` when it was cut off or can continue.
+    """
+    if (run_dir / FINAL_MODEL).is_file() and not can_continue(run_dir, overrides):
+        return None
+    command = [sys.executable, str(trainer), *arguments, f"hydra.run.dir={run_dir}", *overrides]
+    if (run_dir / CHECKPOINT).is_file():
+        command.append(f"resume={run_dir}")
+    return command
+
+
+def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoints: bool) -> list[Path]:
+    """Runs ``(run_dir, command)`` jobs, ``workers`` at a time (each trainer uses one torch thread).
+
+    A finished run's ``checkpoint.pt`` (it holds the replay buffer: up to hundreds of MB) is deleted unless
+    ``keep_checkpoints`` or its time limit stopped it (a later call may continue it, see :func:`can_continue`);
+    ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails does not stop the others (its
+    checkpoint stays, so the next call resumes it).
+
+    Returns:
+        The run directories whose trainer exited with an error.
+    """
+    pending, running, failed = list(jobs), {}, []
+    while pending or running:
+        while pending and len(running) < workers:
+            run_dir, command = pending.pop(0)
+            print("running:", " ".join(command), flush=True)
+            running[run_dir] = subprocess.Popen(command, env={**os.environ, "CI": "true"}, cwd=REPO)
+        time.sleep(0.5)
+        for run_dir, process in list(running.items()):
+            if process.poll() is None:
+                continue
+            del running[run_dir]
+            if process.returncode != 0:
+                print(f"FAILED (exit {process.returncode}): {run_dir}", file=sys.stderr, flush=True)
+                failed.append(run_dir)
+            elif not (keep_checkpoints or stopped_summary(run_dir)):
+                (run_dir / CHECKPOINT).unlink(missing_ok=True)
+    return failed
