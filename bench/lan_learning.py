@@ -36,7 +36,7 @@ import torch
 
 from report import write_text_atomic
 from script_loader import load_script
-from trainer_runs import run_jobs, trainer_command
+from trainer_runs import compared_overrides, run_jobs, trainer_command
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "lan_smac_like.py"
@@ -153,13 +153,13 @@ def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) 
     run again replaces its old row.
 
     Raises:
-        ValueError: the earlier seeds were made with other overrides (in any order), or their large final
-            evaluation used another number of episodes than ``rows``.
+        ValueError: the earlier seeds were made with other overrides (in any order, ``time_limit_minutes=``
+            aside), or their large final evaluation used another number of episodes than ``rows``.
     """
     rows = sorted(rows, key=lambda row: row["seed"])
     if not previous:
         return rows
-    if sorted(previous.get("overrides", [])) != sorted(overrides):
+    if compared_overrides(previous.get("overrides", [])) != compared_overrides(overrides):
         raise ValueError(f"the experiment's recorded seeds were run with overrides {previous.get('overrides')}, "
                          f"not {overrides}: pass --name to record these runs as another experiment.")
     keys_now = {key for row in rows for key in row if key.startswith("final_win_rate_")}
@@ -174,7 +174,8 @@ def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) 
 def merged_comparison(previous: dict | None, name: str, algorithms: list[str], overrides: list[str]) -> dict:
     """The comparison ``name`` of ``algorithms`` under ``overrides``, keeping the algorithms an earlier call
     compared with the same overrides (in any order): a call for two of them (one more seed) keeps the others."""
-    known = previous["experiments"] if previous and sorted(previous["overrides"]) == sorted(overrides) else {}
+    known = (previous["experiments"]
+             if previous and compared_overrides(previous["overrides"]) == compared_overrides(overrides) else {})
     return {"overrides": list(overrides),
             "experiments": {**known, **{algorithm: f"{name}_{algorithm}" for algorithm in algorithms}}}
 

@@ -24,8 +24,15 @@ from torchrl_statebelief.experiment import SUMMARY_FILENAME
 
 REPO = Path(__file__).resolve().parents[1]
 TIME_LIMIT_OVERRIDE = "time_limit_minutes="
+UNCOMPARED_OVERRIDES = (TIME_LIMIT_OVERRIDE,)
+"""Overrides that may differ between the seeds of one experiment (they change when a run stops, not what it runs)."""
 CHECKPOINT = "checkpoint.pt"
 FINAL_MODEL = "final_model.pt"
+
+
+def compared_overrides(overrides: list[str]) -> list[str]:
+    """The overrides that define an experiment's runs, order-free (see :data:`UNCOMPARED_OVERRIDES`)."""
+    return sorted(o for o in overrides if not o.startswith(UNCOMPARED_OVERRIDES))
 
 
 def stopped_summary(run_dir: Path) -> dict | None:

@@ -48,7 +48,7 @@ import statistics
 from pathlib import Path
 
 from report import write_text_atomic
-from trainer_runs import TIME_LIMIT_OVERRIDE, run_jobs, trainer_command
+from trainer_runs import compared_overrides, run_jobs, trainer_command
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "wbu_popgym.py"
@@ -66,10 +66,6 @@ AUTHORS = {
 }
 BELIEF_CURVE = "belief/belief_kl"
 RECORDED_CURVES = ("eval/return", "train/episode_return", BELIEF_CURVE)
-UNCOMPARED_OVERRIDES = (TIME_LIMIT_OVERRIDE,)
-"""Overrides that may differ between the records of one experiment (they change when a run stops, not what it runs)."""
-
-
 def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
     """Where one seed's run lives."""
     return runs / name / env / algorithm / f"seed{seed}"
@@ -126,11 +122,6 @@ def _start_end(curve: list[tuple[int, float]]) -> tuple[float, float] | None:
 def record_path(records: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
     """Where one finished run's record lives."""
     return records / name / env / algorithm / f"seed{seed}.json"
-
-
-def compared_overrides(overrides: list[str]) -> list[str]:
-    """The overrides that define an experiment's runs, order-free (see :data:`UNCOMPARED_OVERRIDES`)."""
-    return sorted(o for o in overrides if not o.startswith(UNCOMPARED_OVERRIDES))
 
 
 def record_finished_runs(runs: Path, records: Path, name: str, overrides: list[str]) -> list[Path]:

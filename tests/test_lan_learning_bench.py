@@ -32,6 +32,8 @@ def test_seeds_of_an_earlier_call_are_kept_and_rerun_seeds_replaced(bench):
 def test_seeds_recorded_with_other_overrides_or_evaluations_are_refused(bench):
     previous = bench._summarise("x", ["env.map=3m", "algorithm=lan"], [_row(0, 0.5)], 128)
     assert [row["seed"] for row in bench.merged_seeds(previous, ["algorithm=lan", "env.map=3m"], [_row(1, 0.2)])] == [0, 1]
+    longer = ["env.map=3m", "time_limit_minutes=90", "algorithm=lan"]    # a continued run: its limit may differ
+    assert [row["seed"] for row in bench.merged_seeds(previous, longer, [_row(1, 0.2)])] == [0, 1]
     with pytest.raises(ValueError, match="--name"):
         bench.merged_seeds(previous, ["env.map=8m", "algorithm=lan"], [_row(1, 0.2)])
     other = {**_row(1, 0.2), "final_win_rate_64": 0.2}
