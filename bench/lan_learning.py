@@ -202,6 +202,11 @@ def _summarise(name: str, overrides: list[str], seeds: list[dict], final_episode
     return experiment
 
 
+def _read_result(path: Path, command: str) -> dict:
+    """The results file's entries (every experiment's), with ``command`` as the last command."""
+    return {**(json.loads(path.read_text()) if path.is_file() else {}), "command": command}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -217,10 +222,8 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "lan_learning.json")
     args = parser.parse_args()
 
-    result: dict = {"command": "python bench/lan_learning.py " + " ".join(sys.argv[1:])}
-    if args.output.is_file():  # keep other experiments' entries
-        result = {**json.loads(args.output.read_text()), "command": result["command"]}
-    result["parameters"] = _parameter_rows()
+    command = "python bench/lan_learning.py " + " ".join(sys.argv[1:])
+    result = _read_result(args.output, command)
     if not args.params_only:
         trainer = load_trainer()
         torch.set_num_threads(1)
@@ -247,14 +250,16 @@ def main() -> None:
         failed = run_jobs(jobs, workers=args.workers, keep_checkpoints=args.keep_checkpoints)
         if failed:
             raise SystemExit(f"training failed in {', '.join(map(str, failed))} (the same command resumes them)")
+        rows = {label: [_seed_row(trainer, seed, run_dir, args.final_episodes) for seed, run_dir in dirs.items()]
+                for label, dirs in run_dirs.items()}
+        result = _read_result(args.output, command)  # read again: a call running beside this one may have written it
         for label, overrides in experiments.items():
-            rows = [_seed_row(trainer, seed, run_dir, args.final_episodes)
-                    for seed, run_dir in run_dirs[label].items()]
-            seeds = merged_seeds(result.get("experiments", {}).get(label), overrides, rows)
+            seeds = merged_seeds(result.get("experiments", {}).get(label), overrides, rows[label])
             result.setdefault("experiments", {})[label] = _summarise(label, overrides, seeds, args.final_episodes)
         if args.algorithms:
             comparisons = result.setdefault("comparisons", {})
             comparisons[name] = merged_comparison(comparisons.get(name), name, args.algorithms, args.overrides)
+    result["parameters"] = _parameter_rows()
     write_text_atomic(args.output, json.dumps(result, indent=2) + "\n")
     markdown = _markdown(result, args.final_episodes)
     write_text_atomic(args.output.with_suffix(".md"), markdown)
