@@ -3,8 +3,8 @@
     python bench/lan_checkers.py [--seeds 0 1 2] [--algorithms lan iql] [--workers 2] [--overrides ...]
 
 Each seed trains ``trainers/lan_smac_like.py env=checkers preset=checkers`` (64 boards, ε over
-300k frames, 2 updates per episode, 600k frames; ``--overrides`` on top), then the saved model plays one greedy episode (the task is
-deterministic). The episode is replayed to attribute every eaten item to the agent standing on
+600k frames, 2 updates per episode, 1.2M frames; ``--overrides`` on top), then the saved model plays one greedy
+episode (the task is deterministic). The episode is replayed to attribute every eaten item to the agent standing on
 its cell, and the report gives, per run: the team return, the episode length, the apples and
 lemons each agent ate, the step at which the last item was eaten (the rest of the episode is
 spent without eating), the final board, and (in the JSON) each agent's moves and every eaten item

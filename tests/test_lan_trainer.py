@@ -41,8 +41,8 @@ def test_default_config_and_presets(trainer):
     assert _config("preset=paper", "optim.lr=0.001", "env.map=5m_vs_6m").optim.lr == 0.001  # the CLI wins
     assert _config("env=checkers").env.name == "checkers"
     checkers = _config("env=checkers", "preset=checkers")
-    assert (checkers.env.name, checkers.env.num_envs, checkers.collector.total_frames) == ("checkers", 64, 600_000)
-    assert (checkers.exploration.annealing_frames, checkers.optim.updates_per_episode) == (300_000, 2.0)
+    assert (checkers.env.name, checkers.env.num_envs, checkers.collector.total_frames) == ("checkers", 64, 1_200_000)
+    assert (checkers.exploration.annealing_frames, checkers.optim.updates_per_episode) == (600_000, 2.0)
     assert checkers.time_limit_minutes is None
 
 
