@@ -222,8 +222,8 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "lan_learning.json")
     args = parser.parse_args()
 
-    command = "python bench/lan_learning.py " + " ".join(sys.argv[1:])
-    result = _read_result(args.output, command)
+    call = "python bench/lan_learning.py " + " ".join(sys.argv[1:])
+    result = _read_result(args.output, call)
     if not args.params_only:
         trainer = load_trainer()
         torch.set_num_threads(1)
@@ -252,7 +252,7 @@ def main() -> None:
             raise SystemExit(f"training failed in {', '.join(map(str, failed))} (the same command resumes them)")
         rows = {label: [_seed_row(trainer, seed, run_dir, args.final_episodes) for seed, run_dir in dirs.items()]
                 for label, dirs in run_dirs.items()}
-        result = _read_result(args.output, command)  # read again: a call running beside this one may have written it
+        result = _read_result(args.output, call)  # read again: a call running beside this one may have written it
         for label, overrides in experiments.items():
             seeds = merged_seeds(result.get("experiments", {}).get(label), overrides, rows[label])
             result.setdefault("experiments", {})[label] = _summarise(label, overrides, seeds, args.final_episodes)

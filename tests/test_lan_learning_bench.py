@@ -80,3 +80,20 @@ def test_a_time_limited_seed_continues_given_a_longer_limit_and_a_failed_one_doe
     jobs = [(stopped, [sys.executable, "-c", "raise SystemExit(3)"]), (finished, [sys.executable, "-c", "pass"])]
     assert bench.run_jobs(jobs, workers=1, keep_checkpoints=False) == [stopped]
     assert (stopped / "checkpoint.pt").is_file() and not (finished / "checkpoint.pt").is_file()
+
+
+def test_two_calls_of_one_comparison_both_end_up_in_the_results(bench, tmp_path, monkeypatch):
+    import json
+    import sys
+
+    output = tmp_path / "lan.json"
+    for algorithm in ("lan", "vdn"):
+        call = ["--name", "c", "--algorithms", algorithm, "--seeds", "0", "--final-episodes", "2", "--runs",
+                str(tmp_path / "runs"), "--output", str(output), "--overrides", "preset=smoke"]
+        monkeypatch.setattr(sys, "argv", ["lan_learning.py", *call])
+        bench.main()
+        result = json.loads(output.read_text())
+        assert result["command"] == "python bench/lan_learning.py " + " ".join(call)
+    assert result["comparisons"]["c"]["experiments"] == {"lan": "c_lan", "vdn": "c_vdn"}
+    assert [row["seed"] for row in result["experiments"]["c_lan"]["seeds"]] == [0]
+    assert "Last command: `python bench/lan_learning.py --name c --algorithms vdn" in output.with_suffix(".md").read_text()
