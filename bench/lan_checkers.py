@@ -31,7 +31,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from lan_learning import REPO, RESULTS, load_greedy_policy, load_trainer, run_jobs, seed_command
+from lan_learning import REPO, RESULTS, load_greedy_policy, load_trainer, seed_command
+from trainer_runs import exit_if_failed, run_jobs
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs import CheckersEnv
 
@@ -111,9 +112,7 @@ def main() -> None:
         command = seed_command(seed, run_dir, overrides[algorithm])
         if command is not None:
             jobs.append((run_dir, command))
-    failed = run_jobs(jobs, workers=args.workers, keep_checkpoints=False)
-    if failed:
-        raise SystemExit(f"training failed in {', '.join(map(str, failed))} (the same command resumes them)")
+    exit_if_failed(run_jobs(jobs, workers=args.workers, keep_checkpoints=False))
 
     from torchrl_statebelief.experiment import read_scalars
 

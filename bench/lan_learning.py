@@ -36,9 +36,8 @@ import torch
 
 from report import write_text_atomic
 from script_loader import load_script
-from trainer_runs import compared_overrides, run_jobs, trainer_command
+from trainer_runs import REPO, compared_overrides, exit_if_failed, run_jobs, trainer_command
 
-REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "lan_smac_like.py"
 RESULTS = Path(__file__).parent / "results"
 WIN_TARGET = 0.9
@@ -247,9 +246,7 @@ def main() -> None:
                 command = seed_command(seed, run_dirs[label][seed], overrides)
                 if command is not None:
                     jobs.append((run_dirs[label][seed], command))
-        failed = run_jobs(jobs, workers=args.workers, keep_checkpoints=args.keep_checkpoints)
-        if failed:
-            raise SystemExit(f"training failed in {', '.join(map(str, failed))} (the same command resumes them)")
+        exit_if_failed(run_jobs(jobs, workers=args.workers, keep_checkpoints=args.keep_checkpoints))
         rows = {label: [_seed_row(trainer, seed, run_dir, args.final_episodes) for seed, run_dir in dirs.items()]
                 for label, dirs in run_dirs.items()}
         result = _read_result(args.output, call)  # read again: a call running beside this one may have written it

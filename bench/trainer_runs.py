@@ -97,3 +97,9 @@ def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoin
             elif not (keep_checkpoints or stopped_summary(run_dir)):
                 (run_dir / CHECKPOINT).unlink(missing_ok=True)
     return failed
+
+
+def exit_if_failed(failed: list[Path]) -> None:
+    """Stops the bench, naming the runs whose trainer failed (for benches that need every run it started)."""
+    if failed:
+        raise SystemExit(f"training failed in {', '.join(map(str, failed))} (the same command resumes them)")

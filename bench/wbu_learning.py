@@ -66,6 +66,8 @@ AUTHORS = {
 }
 BELIEF_CURVE = "belief/belief_kl"
 RECORDED_CURVES = ("eval/return", "train/episode_return", BELIEF_CURVE)
+
+
 def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
     """Where one seed's run lives."""
     return runs / name / env / algorithm / f"seed{seed}"
