@@ -187,6 +187,43 @@ def test_gradients_go_where_algorithm_6_says(trainer):
     assert all(p.grad is None for p in agent.updater.parameters())
 
 
+@pytest.mark.parametrize("shared", [False, True], ids=["own_adam", "shared_adam"])
+def test_shared_optimizer_clips_the_updater_with_a2c(trainer, shared):
+    """``belief.shared_optimizer``: the updater's parameters step in A2C's Adam, under A2C's global-norm clip."""
+    cfg = _config("preset=smoke", f"belief.shared_optimizer={str(shared).lower()}")
+    base = trainer.make_base_env(cfg, num_envs=4, seed=0)
+    agent = trainer.build_agent(cfg, base)
+    batch = _batch(trainer, cfg, agent, base)
+    in_a2c_adam = {id(p) for group in agent.optimizers["a2c"].param_groups for p in group["params"]}
+    updater_params = list(agent.belief_loss.minimizer_parameters())
+    assert ("belief" in agent.optimizers) is not shared
+    assert all((id(p) in in_a2c_adam) is shared for p in updater_params)
+    captured = {}
+    real_step = agent.optimizers["a2c"].step
+
+    def step_and_capture(*args, **kwargs):  # gradients after the clip, before the step
+        captured["updater"] = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in updater_params]))
+        captured["a2c"] = torch.linalg.vector_norm(torch.stack(
+            [p.grad.norm() for p in agent.a2c.parameters() if p.grad is not None]))
+        return real_step(*args, **kwargs)
+
+    agent.optimizers["a2c"].step = step_and_capture
+    before = [p.detach().clone() for p in updater_params]
+    trainer.a2c_update(agent, batch, max_grad_norm=1e-3)
+    total = torch.linalg.vector_norm(torch.stack([captured["updater"], captured["a2c"]]))
+    if shared:
+        assert total <= 1e-3 * (1 + 1e-4)   # one norm over both
+    else:
+        assert captured["a2c"] <= 1e-3 * (1 + 1e-4) < captured["updater"]  # the updater's own Adam: unclipped
+    assert all(not torch.equal(a, b) for a, b in zip(before, updater_params) if a.numel() > 1)
+
+
+def test_shared_optimizer_refuses_a_belief_rate_schedule(trainer, tmp_path):
+    cfg = _config("preset=smoke", "belief.shared_optimizer=true", "belief.lr_end=1e-4")
+    with pytest.raises(ValueError, match="belief.lr_end=null"):
+        trainer.train(cfg, tmp_path)
+
+
 @pytest.mark.parametrize("popgym_model", [False, True], ids=["plain", "popgym_model"])
 def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
     extra = ["r_a2c.input_projection=16", "a2c.orthogonal_init=true", "a2c.hidden=[16,16]"] if popgym_model else []
@@ -210,6 +247,7 @@ def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
     ("wae.batch_size=0", ValueError, "wae.batch_size"),
     ("belief.lr_end=0.01", ValueError, "belief.lr_end"),
     ("belief.lr_decay_power=null", ValueError, "belief.lr_decay_power"),
+    ("belief.shared_optimizer=1", ValueError, "belief.shared_optimizer must be true or false"),
     ("belief.lr_decay_frames=0", ValueError, "belief.lr_decay_frames"),
     ("r_a2c.input_projection=0", ValueError, "r_a2c.input_projection must"),
     ("a2c.orthogonal_init='false'", ValueError, "a2c.orthogonal_init must be true or false"),

@@ -145,6 +145,11 @@ def check_config(cfg: DictConfig) -> None:
     lr_end = cfg.belief.get("lr_end")
     if lr_end is not None and not 0 < float(lr_end) <= float(cfg.belief.lr):
         raise ValueError(f"belief.lr_end={lr_end!r} must lie in (0, belief.lr={cfg.belief.lr}] (null: no decay).")
+    if not isinstance(cfg.belief.shared_optimizer, bool):
+        raise ValueError(f"belief.shared_optimizer must be true or false, got {cfg.belief.shared_optimizer!r}.")
+    if cfg.belief.shared_optimizer and lr_end is not None:
+        raise ValueError(f"belief.shared_optimizer=true trains the updater with A2C's Adam at a2c.lr: set "
+                         f"belief.lr_end=null (got {lr_end!r}), there is no separate belief rate to decay.")
     power = cfg.belief.get("lr_decay_power", 1.0)
     if isinstance(power, bool) or not isinstance(power, (int, float)) or power <= 0:
         raise ValueError(f"belief.lr_decay_power must be a positive number, got {power!r}.")
@@ -296,7 +301,8 @@ def build_agent(cfg: DictConfig, env) -> Agent:
         )
         optimizers["wae_min"] = torch.optim.Adam(wae_loss.minimizer_parameters(), lr=float(cfg.wae.lr_min))
         optimizers["wae_max"] = torch.optim.Adam(wae_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
-        optimizers["belief"] = torch.optim.Adam(belief_loss.minimizer_parameters(), lr=float(cfg.belief.lr))
+        if not cfg.belief.shared_optimizer:
+            optimizers["belief"] = torch.optim.Adam(belief_loss.minimizer_parameters(), lr=float(cfg.belief.lr))
         if belief_loss.maximizer_parameters():
             optimizers["belief_critic"] = torch.optim.Adam(belief_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
         feature_key, feature_dim = keys.SUB_BELIEF, updater.sub_belief_dim
@@ -318,6 +324,8 @@ def build_agent(cfg: DictConfig, env) -> Agent:
     )
     a2c.make_value_estimator(GAE, gamma=float(cfg.a2c.gamma), lmbda=float(cfg.a2c.gae_lambda), value_network=critic)
     a2c_params = list(a2c.parameters()) + ([] if encoder is None else list(encoder.parameters()))
+    if belief_loss is not None and cfg.belief.shared_optimizer:
+        a2c_params += list(belief_loss.minimizer_parameters())
     optimizers["a2c"] = torch.optim.Adam(a2c_params, lr=float(cfg.a2c.lr))
     return Agent(actor, critic, a2c, optimizers, wae_loss, belief_loss, updater, encoder)
 
@@ -384,7 +392,11 @@ def wae_iteration(
 
 
 def a2c_update(agent: Agent, batch: TensorDictBase, *, max_grad_norm: float) -> dict[str, TensorDictBase]:
-    """One belief + A2C update (WBU) or A2C-with-BPTT update (R-A2C) on a time-ordered batch ``[envs, time]``."""
+    """One belief + A2C update (WBU) or A2C-with-BPTT update (R-A2C) on a time-ordered batch ``[envs, time]``.
+
+    ``max_grad_norm`` clips, by one global norm, the gradients of the parameters of A2C's optimizer (with
+    ``belief.shared_optimizer`` the updater's among them); the updater's own optimizer, if any, is unclipped.
+    """
     batch = batch.exclude("advantage", "value_target", "state_value")
     results: dict[str, TensorDictBase] = {}
     total = 0.0
@@ -555,6 +567,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
                 normalize = with_normalizer and counters["a2c_updates"] % normalizer_every == 0
                 if agent.belief_loss is not None:
                     agent.belief_loss.normalizing_term = normalize
+                if "belief" in agent.optimizers:
                     belief_lr = polynomial_lr(counters["frames"], **belief_schedule)
                     for group in agent.optimizers["belief"].param_groups:
                         group["lr"] = belief_lr
