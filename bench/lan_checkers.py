@@ -17,7 +17,8 @@ middle row's lemons at columns 0, 2 and 4 touch all 9 apples), so no episode ret
 ``90 − 3 − 0.01 · steps``; the exact optimum (``CheckersEnv.OPTIMAL_RETURN``, a Dijkstra search in
 ``tests/test_checkers.py``) is 86.63 with three lemons cleared. A run shows the division of labour
 when agent 1 eats 9 apples and no lemon and agent 2 eats no apple. Writes
-``bench/results/lan_checkers.json`` and ``.md``.
+``bench/results/lan_checkers.json`` and ``.md`` (``--output``); the runs of other seeds or algorithms already
+there are kept, so seeds can be added by later calls with the same ``--overrides``.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from lan_learning import REPO, RESULTS, load_greedy_policy, load_trainer, seed_command
-from trainer_runs import exit_if_failed, run_jobs
+from trainer_runs import compared_overrides, exit_if_failed, run_jobs
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs import CheckersEnv
 
@@ -92,6 +93,23 @@ def _greedy_episode(trainer, run_dir: Path) -> dict:
     return replay(episode[0])
 
 
+def merged_rows(previous: dict | None, rows: list[dict], overrides: list[str]) -> list[dict]:
+    """This call's rows with the earlier ones of the same experiment in ``previous`` (the output file's result),
+    a row of this call replacing an earlier one of its (algorithm, seed); sorted by algorithm, then seed.
+
+    Raises:
+        ValueError: ``previous`` was made with other ``--overrides`` (``time_limit_minutes=`` aside).
+    """
+    if previous is None:
+        return sorted(rows, key=lambda row: (row["algorithm"], row["seed"]))
+    if compared_overrides(previous["overrides"]) != compared_overrides(overrides):
+        raise ValueError(f"the output file holds runs made with --overrides {' '.join(previous['overrides'])}, this "
+                         f"call has {' '.join(overrides) or 'none'}: give this experiment its own --output.")
+    new = {(row["algorithm"], row["seed"]) for row in rows}
+    kept = [row for row in previous["runs"] if (row["algorithm"], row["seed"]) not in new]
+    return sorted(kept + rows, key=lambda row: (row["algorithm"], row["seed"]))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -102,6 +120,8 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "lan_checkers.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    previous = json.loads(args.output.read_text()) if args.output.is_file() else None
+    merged_rows(previous, [], args.overrides)  # refuse a mismatched output file before training
 
     overrides = {algorithm: ["env=checkers", "preset=checkers", f"algorithm={algorithm}", *args.overrides]
                  for algorithm in args.algorithms}
@@ -123,6 +143,7 @@ def main() -> None:
         rows.append({"algorithm": algorithm, "seed": seed, "frames": curves["eval/return"][-1][0],
                      "train_elapsed_s": curves["time/elapsed_s"][-1][1],
                      "eval_return_curve": curves["eval/return"], **_greedy_episode(trainer, run_dir)})
+    rows = merged_rows(previous, rows, args.overrides)
     result = {"command": "python bench/lan_checkers.py " + " ".join(sys.argv[1:]), "overrides": args.overrides,
               "runs": rows}
     args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -41,3 +41,16 @@ def test_replay_credits_each_item_to_the_agent_on_its_cell(bench):
     assert result["return_upper_bound"] == pytest.approx(90 - 3 - 0.02)
     assert result["items_eaten"] == ["1:2L(2,5)", "2:1A(1,5)"] and result["last_item_step"] == 2
     assert (result["agent1_moves"], result["agent2_moves"]) == ("SW", "W.")
+
+
+def test_a_later_call_adds_its_seeds_to_the_earlier_ones(bench):
+    earlier = {"overrides": ["collector.total_frames=1200000", "time_limit_minutes=90"],
+               "runs": [{"algorithm": "lan", "seed": 0, "return": 83.75}, {"algorithm": "lan", "seed": 1, "return": 72.0}]}
+    rows = bench.merged_rows(earlier, [{"algorithm": "lan", "seed": 1, "return": 80.0},
+                                       {"algorithm": "iql", "seed": 0, "return": 50.0}],
+                             ["time_limit_minutes=200", "collector.total_frames=1200000"])
+    assert [(row["algorithm"], row["seed"], row["return"]) for row in rows] == [
+        ("iql", 0, 50.0), ("lan", 0, 83.75), ("lan", 1, 80.0)]
+    with pytest.raises(ValueError, match="its own --output"):
+        bench.merged_rows(earlier, [], ["collector.total_frames=600000"])
+    assert bench.merged_rows(None, [{"algorithm": "lan", "seed": 2}], []) == [{"algorithm": "lan", "seed": 2}]
