@@ -36,7 +36,7 @@ import torch
 
 from report import write_text_atomic
 from script_loader import load_script
-from trainer_runs import REPO, compared_overrides, exit_if_failed, run_jobs, trainer_command
+from trainer_runs import REPO, TIME_LIMIT_OVERRIDE, compared_overrides, exit_if_failed, run_jobs, trainer_command
 
 TRAINER = REPO / "trainers" / "lan_smac_like.py"
 RESULTS = Path(__file__).parent / "results"
@@ -281,7 +281,9 @@ def _train_minutes_range(seeds: list[dict]) -> str:
 def _markdown(result: dict, final_episodes: int) -> str:
     lines = ["# LAN learning on MicroBattle", "", f"Last command: `{result['command']}`", ""]
     for name, comparison in result.get("comparisons", {}).items():
-        lines += [f"## Comparison `{name}` (overrides: `{' '.join(comparison['overrides'])}`)", "",
+        defining = [o for o in comparison["overrides"] if not o.startswith(TIME_LIMIT_OVERRIDE)]
+        lines += [f"## Comparison `{name}` (overrides: `{' '.join(defining) or 'none'}`)",
+                  "",
                   f"Same trainer, hyper-parameters and budget for every algorithm; final greedy win rate over seeds "
                   f"(last 32-episode evaluation, and {final_episodes} episodes of the saved model).", "",
                   f"| algorithm | seeds | frames | final win, median (q1–q3) | final win {final_episodes} ep., "

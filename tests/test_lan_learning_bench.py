@@ -56,9 +56,11 @@ def test_the_comparison_table_gives_the_fastest_and_slowest_seed(bench):
     rows = [{**_row(seed, 0.5), "frames": 1000, "best_win_rate_32": 0.5, "final_return": 5.0} for seed in (0, 2)]
     experiment = bench._summarise("m_lan", ["algorithm=lan"], rows, 128)
     result = {"command": "c", "experiments": {"m_lan": experiment}, "parameters": [],
-              "comparisons": {"m": {"overrides": ["env.map=3m"], "experiments": {"lan": "m_lan"}}}}
-    (line,) = [line for line in bench._markdown(result, 128).splitlines() if line.startswith("| lan | 2 |")]
+              "comparisons": {"m": {"overrides": ["env.map=3m", "time_limit_minutes=45"], "experiments": {"lan": "m_lan"}}}}
+    markdown = bench._markdown(result, 128).splitlines()
+    (line,) = [line for line in markdown if line.startswith("| lan | 2 |")]
     assert line.endswith("| 1.0–3.0 |")
+    assert "## Comparison `m` (overrides: `env.map=3m`)" in markdown  # the last call's time limit is not the seeds'
     assert bench._train_minutes_range(rows[:1]) == "1.0"
 
 
