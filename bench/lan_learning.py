@@ -27,6 +27,7 @@ thesis reports 56k / 32k and 111k / 283k). Writes ``bench/results/lan_learning.j
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import statistics
 import sys
@@ -263,13 +264,24 @@ def main() -> None:
     print(markdown)
 
 
-def _median_curves(seeds: list[dict]) -> dict[int, tuple[float, float]]:
-    """``{frames: (median win rate, median return)}`` at the evaluations every seed has."""
-    wins = [dict(row["curve"]) for row in seeds]
-    returns = [dict(row.get("return_curve", [])) for row in seeds]
-    steps = set.intersection(*(set(w) for w in wins), *(set(r) for r in returns))
-    return {step: (statistics.median(w[step] for w in wins), statistics.median(r[step] for r in returns))
-            for step in steps}
+def _last_at(curve: list[list[float]], step: int) -> float:
+    """The value of ``curve`` (``[[frames, value], ...]``, frames ascending) at its last point at or before ``step``."""
+    return curve[bisect.bisect_right([point[0] for point in curve], step) - 1][1]
+
+
+def _median_curves(seeds: list[dict], steps: list[int]) -> dict[int, tuple[float, float]]:
+    """``{step: (median win rate, median return)}`` over seeds, each seed's at its last evaluation at or before the
+    step (evaluations of resumed runs fall on frames a batch apart)."""
+    return {step: (statistics.median(_last_at(row["curve"], step) for row in seeds),
+                   statistics.median(_last_at(row["return_curve"], step) for row in seeds)) for step in steps}
+
+
+def _comparison_steps(seeds: list[dict]) -> list[int]:
+    """About ten evaluation frames up to the shortest run's last one, and that last one."""
+    end = min(row["curve"][-1][0] for row in seeds)
+    steps = sorted({point[0] for row in seeds for point in row["curve"] if point[0] <= end})
+    stride = max(1, len(steps) // 10)
+    return steps[::stride] + ([steps[-1]] if (len(steps) - 1) % stride else [])
 
 
 def _train_minutes_range(seeds: list[dict]) -> str:
@@ -302,11 +314,11 @@ def _markdown(result: dict, final_episodes: int) -> str:
         lines += ["", "Median over seeds of the 32-episode greedy evaluations during training (win rate / return):", "",
                   "| frames | " + " | ".join(comparison["experiments"]) + " |",
                   "|---|" + "---|" * len(comparison["experiments"])]
-        medians = {algorithm: _median_curves(result["experiments"][label]["seeds"])
+        steps = _comparison_steps([row for label in comparison["experiments"].values()
+                                   for row in result["experiments"][label]["seeds"]])
+        medians = {algorithm: _median_curves(result["experiments"][label]["seeds"], steps)
                    for algorithm, label in comparison["experiments"].items()}
-        shared = sorted(set.intersection(*(set(curve) for curve in medians.values())))
-        stride = max(1, len(shared) // 10)
-        for step in shared[::stride] + ([shared[-1]] if shared and (len(shared) - 1) % stride else []):
+        for step in steps:
             lines.append(f"| {step} | " + " | ".join(f"{medians[a][step][0]:.2f} / {medians[a][step][1]:.1f}"
                                                       for a in comparison["experiments"]) + " |")
         lines.append("")

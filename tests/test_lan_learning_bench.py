@@ -64,6 +64,16 @@ def test_the_comparison_table_gives_the_fastest_and_slowest_seed(bench):
     assert bench._train_minutes_range(rows[:1]) == "1.0"
 
 
+def test_the_comparison_curves_line_up_evaluations_of_resumed_runs(bench):
+    """A resumed run evaluates a batch off the other's frames: each row takes each run's last evaluation so far."""
+    lan = {"curve": [[0, 0.0], [100, 0.1], [200, 0.2], [300, 0.3]], "return_curve": [[0, 1.0], [100, 2.0], [200, 3.0], [300, 4.0]]}
+    qmix = {"curve": [[0, 0.0], [100, 0.5], [196, 0.6]], "return_curve": [[0, 1.0], [100, 5.0], [196, 6.0]]}
+    steps = bench._comparison_steps([lan, qmix])
+    assert steps == [0, 100, 196]                   # up to the shorter run's end
+    assert bench._median_curves([lan], steps)[196] == (0.1, 2.0)
+    assert bench._median_curves([qmix, {**qmix, "curve": [[0, 0.0], [150, 0.9]]}], steps)[196] == (0.75, 6.0)
+
+
 def test_a_time_limited_seed_continues_given_a_longer_limit_and_a_failed_one_does_not_stop_the_others(bench, tmp_path):
     import json
     import sys
