@@ -33,7 +33,8 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from lan_learning import REPO, RESULTS, load_greedy_policy, load_trainer, seed_command
-from trainer_runs import compared_overrides, exit_if_failed, run_jobs
+from report import write_text_atomic
+from trainer_runs import exit_if_failed, merged_runs, run_jobs
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs import CheckersEnv
 
@@ -102,12 +103,38 @@ def merged_rows(previous: dict | None, rows: list[dict], overrides: list[str]) -
     """
     if previous is None:
         return sorted(rows, key=lambda row: (row["algorithm"], row["seed"]))
-    if compared_overrides(previous["overrides"]) != compared_overrides(overrides):
-        raise ValueError(f"the output file holds runs made with --overrides {' '.join(previous['overrides'])}, this "
-                         f"call has {' '.join(overrides) or 'none'}: give this experiment its own --output.")
-    new = {(row["algorithm"], row["seed"]) for row in rows}
-    kept = [row for row in previous["runs"] if (row["algorithm"], row["seed"]) not in new]
-    return sorted(kept + rows, key=lambda row: (row["algorithm"], row["seed"]))
+    return merged_runs(previous["runs"], previous["overrides"], rows, overrides, key=("algorithm", "seed"),
+                       fix="give this experiment its own --output.")
+
+
+def _previous(output: Path) -> dict | None:
+    return json.loads(output.read_text()) if output.is_file() else None
+
+
+def _markdown(result: dict) -> str:
+    rows = result["runs"]
+    lines = ["# LAN on Checkers (division of labour, thesis §3.6.4)", "", f"Last command: `{result['command']}`", "",
+             "One greedy episode of each run's saved model (the task is deterministic). Agent 1 scores ±10 per "
+             "apple / lemon, agent 2 ±1; the team reward is the sum minus 0.01 per step. Upper bound on the return: "
+             f"{APPLES * 10} − {MIN_CLEARED_LEMONS} (lemons that must be cleared) − 0.01 · steps; the exact "
+             f"optimum (exhaustive search) is {CheckersEnv.OPTIMAL_RETURN} in {CheckersEnv.OPTIMAL_STEPS} steps.",
+             "",
+             "| algorithm | seed | frames | return | bound | steps | agent 1 apples / lemons | "
+             "agent 2 apples / lemons | last item at step | division of labour | train min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row['algorithm']} | {row['seed']} | {row['frames']} | {row['return']:.2f} | "
+                     f"{row['return_upper_bound']:.2f} | {row['steps']} | {row['agent1_apples']} / "
+                     f"{row['agent1_lemons']} | {row['agent2_apples']} / {row['agent2_lemons']} | "
+                     f"{row.get('last_item_step', '—')} | {'yes' if row['division_of_labour'] else 'no'} | "
+                     f"{row['train_elapsed_s'] / 60:.1f} |")
+    lines += ["", "Final boards (`1`, `2`: the agents; `A` apple, `L` lemon, `.` empty):", ""]
+    for row in rows:
+        lines += [f"{row['algorithm']} seed {row['seed']}:", "", "```", *row["final_board"], "```", ""]
+        if "agent1_moves" in row:  # rows recorded before the moves were
+            lines += ["moves (`.` stop, `N` `S` `E` `W`): agent 1 `" + row["agent1_moves"] + "`, agent 2 `"
+                      + row["agent2_moves"] + "`", ""]
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -120,8 +147,10 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "lan_checkers.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    previous = json.loads(args.output.read_text()) if args.output.is_file() else None
-    merged_rows(previous, [], args.overrides)  # refuse a mismatched output file before training
+    try:  # refuse a mismatched output file before training
+        merged_rows(_previous(args.output), [], args.overrides)
+    except ValueError as error:
+        raise SystemExit(f"{args.output}: {error}") from None
 
     overrides = {algorithm: ["env=checkers", "preset=checkers", f"algorithm={algorithm}", *args.overrides]
                  for algorithm in args.algorithms}
@@ -143,33 +172,14 @@ def main() -> None:
         rows.append({"algorithm": algorithm, "seed": seed, "frames": curves["eval/return"][-1][0],
                      "train_elapsed_s": curves["time/elapsed_s"][-1][1],
                      "eval_return_curve": curves["eval/return"], **_greedy_episode(trainer, run_dir)})
-    rows = merged_rows(previous, rows, args.overrides)
+    rows = merged_rows(_previous(args.output), rows, args.overrides)  # again: a call beside this one may have written
     result = {"command": "python bench/lan_checkers.py " + " ".join(sys.argv[1:]), "overrides": args.overrides,
               "runs": rows}
     args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text(json.dumps(result, indent=2) + "\n")
-    lines = ["# LAN on Checkers (division of labour, thesis §3.6.4)", "", f"Last command: `{result['command']}`", "",
-             "One greedy episode of each run's saved model (the task is deterministic). Agent 1 scores ±10 per "
-             "apple / lemon, agent 2 ±1; the team reward is the sum minus 0.01 per step. Upper bound on the return: "
-             f"{APPLES * 10} − {MIN_CLEARED_LEMONS} (lemons that must be cleared) − 0.01 · steps; the exact "
-             f"optimum (exhaustive search) is {CheckersEnv.OPTIMAL_RETURN} in {CheckersEnv.OPTIMAL_STEPS} steps.",
-             "",
-             "| algorithm | seed | frames | return | bound | steps | agent 1 apples / lemons | "
-             "agent 2 apples / lemons | last item at step | division of labour | train min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for row in rows:
-        lines.append(f"| {row['algorithm']} | {row['seed']} | {row['frames']} | {row['return']:.2f} | "
-                     f"{row['return_upper_bound']:.2f} | {row['steps']} | {row['agent1_apples']} / "
-                     f"{row['agent1_lemons']} | {row['agent2_apples']} / {row['agent2_lemons']} | "
-                     f"{row['last_item_step']} | {'yes' if row['division_of_labour'] else 'no'} | "
-                     f"{row['train_elapsed_s'] / 60:.1f} |")
-    lines += ["", "Final boards (`1`, `2`: the agents; `A` apple, `L` lemon, `.` empty):", ""]
-    for row in rows:
-        lines += [f"{row['algorithm']} seed {row['seed']}:", "", "```", *row["final_board"], "```", "",
-                  "moves (`.` stop, `N` `S` `E` `W`): agent 1 `" + row["agent1_moves"] + "`, agent 2 `"
-                  + row["agent2_moves"] + "`", ""]
-    args.output.with_suffix(".md").write_text("\n".join(lines))
-    print("\n".join(lines))
+    write_text_atomic(args.output, json.dumps(result, indent=2) + "\n")
+    markdown = _markdown(result)
+    write_text_atomic(args.output.with_suffix(".md"), markdown)
+    print(markdown)
 
 
 if __name__ == "__main__":

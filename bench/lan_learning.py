@@ -37,7 +37,8 @@ import torch
 
 from report import write_text_atomic
 from script_loader import load_script
-from trainer_runs import REPO, TIME_LIMIT_OVERRIDE, compared_overrides, exit_if_failed, run_jobs, trainer_command
+from trainer_runs import (REPO, compared_overrides, defining_overrides, exit_if_failed, merged_runs, run_jobs,
+                          trainer_command)
 
 TRAINER = REPO / "trainers" / "lan_smac_like.py"
 RESULTS = Path(__file__).parent / "results"
@@ -156,19 +157,15 @@ def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) 
         ValueError: the earlier seeds were made with other overrides (in any order, ``time_limit_minutes=``
             aside), or their large final evaluation used another number of episodes than ``rows``.
     """
-    rows = sorted(rows, key=lambda row: row["seed"])
     if not previous:
-        return rows
-    if compared_overrides(previous.get("overrides", [])) != compared_overrides(overrides):
-        raise ValueError(f"the experiment's recorded seeds were run with overrides {previous.get('overrides')}, "
-                         f"not {overrides}: pass --name to record these runs as another experiment.")
+        return sorted(rows, key=lambda row: row["seed"])
     keys_now = {key for row in rows for key in row if key.startswith("final_win_rate_")}
     keys_then = {key for row in previous["seeds"] for key in row if key.startswith("final_win_rate_")}
     if rows and keys_now != keys_then:
         raise ValueError(f"the experiment's recorded seeds report {sorted(keys_then)}, these runs {sorted(keys_now)}: "
                          f"use the same --final-episodes.")
-    fresh = {row["seed"] for row in rows}
-    return sorted([*(row for row in previous["seeds"] if row["seed"] not in fresh), *rows], key=lambda row: row["seed"])
+    return merged_runs(previous["seeds"], previous.get("overrides", []), rows, overrides, key=("seed",),
+                       fix="pass --name to record these runs as another experiment.")
 
 
 def merged_comparison(previous: dict | None, name: str, algorithms: list[str], overrides: list[str]) -> dict:
@@ -265,8 +262,15 @@ def main() -> None:
 
 
 def _last_at(curve: list[list[float]], step: int) -> float:
-    """The value of ``curve`` (``[[frames, value], ...]``, frames ascending) at its last point at or before ``step``."""
-    return curve[bisect.bisect_right([point[0] for point in curve], step) - 1][1]
+    """The value of ``curve`` (``[[frames, value], ...]``, frames ascending) at its last point at or before ``step``.
+
+    Raises:
+        ValueError: ``step`` comes before the curve's first point.
+    """
+    index = bisect.bisect_right([point[0] for point in curve], step)
+    if index == 0:
+        raise ValueError(f"no evaluation at or before frame {step} (the curve starts at frame {curve[0][0]}).")
+    return curve[index - 1][1]
 
 
 def _median_curves(seeds: list[dict], steps: list[int]) -> dict[int, tuple[float, float]]:
@@ -293,8 +297,8 @@ def _train_minutes_range(seeds: list[dict]) -> str:
 def _markdown(result: dict, final_episodes: int) -> str:
     lines = ["# LAN learning on MicroBattle", "", f"Last command: `{result['command']}`", ""]
     for name, comparison in result.get("comparisons", {}).items():
-        defining = [o for o in comparison["overrides"] if not o.startswith(TIME_LIMIT_OVERRIDE)]
-        lines += [f"## Comparison `{name}` (overrides: `{' '.join(defining) or 'none'}`)",
+        defining = " ".join(defining_overrides(comparison["overrides"])) or "none"
+        lines += [f"## Comparison `{name}` (overrides: `{defining}`)",
                   "",
                   f"Same trainer, hyper-parameters and budget for every algorithm; final greedy win rate over seeds "
                   f"(last 32-episode evaluation, and {final_episodes} episodes of the saved model).", "",

@@ -35,6 +35,34 @@ def compared_overrides(overrides: list[str]) -> list[str]:
     return sorted(o for o in overrides if not o.startswith(UNCOMPARED_OVERRIDES))
 
 
+def defining_overrides(overrides: list[str]) -> list[str]:
+    """``overrides`` in their order without the :data:`UNCOMPARED_OVERRIDES` (for reports)."""
+    return [o for o in overrides if not o.startswith(UNCOMPARED_OVERRIDES)]
+
+
+def merged_runs(previous: list[dict], previous_overrides: list[str], rows: list[dict], overrides: list[str], *,
+                key: tuple[str, ...], fix: str) -> list[dict]:
+    """``rows`` plus the ``previous`` rows of the same experiment, a row of ``rows`` replacing the earlier one with
+    its ``key`` fields; sorted by ``key``. Run directories do not outlive a session, so runs finished earlier
+    survive only in a bench's results file.
+
+    Raises:
+        ValueError: ``previous`` was made with other overrides (in any order, :data:`UNCOMPARED_OVERRIDES` aside);
+            the message ends with ``fix``.
+
+    Examples:
+        >>> merged_runs([{"seed": 0, "r": 1}, {"seed": 1, "r": 2}], ["a=1"], [{"seed": 1, "r": 3}], ["a=1"],
+        ...             key=("seed",), fix="")
+        [{'seed': 0, 'r': 1}, {'seed': 1, 'r': 3}]
+    """
+    if previous and compared_overrides(previous_overrides) != compared_overrides(overrides):
+        raise ValueError(f"the recorded runs were made with overrides {' '.join(previous_overrides) or 'none'}, "
+                         f"not {' '.join(overrides) or 'none'}: {fix}")
+    fresh = {tuple(row[k] for k in key) for row in rows}
+    kept = [row for row in previous if tuple(row[k] for k in key) not in fresh]
+    return sorted([*kept, *rows], key=lambda row: tuple(row[k] for k in key))
+
+
 def stopped_summary(run_dir: Path) -> dict | None:
     """The run's ``summary.json`` when it says its time limit stopped the run, else ``None``."""
     path = run_dir / SUMMARY_FILENAME

@@ -119,9 +119,10 @@ belief:                 # BeliefUpdater + BeliefLoss (thesis §5.4)
   lr_end: null
   lr_decay_power: 1.0
   lr_decay_frames: null
-  # true: the updater's parameters join A2C's Adam (a2c.lr; belief.lr unused) and a2c.max_grad_norm clips both by one
-  # global norm, as the authors' belief_a2c_dual_optim = false. The weights above then matter beyond Adam's scale
-  # invariance (through the shared clip): their belief loss factor multiplies kl_coef, reward_coef and transition_coef.
+  # true (algorithm=wbu): the updater's parameters join A2C's Adam at a2c.lr (belief.lr and its decay unused; lr_end
+  # must be null) and a2c.max_grad_norm clips both by one global norm, as the authors' belief_a2c_dual_optim = false.
+  # The belief loss's weight against A2C's then matters through the shared clip: the authors' belief loss factor
+  # (FACTS.md) multiplies kl_coef, reward_coef and transition_coef.
   shared_optimizer: false
 
 a2c:                    # TorchRL A2CLoss + GAE on "sub_belief" (WBU) or the GRU output (R-A2C)

@@ -45,7 +45,8 @@ def test_replay_credits_each_item_to_the_agent_on_its_cell(bench):
 
 def test_a_later_call_adds_its_seeds_to_the_earlier_ones(bench):
     earlier = {"overrides": ["collector.total_frames=1200000", "time_limit_minutes=90"],
-               "runs": [{"algorithm": "lan", "seed": 0, "return": 83.75}, {"algorithm": "lan", "seed": 1, "return": 72.0}]}
+               "runs": [{"algorithm": "lan", "seed": 0, "return": 83.75},
+                        {"algorithm": "lan", "seed": 1, "return": 72.0}]}
     rows = bench.merged_rows(earlier, [{"algorithm": "lan", "seed": 1, "return": 80.0},
                                        {"algorithm": "iql", "seed": 0, "return": 50.0}],
                              ["time_limit_minutes=200", "collector.total_frames=1200000"])
@@ -54,3 +55,16 @@ def test_a_later_call_adds_its_seeds_to_the_earlier_ones(bench):
     with pytest.raises(ValueError, match="its own --output"):
         bench.merged_rows(earlier, [], ["collector.total_frames=600000"])
     assert bench.merged_rows(None, [{"algorithm": "lan", "seed": 2}], []) == [{"algorithm": "lan", "seed": 2}]
+
+
+def test_the_report_renders_rows_recorded_before_the_moves_were(bench):
+    import json
+
+    from conftest import REPO_ROOT
+
+    result = json.loads((REPO_ROOT / "bench" / "results" / "lan_checkers.json").read_text())
+    old = [row for row in result["runs"] if "agent1_moves" not in row]
+    assert old, "the committed file no longer has a row without moves: pick another old-style row"
+    new = {**old[0], "seed": 9, "agent1_moves": "S", "agent2_moves": "."}
+    markdown = bench._markdown({**result, "runs": [*old, new]})
+    assert markdown.count("moves (`.` stop") == 1 and "| lan | 9 |" in markdown

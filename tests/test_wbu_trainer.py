@@ -218,12 +218,6 @@ def test_shared_optimizer_clips_the_updater_with_a2c(trainer, shared):
     assert all(not torch.equal(a, b) for a, b in zip(before, updater_params) if a.numel() > 1)
 
 
-def test_shared_optimizer_refuses_a_belief_rate_schedule(trainer, tmp_path):
-    cfg = _config("preset=smoke", "belief.shared_optimizer=true", "belief.lr_end=1e-4")
-    with pytest.raises(ValueError, match="belief.lr_end=null"):
-        trainer.train(cfg, tmp_path)
-
-
 @pytest.mark.parametrize("popgym_model", [False, True], ids=["plain", "popgym_model"])
 def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
     extra = ["r_a2c.input_projection=16", "a2c.orthogonal_init=true", "a2c.hidden=[16,16]"] if popgym_model else []
@@ -248,6 +242,8 @@ def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
     ("belief.lr_end=0.01", ValueError, "belief.lr_end"),
     ("belief.lr_decay_power=null", ValueError, "belief.lr_decay_power"),
     ("belief.shared_optimizer=1", ValueError, "belief.shared_optimizer must be true or false"),
+    ("belief.shared_optimizer=true algorithm=r_a2c", ValueError, "algorithm=wbu only"),
+    ("belief.shared_optimizer=true belief.lr_end=1e-4", ValueError, "belief.lr_end=null"),
     ("belief.lr_decay_frames=0", ValueError, "belief.lr_decay_frames"),
     ("r_a2c.input_projection=0", ValueError, "r_a2c.input_projection must"),
     ("a2c.orthogonal_init='false'", ValueError, "a2c.orthogonal_init must be true or false"),
@@ -256,7 +252,7 @@ def test_r_a2c_trains_the_gru_through_time(trainer, popgym_model):
 ])
 def test_bad_configs_are_refused(trainer, tmp_path, override, error, match):
     with pytest.raises(error, match=match):
-        trainer.train(_config("preset=smoke", override.format(tmp=tmp_path)), tmp_path)
+        trainer.train(_config("preset=smoke", *override.format(tmp=tmp_path).split()), tmp_path)
 
 
 def _run(cwd, *overrides, expect_rc=0):

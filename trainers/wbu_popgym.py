@@ -145,9 +145,13 @@ def check_config(cfg: DictConfig) -> None:
     lr_end = cfg.belief.get("lr_end")
     if lr_end is not None and not 0 < float(lr_end) <= float(cfg.belief.lr):
         raise ValueError(f"belief.lr_end={lr_end!r} must lie in (0, belief.lr={cfg.belief.lr}] (null: no decay).")
-    if not isinstance(cfg.belief.shared_optimizer, bool):
-        raise ValueError(f"belief.shared_optimizer must be true or false, got {cfg.belief.shared_optimizer!r}.")
-    if cfg.belief.shared_optimizer and lr_end is not None:
+    shared_optimizer = cfg.belief.get("shared_optimizer", False)
+    if not isinstance(shared_optimizer, bool):
+        raise ValueError(f"belief.shared_optimizer must be true or false, got {shared_optimizer!r}.")
+    if shared_optimizer and cfg.algorithm != "wbu":
+        raise ValueError("belief.shared_optimizer=true shares the belief updater's optimizer: set it with "
+                         "algorithm=wbu only.")
+    if shared_optimizer and lr_end is not None:
         raise ValueError(f"belief.shared_optimizer=true trains the updater with A2C's Adam at a2c.lr: set "
                          f"belief.lr_end=null (got {lr_end!r}), there is no separate belief rate to decay.")
     power = cfg.belief.get("lr_decay_power", 1.0)
@@ -301,7 +305,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
         )
         optimizers["wae_min"] = torch.optim.Adam(wae_loss.minimizer_parameters(), lr=float(cfg.wae.lr_min))
         optimizers["wae_max"] = torch.optim.Adam(wae_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
-        if not cfg.belief.shared_optimizer:
+        if not cfg.belief.get("shared_optimizer", False):
             optimizers["belief"] = torch.optim.Adam(belief_loss.minimizer_parameters(), lr=float(cfg.belief.lr))
         if belief_loss.maximizer_parameters():
             optimizers["belief_critic"] = torch.optim.Adam(belief_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
@@ -324,7 +328,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
     )
     a2c.make_value_estimator(GAE, gamma=float(cfg.a2c.gamma), lmbda=float(cfg.a2c.gae_lambda), value_network=critic)
     a2c_params = list(a2c.parameters()) + ([] if encoder is None else list(encoder.parameters()))
-    if belief_loss is not None and cfg.belief.shared_optimizer:
+    if belief_loss is not None and cfg.belief.get("shared_optimizer", False):
         a2c_params += list(belief_loss.minimizer_parameters())
     optimizers["a2c"] = torch.optim.Adam(a2c_params, lr=float(cfg.a2c.lr))
     return Agent(actor, critic, a2c, optimizers, wae_loss, belief_loss, updater, encoder)
