@@ -101,8 +101,7 @@ def merged_rows(previous: dict | None, rows: list[dict], overrides: list[str]) -
     Raises:
         ValueError: ``previous`` was made with other ``--overrides`` (``time_limit_minutes=`` aside).
     """
-    if previous is None:
-        return sorted(rows, key=lambda row: (row["algorithm"], row["seed"]))
+    previous = previous or {"runs": [], "overrides": []}
     return merged_runs(previous["runs"], previous["overrides"], rows, overrides, key=("algorithm", "seed"),
                        fix="give this experiment its own --output.")
 

@@ -280,12 +280,16 @@ def _median_curves(seeds: list[dict], steps: list[int]) -> dict[int, tuple[float
                    statistics.median(_last_at(row["return_curve"], step) for row in seeds)) for step in steps}
 
 
+def _thinned(items: list, rows: int) -> list:
+    """About ``rows`` evenly spaced items of ``items``, always with its last one (the tables' curve rows)."""
+    stride = max(1, len(items) // rows)
+    return items[::stride] + ([items[-1]] if (len(items) - 1) % stride else [])
+
+
 def _comparison_steps(seeds: list[dict]) -> list[int]:
     """About ten evaluation frames up to the shortest run's last one, and that last one."""
     end = min(row["curve"][-1][0] for row in seeds)
-    steps = sorted({point[0] for row in seeds for point in row["curve"] if point[0] <= end})
-    stride = max(1, len(steps) // 10)
-    return steps[::stride] + ([steps[-1]] if (len(steps) - 1) % stride else [])
+    return _thinned(sorted({point[0] for row in seeds for point in row["curve"] if point[0] <= end}), 10)
 
 
 def _train_minutes_range(seeds: list[dict]) -> str:
@@ -349,8 +353,7 @@ def _markdown(result: dict, final_episodes: int) -> str:
         lines += ["", "Median (q1–q3) greedy win rate during training:", "", "| frames | median | q1 | q3 |",
                   "|---|---|---|---|"]
         curve = experiment["median_curve"]
-        stride = max(1, len(curve) // 12)
-        for step, q1, median, q3 in curve[::stride] + ([curve[-1]] if (len(curve) - 1) % stride else []):
+        for step, q1, median, q3 in _thinned(curve, 12):
             lines.append(f"| {step} | {median:.3f} | {q1:.3f} | {q3:.3f} |")
         lines.append("")
     lines += [

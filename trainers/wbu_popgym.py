@@ -245,6 +245,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
     observation_dim, state_dim, num_actions = env.observation_dim, env.state_dim, env.num_actions
     optimizers: dict[str, torch.optim.Optimizer] = {}
     wae_loss = belief_loss = updater = encoder = None
+    shared_optimizer = cfg.algorithm == "wbu" and cfg.belief.get("shared_optimizer", False)
     if cfg.algorithm == "wbu":
         hidden = tuple(cfg.model.hidden)
         wae = WAEMDP(
@@ -305,7 +306,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
         )
         optimizers["wae_min"] = torch.optim.Adam(wae_loss.minimizer_parameters(), lr=float(cfg.wae.lr_min))
         optimizers["wae_max"] = torch.optim.Adam(wae_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
-        if not cfg.belief.get("shared_optimizer", False):
+        if not shared_optimizer:
             optimizers["belief"] = torch.optim.Adam(belief_loss.minimizer_parameters(), lr=float(cfg.belief.lr))
         if belief_loss.maximizer_parameters():
             optimizers["belief_critic"] = torch.optim.Adam(belief_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
@@ -328,7 +329,7 @@ def build_agent(cfg: DictConfig, env) -> Agent:
     )
     a2c.make_value_estimator(GAE, gamma=float(cfg.a2c.gamma), lmbda=float(cfg.a2c.gae_lambda), value_network=critic)
     a2c_params = list(a2c.parameters()) + ([] if encoder is None else list(encoder.parameters()))
-    if belief_loss is not None and cfg.belief.get("shared_optimizer", False):
+    if shared_optimizer:
         a2c_params += list(belief_loss.minimizer_parameters())
     optimizers["a2c"] = torch.optim.Adam(a2c_params, lr=float(cfg.a2c.lr))
     return Agent(actor, critic, a2c, optimizers, wae_loss, belief_loss, updater, encoder)
