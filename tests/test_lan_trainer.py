@@ -9,9 +9,10 @@ import subprocess
 import sys
 
 import pytest
+from conftest import REPO_ROOT, compose_config
 
-from conftest import REPO_ROOT, compose_config, script_module
 from torchrl_statebelief.experiment import read_scalars
+from torchrl_statebelief.recipes import lan
 
 TRAINER = REPO_ROOT / "trainers" / "lan_smac_like.py"
 ALGORITHMS = ("lan", "iql", "vdn", "qmix", "iql_no_fog")
@@ -19,67 +20,82 @@ ALGORITHMS = ("lan", "iql", "vdn", "qmix", "iql_no_fog")
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
 
 
-@pytest.fixture(scope="module")
-def trainer():
-    with script_module(TRAINER, "lan_smac_like_under_test") as module:
-        yield module
-
-
 def _config(*overrides):
     return compose_config("lan_smac_like", *overrides)
 
 
-def test_default_config_and_presets(trainer):
+def test_default_config_and_presets():
     default = _config()
     assert (default.algorithm, default.env.name, default.env.map) == ("lan", "microbattle", "3m")
     paper = _config("preset=paper")
     assert paper.env.num_envs == 1 and paper.collector.total_frames == 2_000_000
-    assert (paper.buffer.capacity, paper.buffer.batch_size, paper.optim.updates_per_episode) == (5000, 32, 2.0)
-    assert (paper.optim.target_update_interval, paper.optim.lr, paper.optim.max_grad_norm) == (200, 5e-4, 10.0)
+    assert (paper.buffer.capacity, paper.buffer.batch_size, paper.optim.updates_per_episode) == (
+        5000,
+        32,
+        2.0,
+    )
+    assert (paper.optim.target_update_interval, paper.optim.lr, paper.optim.max_grad_norm) == (
+        200,
+        5e-4,
+        10.0,
+    )
     assert (paper.exploration.eps_end, paper.exploration.annealing_frames) == (0.05, 50_000)
     assert (paper.eval.every, paper.eval.episodes) == (10_000, 32)
     assert _config("preset=paper", "optim.lr=0.001", "env.map=5m_vs_6m").optim.lr == 0.001  # the CLI wins
     assert _config("env=checkers").env.name == "checkers"
     checkers = _config("env=checkers", "preset=checkers")
-    assert (checkers.env.name, checkers.env.num_envs, checkers.collector.total_frames) == ("checkers", 64, 1_200_000)
+    assert (checkers.env.name, checkers.env.num_envs, checkers.collector.total_frames) == (
+        "checkers",
+        64,
+        1_200_000,
+    )
     assert (checkers.exploration.annealing_frames, checkers.optim.updates_per_episode) == (600_000, 2.0)
     assert checkers.time_limit_minutes is None
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_every_algorithm_trains_for_a_few_hundred_frames(trainer, tmp_path, algorithm):
-    summary = trainer.train(_config("preset=smoke", f"algorithm={algorithm}"), tmp_path)
+def test_every_algorithm_trains_for_a_few_hundred_frames(tmp_path, algorithm):
+    summary = lan.train(_config("preset=smoke", f"algorithm={algorithm}"), tmp_path)
     assert summary["frames"] >= 320 and summary["updates"] > 0
     assert 0.0 <= summary["final_win_rate"] <= 1.0
-    for produced in ("checkpoint.pt", "final_model.pt", "learning_curves.png", "logs/scalars/eval/win_rate.csv",
-                     "logs/scalars/train/loss_td.csv"):
+    for produced in (
+        "checkpoint.pt",
+        "final_model.pt",
+        "learning_curves.png",
+        "logs/scalars/eval/win_rate.csv",
+        "logs/scalars/train/loss_td.csv",
+    ):
         assert (tmp_path / produced).is_file(), produced
 
 
-def test_checkers_trains_without_a_win_rate(trainer, tmp_path):
-    summary = trainer.train(_config("preset=smoke", "env=checkers", "env.max_steps=20"), tmp_path)
+def test_checkers_trains_without_a_win_rate(tmp_path):
+    summary = lan.train(_config("preset=smoke", "env=checkers", "env.max_steps=20"), tmp_path)
     assert summary["updates"] > 0 and "final_win_rate" not in summary
     assert "eval/return" in read_scalars(tmp_path / "logs")
 
 
-def test_the_smax_enemy_ai_reaches_the_env(trainer, tmp_path):
+def test_the_smax_enemy_ai_reaches_the_env(tmp_path):
     cfg = _config("preset=smoke", "env.enemy_ai=smax")
-    assert trainer.make_base_env(cfg, num_envs=2, seed=0).map_spec.enemy_ai == "smax"
-    summary = trainer.train(cfg, tmp_path)
+    assert lan.make_base_env(cfg, num_envs=2, seed=0).map_spec.enemy_ai == "smax"
+    summary = lan.train(cfg, tmp_path)
     assert summary["updates"] > 0 and 0.0 <= summary["final_win_rate"] <= 1.0
     with pytest.raises(ValueError, match="enemy_ai"):
-        trainer.make_base_env(_config("preset=smoke", "env.enemy_ai=blizzard"), num_envs=1, seed=0)
+        lan.make_base_env(_config("preset=smoke", "env.enemy_ai=blizzard"), num_envs=1, seed=0)
 
 
-def test_unknown_algorithm_is_refused(trainer, tmp_path):
+def test_unknown_algorithm_is_refused(tmp_path):
     with pytest.raises(ValueError, match="iql_no_fog"):
-        trainer.train(_config("preset=smoke", "algorithm=qplex"), tmp_path)
+        lan.train(_config("preset=smoke", "algorithm=qplex"), tmp_path)
 
 
 def _run(cwd, *overrides, expect_rc=0):
     result = subprocess.run(
         [sys.executable, str(TRAINER), "preset=smoke", *overrides],
-        cwd=cwd, capture_output=True, text=True, env={**os.environ, "CI": "true"}, timeout=300,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "CI": "true"},
+        timeout=300,
     )
     assert result.returncode == expect_rc, result.stderr[-3000:]
     return result
@@ -100,34 +116,38 @@ def test_a_crashed_run_resumes_in_its_run_directory(tmp_path):
     assert (run_dir / "final_model.pt").is_file()
 
 
-def test_a_spent_resume_changes_nothing_and_a_longer_budget_continues(trainer, tmp_path):
-    cut = trainer.train(_config("preset=smoke", "time_limit_minutes=0"), tmp_path)
+def test_a_spent_resume_changes_nothing_and_a_longer_budget_continues(tmp_path):
+    cut = lan.train(_config("preset=smoke", "time_limit_minutes=0"), tmp_path)
     assert cut["stopped_early"] and cut["frames"] < 320
     assert json.loads((tmp_path / "summary.json").read_text()) == cut
     written = {name: (tmp_path / name).stat().st_mtime_ns for name in ("checkpoint.pt", "final_model.pt")}
     evaluations = read_scalars(tmp_path / "logs")["eval/win_rate"]
-    spent = trainer.train(_config("preset=smoke", "time_limit_minutes=0", f"resume={tmp_path}"), tmp_path)
-    assert spent == cut                                   # the limit is spent: nothing evaluated, nothing saved
+    spent = lan.train(_config("preset=smoke", "time_limit_minutes=0", f"resume={tmp_path}"), tmp_path)
+    assert spent == cut  # the limit is spent: nothing evaluated, nothing saved
     assert {name: (tmp_path / name).stat().st_mtime_ns for name in written} == written
     assert read_scalars(tmp_path / "logs")["eval/win_rate"] == evaluations
-    done = trainer.train(_config("preset=smoke", f"resume={tmp_path}"), tmp_path)
+    done = lan.train(_config("preset=smoke", f"resume={tmp_path}"), tmp_path)
     assert done["frames"] == 320 and not done["stopped_early"] and done["updates"] > cut["updates"]
-    assert trainer.train(_config("preset=smoke", f"resume={tmp_path}"), tmp_path) == done  # the budget is spent
+    assert lan.train(_config("preset=smoke", f"resume={tmp_path}"), tmp_path) == done  # the budget is spent
 
 
-def test_a_resume_with_another_algorithm_is_refused(trainer, tmp_path):
-    trainer.train(_config("preset=smoke", "time_limit_minutes=0"), tmp_path)
+def test_a_resume_with_another_algorithm_is_refused(tmp_path):
+    lan.train(_config("preset=smoke", "time_limit_minutes=0"), tmp_path)
     with pytest.raises(ValueError, match=r"algorithm='vdn' \(the run: algorithm='lan'\)"):
-        trainer.train(_config("preset=smoke", "algorithm=vdn", f"resume={tmp_path}"), tmp_path)
-    with pytest.raises(ValueError, match=r"env.map='nowhere' \(the run: env.map='3m'\)"):  # before the env exists
-        trainer.train(_config("preset=smoke", "env.map=nowhere", f"resume={tmp_path}"), tmp_path)
+        lan.train(_config("preset=smoke", "algorithm=vdn", f"resume={tmp_path}"), tmp_path)
+    with pytest.raises(
+        ValueError, match=r"env.map='nowhere' \(the run: env.map='3m'\)"
+    ):  # before the env exists
+        lan.train(_config("preset=smoke", "env.map=nowhere", f"resume={tmp_path}"), tmp_path)
 
 
 @pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested")
 def test_docs_pettingzoo_snippet_runs(tmp_path, monkeypatch):
     pytest.importorskip("mpe2")
     monkeypatch.chdir(tmp_path)
-    (block,) = re.findall(r"```python mpe2\n(.*?)```", (REPO_ROOT / "docs" / "lan.md").read_text(), flags=re.DOTALL)
+    (block,) = re.findall(
+        r"```python mpe2\n(.*?)```", (REPO_ROOT / "docs" / "lan.md").read_text(), flags=re.DOTALL
+    )
     namespace: dict = {}
     exec(compile(block, "docs/lan.md", "exec"), namespace)
     assert namespace["out"]["loss_td"].ndim == 0 and namespace["loss"].tensor_keys.action_mask is None

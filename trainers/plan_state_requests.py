@@ -1,81 +1,31 @@
-"""AEMS-SR, AEMS or POMCP on Tag or RobotDelivery POMDP-SR episodes: the evaluation of thesis §4.7.
+"""AEMS-SR, AEMS or POMCP on Tag or RobotDelivery POMDP-SR episodes: the evaluation of [Thesis §4.7].
 
-Run from anywhere (results go to ``runs/plan_state_requests/<timestamp>/``)::
+The logic is :mod:`torchrl_statebelief.recipes.planning`; this script composes
+``configs/plan_state_requests.yaml`` with the command line's overrides and runs it::
 
     python trainers/plan_state_requests.py                                  # AEMS-SR, RobotDelivery-3, 0.1 s
     python trainers/plan_state_requests.py domain.name=tag planner=aems budget=0.5 improve_bounds=true
     python trainers/plan_state_requests.py planner=pomcp domain.n_corridors=7 episodes=40 workers=2
-
-The offline bounds are computed once, in this process; ``workers`` processes (forked, one
-torch thread each) then run the episodes, each with a fresh planner. Episode ``i`` depends on
-``seed`` and ``i`` only (initial state and env samples), so every planner meets the same
-episodes. Writes ``episodes.jsonl`` (one line per episode) and ``summary.json`` (return ± s.e.,
-expansions per step, error reduction, p99 decision time, the machine's load average).
 """
 
 from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: one core per search, no BLAS thread stalls
-
-import json
-import platform
-import time
-from pathlib import Path
-from typing import Any
+os.environ.setdefault(
+    "OPENBLAS_NUM_THREADS", "1"
+)  # before NumPy loads: one core per search, no BLAS thread stalls
 
 import hydra
-import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from torchrl_statebelief.experiment import progress_bar, run_directory, seed_everything, write_run_summary
-from torchrl_statebelief.planning.evaluation import Evaluation, make_bounds, make_domain, run_episodes, summarize
-
-def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
-    """Runs ``cfg.episodes`` episodes and writes their records and summary under ``run_dir``."""
-    seed_everything(cfg.seed)
-    torch.set_num_threads(1)
-    pomdp, default_cost = make_domain(cfg.domain.name, n_corridors=cfg.domain.n_corridors)
-    cost = default_cost if cfg.cost is None else float(cfg.cost)
-    started = time.perf_counter()
-    bounds = None if cfg.planner == "pomcp" else make_bounds(pomdp, cost, upper=cfg.bounds.upper)
-    bound_seconds = time.perf_counter() - started
-    evaluation = Evaluation(pomdp, cost, cfg.planner, bounds, float(cfg.budget), improve_bounds=bool(cfg.improve_bounds),
-                            epsilon=float(cfg.epsilon), seed=int(cfg.seed), max_steps=int(cfg.max_steps),
-                            pomcp_horizon=int(cfg.pomcp_horizon), keep_refinements=bool(cfg.keep_refinements))
-    load_before = os.getloadavg()
-    with progress_bar(cfg.episodes, desc=f"{cfg.planner} {cfg.domain.name}", unit="episode") as bar:
-        results = run_episodes({"run": evaluation}, [("run", index) for index in range(cfg.episodes)],
-                               workers=int(cfg.workers), on_episode=lambda job, stats: bar.update())
-    episodes = [results["run", index] for index in range(cfg.episodes)]
-    records = [{"episode": index, **stats.as_dict()} for index, stats in enumerate(episodes)]
-    summary = summarize(episodes)
-    summary.update({
-        "domain": cfg.domain.name if cfg.domain.name == "tag" else f"robot_delivery_{cfg.domain.n_corridors}",
-        "planner": cfg.planner, "budget": float(cfg.budget), "cost": cost, "upper_bound": cfg.bounds.upper,
-        "improve_bounds": bool(cfg.improve_bounds), "keep_refinements": bool(cfg.keep_refinements),
-        "max_steps": int(cfg.max_steps), "workers": int(cfg.workers),
-        "bound_seconds": bound_seconds, "wall_seconds": time.perf_counter() - started,
-        "load_average_before": load_before, "load_average_after": os.getloadavg(),
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores", "config": OmegaConf.to_container(cfg),
-    })
-    run_dir.mkdir(parents=True, exist_ok=True)
-    with open(run_dir / "episodes.jsonl", "w") as handle:
-        for record in records:
-            handle.write(json.dumps(record) + "\n")
-    write_run_summary(run_dir, summary)
-    return summary
+from torchrl_statebelief.experiment import run_directory
+from torchrl_statebelief.recipes import planning
 
 
 @hydra.main(config_path="../configs", config_name="plan_state_requests", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    summary = evaluate(cfg, run_directory("plan_state_requests"))
-    print(f"{summary['planner']} on {summary['domain']} (c = {summary['cost']}, {summary['budget']} s, "
-          f"{summary['upper_bound']}, refine={summary['improve_bounds']}): return {summary['return_mean']:.3f} ± "
-          f"{summary['return_se']:.3f} over {summary['episodes']} episodes, {summary['expansions_per_step']:.0f} "
-          f"expansions/step, ER {100 * summary['error_reduction_mean']:.1f}%, p99 decision "
-          f"{1e3 * summary['decision_time_p99']:.1f} ms")
+    print(planning.describe(planning.evaluate(cfg, run_directory("plan_state_requests"))))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,371 @@
+"""LAN and the IQL / VDN / QMIX / IQL (no fog) baselines on MicroBattle (SMAC-like) or Checkers.
+
+The recipe of ``trainers/lan_smac_like.py``; :func:`train` runs a composed ``lan_smac_like`` config.
+Run from anywhere (runs go to ``runs/lan_smac_like/<timestamp>/`` under the working directory)::
+
+    python trainers/lan_smac_like.py                        # LAN on MicroBattle 3m, < 15 min on 2 CPU cores
+    python trainers/lan_smac_like.py preset=paper env.map=5m_vs_6m algorithm=qmix seed=3 logger=wandb
+    python trainers/lan_smac_like.py env=checkers algorithm=vdn
+    python trainers/lan_smac_like.py <the run's overrides> resume=runs/lan_smac_like/<timestamp>
+
+The protocol is PyMARL's (thesis Table 3.2): a TorchRL ``Collector`` steps ``env.num_envs``
+battles with an ε-greedy policy over the legal actions; an
+:class:`~torchrl_statebelief.experiment.episodes.EpisodeAssembler` turns its batches into whole
+episodes, kept padded in an episode replay buffer; every collected episode buys
+``optim.updates_per_episode`` gradient updates on 32-episode batches, the recurrent networks
+unrolled from a zero hidden state; a hard target copy every ``optim.target_update_interval``
+updates; greedy evaluation on ``eval.episodes`` episodes every ``eval.every`` frames.
+
+Resuming restores the networks, targets, optimizer, replay buffer, ε, counters, logger and RNGs;
+the episodes that were running when the checkpoint was written are dropped and the battles start
+afresh (a collector's in-flight env state is not checkpointed). A run ends with ``summary.json``
+(what the last line prints); a resume whose frame budget or time limit is already spent returns
+that summary and changes nothing. A resume takes the overrides the run was started with: one that
+would change any setting but the budget, time limit, threads, device, logging or checkpoint
+cadence is refused before anything is built (see :mod:`torchrl_statebelief.experiment.resume`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.modules import EGreedyModule
+from torchrl.objectives import HardUpdate
+
+from torchrl_statebelief import keys
+from torchrl_statebelief.experiment import checked_resume_path, make_logger, run_directory, seed_everything
+from torchrl_statebelief.experiment.episodes import (
+    EpisodeAssembler,
+    EpisodeLayout,
+    EpisodeReplayBuffer,
+    episode_statistics,
+)
+from torchrl_statebelief.experiment.evaluation import evaluate_greedy
+from torchrl_statebelief.experiment.run_loop import (
+    RunLoop,
+    RunSchedule,
+    ScalarMeans,
+    finish_run,
+    initial_counters,
+    plot_run_curves,
+    restart_seed,
+    start_or_resume,
+)
+from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork, make_greedy_policy
+from torchrl_statebelief.modules.multi_agent_gru import AGENT_HIDDEN
+from torchrl_statebelief.objectives.lan import LANLoss
+from torchrl_statebelief.objectives.value_decomposition import ValueDecompositionLoss, make_mixer
+
+ALGORITHMS = ("lan", "iql", "vdn", "qmix", "iql_no_fog")
+ENVS = ("microbattle", "checkers")
+AGENT_ACTION_VALUE = (keys.AGENTS, "action_value")
+
+
+def reuse_freed_memory() -> bool:
+    """Lets glibc keep freed memory for reuse instead of unmapping it at every free (Linux only).
+
+    PyTorch on CPU allocates and frees the same multi-megabyte buffers at every update; by default
+    glibc serves them with fresh ``mmap`` calls whose pages fault in again each time. Raising the
+    mmap and trim thresholds makes a LAN update on 5m_vs_6m-sized batches ~15-20% faster
+    (``bench/lan_speed.py``). Returns whether the setting took effect.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    return bool(libc.mallopt(m_mmap_threshold, 256 << 20)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
+
+
+@dataclass(frozen=True)
+class EnvInfo:
+    """Sizes the networks need, read from the env."""
+
+    n_agents: int
+    n_actions: int
+    observation_size: int
+    state_size: int
+    episode_limit: int
+    has_battles: bool
+
+
+def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
+    """The untransformed env of ``cfg.env`` with ``num_envs`` battles / boards."""
+    name = cfg.env.name
+    if name == "microbattle":
+        from torchrl_statebelief.envs.microbattle import MicroBattleEnv
+
+        enemy_ai = cfg.env.get("enemy_ai")
+        return MicroBattleEnv(
+            cfg.env.map,
+            num_envs=num_envs,
+            seed=seed,
+            state_last_action=bool(cfg.env.get("state_last_action", True)),
+            timeout_is_truncation=bool(cfg.env.get("timeout_is_truncation", False)),
+            **({} if enemy_ai is None else {"enemy_ai": str(enemy_ai)}),
+        )
+    if name == "checkers":
+        from torchrl_statebelief.envs import CheckersEnv
+
+        return CheckersEnv(num_envs=num_envs, seed=seed, max_steps=int(cfg.env.get("max_steps", 100)))
+    raise ValueError(f"env.name={name!r}: choose one of {ENVS} (env=microbattle | env=checkers).")
+
+
+def env_info(env) -> EnvInfo:
+    """Agent count, action count, observation / state sizes and episode limit of an env."""
+    action = env.full_action_spec[keys.AGENT_ACTION]
+    obs = env.full_observation_spec[keys.AGENT_OBSERVATION]
+    limit = getattr(env, "episode_limit", None) or env.max_steps
+    return EnvInfo(
+        n_agents=int(obs.shape[-2]),
+        n_actions=int(action.space.n),
+        observation_size=int(obs.shape[-1]),
+        state_size=int(env.full_observation_spec[keys.STATE].shape[-1]),
+        episode_limit=int(limit),
+        has_battles=keys.BATTLE_WON in env.full_observation_spec.keys(),
+    )
+
+
+def transformed(base, network: LocalAdvantageNetwork) -> TransformedEnv:
+    """``InitTracker`` (resets the GRU) + the primer of the carried hidden state and previous action."""
+    return TransformedEnv(base, Compose(InitTracker(), network.make_tensordict_primer()))
+
+
+def make_agent_network(cfg: DictConfig, info: EnvInfo) -> LocalAdvantageNetwork:
+    """The per-agent recurrent network: LAN's advantages, or the baselines' Q-values."""
+    if cfg.algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm={cfg.algorithm!r}: choose one of {ALGORITHMS}.")
+    return LocalAdvantageNetwork(
+        info.observation_size,
+        info.n_actions,
+        info.n_agents,
+        hidden_size=int(cfg.model.hidden_size),
+        share_params=bool(cfg.model.share_params),
+        state_size=info.state_size if cfg.algorithm == "iql_no_fog" else None,
+        out_key=keys.AGENT_ADVANTAGE if cfg.algorithm == "lan" else AGENT_ACTION_VALUE,
+    )
+
+
+def make_loss(cfg: DictConfig, agent: LocalAdvantageNetwork, info: EnvInfo):
+    """The loss of ``cfg.algorithm`` around ``agent`` (and LAN's value / the mixer)."""
+    if cfg.algorithm == "lan":
+        value = CentralizedValue(
+            agent.hidden_size,
+            info.observation_size,
+            info.n_actions,
+            info.n_agents,
+            info.state_size,
+            hidden_size=int(cfg.model.value_hidden_size),
+        )
+        loss = LANLoss(
+            agent,
+            value,
+            double_q=bool(cfg.loss.double_q),
+            mean_advantage=bool(cfg.loss.mean_advantage),
+            detach_agent_features=bool(cfg.loss.detach_agent_features),
+            loss_function=cfg.loss.loss_function,
+        )
+    else:
+        kind = {"iql": "iql", "iql_no_fog": "iql", "vdn": "vdn", "qmix": "qmix"}[cfg.algorithm]
+        mixer = make_mixer(
+            kind, info.n_agents, info.state_size, mixing_embed_dim=int(cfg.model.mixing_embed_dim)
+        )
+        loss = ValueDecompositionLoss(
+            agent, mixer, double_q=bool(cfg.loss.double_q), loss_function=cfg.loss.loss_function
+        )
+    loss.make_value_estimator(gamma=float(cfg.loss.gamma))
+    return loss
+
+
+@dataclass
+class LANParts:
+    """Everything a LAN / baseline run trains with, built from the config (see :func:`build`)."""
+
+    info: EnvInfo
+    agent: LocalAdvantageNetwork
+    loss: LANLoss | ValueDecompositionLoss
+    env: TransformedEnv
+    eval_env: TransformedEnv
+    policy: TensorDictModuleBase
+    egreedy: EGreedyModule
+    assembler: EpisodeAssembler
+    buffer: EpisodeReplayBuffer
+    optim: torch.optim.Optimizer
+    target_updater: HardUpdate
+
+    def checkpoint_state(self) -> dict[str, Any]:
+        """What a checkpoint holds beside the counters and the logger."""
+        return {"loss": self.loss, "optim": self.optim, "buffer": self.buffer, "egreedy": self.egreedy}
+
+
+def build(cfg: DictConfig) -> LANParts:
+    """The envs, networks, loss, ε-greedy policy, episode buffer and optimizer of ``cfg``.
+
+    The training envs are seeded with ``cfg.seed``, the evaluation envs with ``cfg.seed + 10000``.
+    """
+    seed = int(cfg.seed)
+    base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=seed)
+    info = env_info(base)
+    agent = make_agent_network(cfg, info)
+    loss = make_loss(cfg, agent, info)
+    env = transformed(base, agent)
+    policy, egreedy = make_greedy_policy(
+        agent,
+        env.full_action_spec,
+        n_actions=info.n_actions,
+        value_key=keys.AGENT_ADVANTAGE if cfg.algorithm == "lan" else AGENT_ACTION_VALUE,
+        eps_init=float(cfg.exploration.eps_init),
+        eps_end=float(cfg.exploration.eps_end),
+        annealing_num_steps=int(cfg.exploration.annealing_frames),
+    )
+    eval_env = transformed(make_base_env(cfg, num_envs=int(cfg.eval.num_envs), seed=seed + 10_000), agent)
+    layout = EpisodeLayout.from_env(env, max_steps=info.episode_limit, exclude=[AGENT_HIDDEN])
+    return LANParts(
+        info=info,
+        agent=agent,
+        loss=loss,
+        env=env,
+        eval_env=eval_env,
+        policy=policy,
+        egreedy=egreedy,
+        assembler=EpisodeAssembler(layout, num_envs=int(cfg.env.num_envs)),
+        buffer=EpisodeReplayBuffer(layout, int(cfg.buffer.capacity), batch_size=int(cfg.buffer.batch_size)),
+        optim=torch.optim.Adam(loss.parameters(), lr=float(cfg.optim.lr)),
+        target_updater=HardUpdate(loss, value_network_update_interval=int(cfg.optim.target_update_interval)),
+    )
+
+
+class EpisodeUpdates:
+    """Stores a collected batch's finished episodes and makes the updates they buy (PyMARL's protocol).
+
+    Every finished episode earns ``optim.updates_per_episode`` updates once the buffer holds a batch;
+    an update is one TD step on ``buffer.batch_size`` sampled episodes, a grad-norm clip, an Adam step
+    and the hard target copy's step.
+    """
+
+    def __init__(self, cfg: DictConfig, parts: LANParts, counters: dict[str, Any]) -> None:
+        self.parts = parts
+        self.counters = counters
+        self.updates_per_episode = float(cfg.optim.updates_per_episode)
+        self.max_grad_norm = float(cfg.optim.max_grad_norm)
+        self.params = [p for group in parts.optim.param_groups for p in group["params"]]
+
+    def __call__(self, batch: TensorDictBase, scalars: ScalarMeans) -> None:
+        parts, counters = self.parts, self.counters
+        parts.egreedy.step(batch.numel())
+        episodes = parts.assembler.extend(batch)
+        if episodes is not None:
+            parts.buffer.extend(episodes)
+            stats = episode_statistics(episodes)
+            n = episodes.shape[0]
+            counters["episodes"] += n
+            scalars.add("train/episode_return", stats["return"].mean().item(), n)
+            scalars.add("train/episode_length", stats["length"].float().mean().item(), n)
+            if "won" in stats:
+                scalars.add("train/win_rate", stats["won"].float().mean().item(), n)
+            if len(parts.buffer) >= parts.buffer.batch_size:
+                counters["credit"] += n * self.updates_per_episode
+        while counters["credit"] >= 1.0:
+            counters["credit"] -= 1.0
+            self._update(scalars)
+
+    def _update(self, scalars: ScalarMeans) -> None:
+        parts = self.parts
+        out = parts.loss(parts.buffer.sample())
+        parts.optim.zero_grad(set_to_none=True)
+        out["loss_td"].backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.max_grad_norm)
+        parts.optim.step()
+        parts.target_updater.step()
+        self.counters["updates"] += 1
+        for name, value in out.items():
+            scalars.add(f"train/{name}", value.item())
+        scalars.add("train/grad_norm", float(grad_norm))
+
+
+def _progress_postfix(last_eval: dict[str, float]) -> dict[str, str]:
+    if "win_rate" in last_eval:
+        return {"win": f"{last_eval['win_rate']:.2f}", "ret": f"{last_eval['return']:.1f}"}
+    return {"ret": f"{last_eval['return']:.2f}"}
+
+
+def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
+    """Trains ``cfg.algorithm`` and returns the final summary (also printed).
+
+    Args:
+        cfg: the composed ``lan_smac_like`` config.
+        run_dir: the run directory; defaults to Hydra's (or a fresh ``runs/lan_smac_like/<stamp>``).
+    """
+    torch.set_num_threads(int(cfg.num_threads))
+    if cfg.get("reuse_freed_memory", True):
+        reuse_freed_memory()
+    run_dir = Path(run_dir) if run_dir is not None else run_directory("lan_smac_like")
+    checkpoint_path = checked_resume_path(cfg)
+    seed_everything(int(cfg.seed))
+
+    parts = build(cfg)
+    schedule = RunSchedule.from_config(cfg)
+    counters = initial_counters(schedule, updates=0, episodes=0, credit=0.0)
+    start = start_or_resume(cfg, run_dir, checkpoint_path, counters, **parts.checkpoint_state())
+    if start.spent is not None:
+        return start.spent
+    run_dir = start.run_dir
+    if start.resumed:
+        base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=restart_seed(cfg.seed, counters))
+        parts.env = transformed(base, parts.agent)
+    logger = make_logger(cfg, log_dir=run_dir, state=start.logger_state)
+    collector = Collector(
+        parts.env, parts.policy, frames_per_batch=int(cfg.collector.frames_per_batch), total_frames=-1
+    )
+    desc = f"{cfg.algorithm} {cfg.env.name}" + (f" {cfg.env.map}" if cfg.env.name == "microbattle" else "")
+    loop = RunLoop(
+        collector,
+        schedule=schedule,
+        counters=counters,
+        logger=logger,
+        run_dir=run_dir,
+        process_batch=EpisodeUpdates(cfg, parts, counters),
+        evaluate=lambda: evaluate_greedy(parts.eval_env, parts.policy, num_episodes=int(cfg.eval.episodes)),
+        checkpoint_state=parts.checkpoint_state(),
+        log_extras=lambda: {
+            "train/epsilon": float(parts.egreedy.eps),
+            "train/updates": counters["updates"],
+            "train/episodes": counters["episodes"],
+        },
+        progress_postfix=_progress_postfix,
+        desc=desc,
+    )
+    stopped_early = loop.run()
+    torch.save(parts.loss.state_dict(), run_dir / "final_model.pt")
+    curves = (
+        ["eval/win_rate", "eval/return", "train/loss_td"]
+        if parts.info.has_battles
+        else ["eval/return", "train/loss_td"]
+    )
+    plot_run_curves(run_dir, curves, title=f"{cfg.algorithm} on {desc.split(' ', 1)[1]} (seed {cfg.seed})")
+    summary = {
+        "algorithm": cfg.algorithm,
+        "env": cfg.env.name,
+        "map": cfg.env.get("map"),
+        "seed": int(cfg.seed),
+        "frames": counters["frames"],
+        "updates": counters["updates"],
+        "episodes": counters["episodes"],
+        "elapsed_s": round(loop.elapsed(), 1),
+        "stopped_early": stopped_early,
+        **{f"final_{name}": value for name, value in loop.last_eval.items()},
+        "run_dir": str(run_dir),
+    }
+    return finish_run(run_dir, logger, summary)
