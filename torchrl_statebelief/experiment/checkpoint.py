@@ -115,9 +115,7 @@ def load_checkpoint(
     saved = payload[_STATE_ENTRY]
     missing = sorted(set(targets) - set(saved))
     if missing:
-        raise CheckpointError(
-            f"Checkpoint {str(path)!r} has no entry {missing}; it holds {sorted(saved)}."
-        )
+        raise CheckpointError(f"Checkpoint {str(path)!r} has no entry {missing}; it holds {sorted(saved)}.")
     for name, target in targets.items():
         _restore(target, saved[name], name=name, path=path)
     if restore_rng:

@@ -20,7 +20,8 @@ Examples:
     >>> from torchrl_statebelief.envs import CheckersEnv
     >>> env = TransformedEnv(CheckersEnv(num_envs=2, seed=0, max_steps=5), InitTracker())
     >>> layout = EpisodeLayout.from_env(env, max_steps=5)
-    >>> assembler, buffer = EpisodeAssembler(layout, num_envs=2), EpisodeReplayBuffer(layout, 100, batch_size=3)
+    >>> assembler = EpisodeAssembler(layout, num_envs=2)
+    >>> buffer = EpisodeReplayBuffer(layout, 100, batch_size=3)
     >>> rollout = env.rollout(12, break_when_any_done=False)      # 2 envs x (5 + 5 + 2 partial) steps
     >>> episodes = assembler.extend(rollout)
     >>> episodes.shape                                            # 4 whole episodes, max_steps + 1
@@ -74,7 +75,10 @@ class EpisodeLayout:
 
     Examples:
         >>> layout = EpisodeLayout(
-        ...     (("agents", "observation"), "state"), (("agents", "action"),), ("reward", "done"), max_steps=10
+        ...     (("agents", "observation"), "state"),
+        ...     (("agents", "action"),),
+        ...     ("reward", "done"),
+        ...     max_steps=10,
         ... )
         >>> layout.max_steps
         10
@@ -149,7 +153,9 @@ class EpisodeLayout:
         record.set(_LEN, torch.full((size,), length, dtype=torch.int64, device=steps.device))
         return record
 
-    def expand(self, records: TensorDictBase, *, trim: bool = True, mask_key: NestedKey = PADDING_MASK) -> TensorDict:
+    def expand(
+        self, records: TensorDictBase, *, trim: bool = True, mask_key: NestedKey = PADDING_MASK
+    ) -> TensorDict:
         """Compact records ``[B, max_steps + 1]`` as a ``[B, T]`` batch with root, ``"next"`` and the mask.
 
         Args:
@@ -169,13 +175,18 @@ class EpisodeLayout:
             rest = [slice(None)] * (value.ndim - records.ndim)
             # root and next are two overlapping views of the stored T + 1 steps (no copy; losses
             # recognise the layout and unroll once over T + 1)
-            out.set(key, value[..., :steps, *rest])
-            out.set(keys.next_key(key), value[..., 1 : steps + 1, *rest])
-        for group, keyset, under_next in ((_ACT, self.action_keys, False), (_TRANS, self.transition_keys, True)):
+            out.set(key, value[(..., slice(None, steps), *rest)])
+            out.set(keys.next_key(key), value[(..., slice(1, steps + 1), *rest)])
+        for group, keyset, under_next in (
+            (_ACT, self.action_keys, False),
+            (_TRANS, self.transition_keys, True),
+        ):
             source = records.get(group)
             for key in keyset:
                 value = source.get(key)
-                value = value[..., :steps, *([slice(None)] * (value.ndim - records.ndim))].contiguous()
+                value = value[
+                    (..., slice(None, steps), *([slice(None)] * (value.ndim - records.ndim)))
+                ].contiguous()
                 out.set(keys.next_key(key) if under_next else key, value)
         if keys.IS_INIT in obs.keys():  # a next step is never an episode start
             out.set(keys.next_key(keys.IS_INIT), torch.zeros_like(out.get(keys.next_key(keys.IS_INIT))))
@@ -263,7 +274,8 @@ class EpisodeAssembler:
             batch = batch.unsqueeze(0)
         if batch.batch_dims != 2 or batch.shape[0] != self.num_envs:
             raise ValueError(
-                f"EpisodeAssembler expects batches [num_envs={self.num_envs}, frames]; got {tuple(batch.shape)}."
+                f"EpisodeAssembler expects batches [num_envs={self.num_envs}, frames]; "
+                f"got {tuple(batch.shape)}."
             )
         data = batch.select(*self._selected, strict=False)
         done = _require(data, keys.next_key(self.done_key)).reshape(self.num_envs, -1)
@@ -275,7 +287,9 @@ class EpisodeAssembler:
             frames = len(row_done)
             ends = [t for t, flag in enumerate(row_done) if flag]
             for end in ends:
-                finished.extend(self._take(env, row[start : end + 1], None if init is None else bool(init[env, start])))
+                finished.extend(
+                    self._take(env, row[start : end + 1], None if init is None else bool(init[env, start]))
+                )
                 start = end + 1
             if start < frames:
                 self._hold(env, row[start:], None if init is None else bool(init[env, start]))
@@ -342,7 +356,9 @@ class EpisodeReplayBuffer:
         self.batch_size = int(batch_size)
         self.trim = bool(trim)
         self.mask_key = mask_key
-        self.buffer = ReplayBuffer(storage=LazyTensorStorage(capacity, device=device), batch_size=self.batch_size)
+        self.buffer = ReplayBuffer(
+            storage=LazyTensorStorage(capacity, device=device), batch_size=self.batch_size
+        )
 
     def __len__(self) -> int:
         return len(self.buffer)
@@ -374,7 +390,7 @@ def episode_statistics(
     reward_key: NestedKey = keys.REWARD,
     won_key: NestedKey | None = keys.BATTLE_WON,
 ) -> dict[str, torch.Tensor]:
-    """Per-episode ``return`` and ``length`` (and ``won`` when the layout stores ``won_key``) of compact episodes.
+    """Per-episode ``return`` and ``length`` (and ``won`` when the layout stores ``won_key``) of episodes.
 
     Examples:
         >>> layout = EpisodeLayout(("obs",), ("action",), ("reward",), max_steps=4)

@@ -108,7 +108,7 @@ class MultiLogger(Logger):
                 f"Logger state has {len(backends)} backends but this logger has {len(self.loggers)}: "
                 "resume with the same logger config."
             )
-        for logger, state in zip(self.loggers, backends):
+        for logger, state in zip(self.loggers, backends, strict=True):
             logger.load_state_dict(state)
 
     def __repr__(self) -> str:
@@ -171,7 +171,9 @@ def make_logger(
         else:
             saved_id = _saved_wandb_id(state, backends.index("wandb")) if state else None
             loggers.append(
-                _make_wandb_logger(options, exp_name=exp_name, log_dir=log_dir, config=full_config, run_id=saved_id)
+                _make_wandb_logger(
+                    options, exp_name=exp_name, log_dir=log_dir, config=full_config, run_id=saved_id
+                )
             )
     logger = MultiLogger(loggers)
     if state is not None:

@@ -52,8 +52,8 @@ def plot_learning_curves(
     if missing:
         raise KeyError(f"Metrics {missing} were never logged in {str(csv_dir)!r}; logged: {sorted(curves)}.")
     figure, axes = plt.subplots(1, len(metrics), figsize=(4.5 * len(metrics), 3.5), squeeze=False)
-    for axis, metric in zip(axes[0], metrics):
-        steps, values = zip(*curves[metric])
+    for axis, metric in zip(axes[0], metrics, strict=True):
+        steps, values = zip(*curves[metric], strict=True)
         axis.plot(steps, values, marker="." if len(steps) < 50 else None)
         axis.set_title(metric)
         axis.set_xlabel(x_label)

@@ -5,9 +5,9 @@
 therefore writes the config of a run's first start to ``<run_dir>/run_config.yaml`` once
 (:func:`save_run_config`; resumes never rewrite it) and, before it restores a checkpoint, compares the
 resuming config with it (:func:`check_resume_config`). Only the keys of :data:`RESUME_MAY_CHANGE` (the
-resume itself, the frame budget, the time limit, threads, device, logging and checkpoint cadence, the crash hook
-of the tests) may differ. A run from before this file existed is compared with its ``logs/config.yaml`` (the config of its
-latest start).
+resume itself, the frame budget, the time limit, threads, device, logging and checkpoint cadence, the crash
+hook of the tests) may differ. A run from before this file existed is compared with its ``logs/config.yaml``
+(the config of its latest start).
 
 Examples:
     >>> import tempfile
@@ -16,7 +16,8 @@ Examples:
     >>> _ = save_run_config(OmegaConf.create({"lr": 1e-3, "time_limit_minutes": 30}), run_dir)
     >>> check_resume_config(OmegaConf.create({"lr": 1e-3, "time_limit_minutes": 300}), run_dir).name
     'run_config.yaml'
-    >>> check_resume_config(OmegaConf.create({"lr": 1e-4, "time_limit_minutes": 300}), run_dir)  # doctest: +ELLIPSIS
+    >>> other = OmegaConf.create({"lr": 1e-4, "time_limit_minutes": 300})
+    >>> check_resume_config(other, run_dir)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
     ValueError: resume=... would change the run's settings: lr=0.0001 (the run: lr=0.001). ...
@@ -37,8 +38,14 @@ from torchrl_statebelief.experiment.config import config_to_dict, resolve_resume
 from torchrl_statebelief.experiment.loggers import CSV_SUBDIR
 from torchrl_statebelief.experiment.run_summary import spent_run_summary, write_text_atomic
 
-__all__ = ["RESUME_MAY_CHANGE", "RUN_CONFIG_FILENAME", "check_resume_config", "checked_resume_path", "restore_run",
-           "save_run_config"]
+__all__ = [
+    "RESUME_MAY_CHANGE",
+    "RUN_CONFIG_FILENAME",
+    "check_resume_config",
+    "checked_resume_path",
+    "restore_run",
+    "save_run_config",
+]
 
 RUN_CONFIG_FILENAME = "run_config.yaml"
 """The config of a run's first start, in its run directory."""
@@ -90,18 +97,29 @@ def check_resume_config(
         ValueError: some key differs; the message lists each with both values.
     """
     run_dir = Path(run_dir)
-    reference = next((path for path in (run_dir / RUN_CONFIG_FILENAME, run_dir / CSV_SUBDIR / "config.yaml")
-                      if path.is_file()), None)
+    reference = next(
+        (
+            path
+            for path in (run_dir / RUN_CONFIG_FILENAME, run_dir / CSV_SUBDIR / "config.yaml")
+            if path.is_file()
+        ),
+        None,
+    )
     if reference is None:
-        warnings.warn(f"resume=...: {str(run_dir)!r} holds neither {RUN_CONFIG_FILENAME} nor "
-                      f"{CSV_SUBDIR}/config.yaml, so the resumed settings cannot be compared with the run's own.",
-                      stacklevel=2)
+        warnings.warn(
+            f"resume=...: {str(run_dir)!r} holds neither {RUN_CONFIG_FILENAME} nor "
+            f"{CSV_SUBDIR}/config.yaml, so the resumed settings cannot be compared with the run's own.",
+            stacklevel=2,
+        )
         return None
     saved = _leaves(config_to_dict(OmegaConf.load(reference)))
     given = _leaves(config_to_dict(cfg))
     allowed = tuple(may_change)
-    changed = sorted(key for key in saved.keys() & given.keys()
-                     if saved[key] != given[key] and not any(key == a or key.startswith(a + ".") for a in allowed))
+    changed = sorted(
+        key
+        for key in saved.keys() & given.keys()
+        if saved[key] != given[key] and not any(key == a or key.startswith(a + ".") for a in allowed)
+    )
     if changed:
         listed = ", ".join(f"{key}={given[key]!r} (the run: {key}={saved[key]!r})" for key in changed)
         raise ValueError(
@@ -129,21 +147,26 @@ def restore_run(
     /,
     **targets: Any,
 ) -> tuple[Any, dict[str, Any] | None]:
-    """Restores a resumed run from its checkpoint: ``targets`` in place, ``counters`` updated from the saved ones.
+    """Restores a resumed run from its checkpoint: ``targets`` in place, ``counters`` from the saved ones.
 
     The trainers' checkpoints hold ``counters`` (with ``frames``, ``elapsed`` in seconds and ``starts``) and
     ``logger`` (the logger's state) beside the ``targets``. A run with training left (see
-    :func:`~torchrl_statebelief.experiment.run_summary.spent_run_summary`, against ``cfg.collector.total_frames``
-    and ``cfg.time_limit_minutes``) counts one more start in ``counters["starts"]``.
+    :func:`~torchrl_statebelief.experiment.run_summary.spent_run_summary`, against
+    ``cfg.collector.total_frames`` and ``cfg.time_limit_minutes``) counts one more start in
+    ``counters["starts"]``.
 
     Returns:
         The logger's saved state, and the run's summary when it has nothing left to train (else ``None``).
     """
     saved = load_checkpoint(checkpoint_path, **targets)
     counters.update(saved["counters"])
-    spent = spent_run_summary(Path(checkpoint_path).parent, frames=counters["frames"],
-                              total_frames=int(cfg["collector"]["total_frames"]), elapsed_s=counters["elapsed"],
-                              time_limit_minutes=cfg.get("time_limit_minutes"))
+    spent = spent_run_summary(
+        Path(checkpoint_path).parent,
+        frames=counters["frames"],
+        total_frames=int(cfg["collector"]["total_frames"]),
+        elapsed_s=counters["elapsed"],
+        time_limit_minutes=cfg.get("time_limit_minutes"),
+    )
     if spent is None:
         counters["starts"] += 1
     return saved["logger"], spent
