@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -12,6 +13,20 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def run_script(script: Path, cwd: Path, *args: str, expect_rc: int = 0) -> subprocess.CompletedProcess:
+    """``python <script> <args>`` in ``cwd`` (with ``CI`` set: no progress bars), its exit status checked."""
+    result = subprocess.run(
+        [sys.executable, str(script), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "CI": "true"},
+        timeout=300,
+    )
+    assert result.returncode == expect_rc, result.stderr[-3000:]
+    return result
 
 
 def compose_config(config_name: str, *overrides: str):

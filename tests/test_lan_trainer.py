@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 
 import pytest
-from conftest import REPO_ROOT, compose_config
+from conftest import REPO_ROOT, compose_config, run_script
 
 from torchrl_statebelief.experiment import read_scalars
 from torchrl_statebelief.recipes import lan
@@ -89,16 +86,7 @@ def test_unknown_algorithm_is_refused(tmp_path):
 
 
 def _run(cwd, *overrides, expect_rc=0):
-    result = subprocess.run(
-        [sys.executable, str(TRAINER), "preset=smoke", *overrides],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "CI": "true"},
-        timeout=300,
-    )
-    assert result.returncode == expect_rc, result.stderr[-3000:]
-    return result
+    return run_script(TRAINER, cwd, "preset=smoke", *overrides, expect_rc=expect_rc)
 
 
 def test_a_crashed_run_resumes_in_its_run_directory(tmp_path):

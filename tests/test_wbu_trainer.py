@@ -4,15 +4,13 @@ crash + resume, bad configs."""
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
-import subprocess
 import sys
 
 import pytest
 import torch
-from conftest import REPO_ROOT, compose_config
+from conftest import REPO_ROOT, compose_config, run_script
 
 from torchrl_statebelief.experiment import load_checkpoint, read_scalars
 from torchrl_statebelief.recipes import wbu
@@ -321,16 +319,7 @@ def test_bad_configs_are_refused(tmp_path, override, error, match):
 
 
 def _run(cwd, *overrides, expect_rc=0):
-    result = subprocess.run(
-        [sys.executable, str(TRAINER), "preset=smoke", *overrides],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "CI": "true"},
-        timeout=300,
-    )
-    assert result.returncode == expect_rc, result.stderr[-3000:]
-    return result
+    return run_script(TRAINER, cwd, "preset=smoke", *overrides, expect_rc=expect_rc)
 
 
 @pytest.mark.parametrize("algorithm", ["wbu", "r_a2c"])
