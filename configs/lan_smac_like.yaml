@@ -1,7 +1,8 @@
-# LAN (and the IQL / VDN / QMIX / IQL-no-fog baselines) on a SMAC-like env, PyMARL's episode protocol.
+# LAN [Thesis ch. 3] and the IQL / VDN / QMIX / IQL-no-fog baselines on a SMAC-like env, with PyMARL's episode
+# protocol [PyMARL]. Defaults are Table 3.2's [Thesis §3.6.2, Table 3.2]; presets (configs/lan/preset/) change the budget.
 #   python trainers/lan_smac_like.py                           # LAN on MicroBattle 3m, < 15 min on 2 CPU cores
 #   python trainers/lan_smac_like.py preset=paper env.map=5m_vs_6m algorithm=qmix seed=3
-#   python trainers/lan_smac_like.py env=checkers              # the credit-assignment probe of §3.6.4
+#   python trainers/lan_smac_like.py env=checkers              # the credit-assignment probe [Thesis §3.6.4]
 # Groups (configs/lan/): env = microbattle | checkers; preset = default | paper | smoke | checkers (applied over this file).
 defaults:
   - common
@@ -15,20 +16,20 @@ hydra:
     # configs/lan, wherever the trainer is launched from (resolver registered by the trainer)
     - file://${lan_config_dir:}
 
-algorithm: lan          # lan | iql | vdn | qmix | iql_no_fog
+algorithm: lan          # lan | iql | vdn | qmix [QMIX] | iql_no_fog [Thesis §3.6.5]; vdn [VDN]
 num_threads: 1          # torch intra-op threads (the envs and the updates are small)
-reuse_freed_memory: true   # glibc keeps freed buffers (faster CPU updates; see trainers/lan_smac_like.py)
+reuse_freed_memory: true   # glibc keeps freed buffers (faster CPU updates; see torchrl_statebelief.recipes.lan)
 
 model:
-  hidden_size: 64       # agent FC and GRU width (Table 3.2 / §3.6.2)
-  value_hidden_size: 128   # LAN's centralized value: embedding and its two layers
-  mixing_embed_dim: 32  # QMIX
+  hidden_size: 64       # agent FC and GRU width [Thesis §3.6.2]
+  value_hidden_size: 128   # LAN's centralized value: embedding and its two layers [Thesis §3.6.2]
+  mixing_embed_dim: 32  # QMIX's mixing network width [QMIX]
   share_params: true
 
 loss:
   gamma: 0.99
   double_q: true
-  mean_advantage: false        # the "LAN mean" ablation of §3.6.6
+  mean_advantage: false        # the "LAN mean" ablation [Thesis §3.6.6, Eq. 3.20]
   detach_agent_features: false
   loss_function: l2
 
@@ -39,20 +40,20 @@ collector:
 exploration:
   eps_init: 1.0
   eps_end: 0.05
-  annealing_frames: 50000
+  annealing_frames: 50000      # eps 1 -> 0.05 over 50k steps [Thesis Table 3.2]
 
 buffer:
-  capacity: 5000               # episodes
-  batch_size: 32               # episodes per update
+  capacity: 5000               # episodes [Thesis Table 3.2]
+  batch_size: 32               # episodes per update [Thesis Table 3.2]
 
 optim:
-  lr: 5.0e-4
-  max_grad_norm: 10.0
-  updates_per_episode: 2.0     # gradient updates per collected episode (Table 3.2)
-  target_update_interval: 200  # gradient updates between target copies
+  lr: 5.0e-4                   # Adam [Thesis Table 3.2]
+  max_grad_norm: 10.0          # [Thesis Table 3.2]
+  updates_per_episode: 2.0     # gradient updates per collected episode [Thesis Table 3.2]
+  target_update_interval: 200  # gradient updates between target copies [Thesis Table 3.2]
 
 eval:
-  every: 10000                 # frames
+  every: 10000                 # frames; 32 greedy episodes every 10k steps [Thesis Table 3.2; SMAC]
   episodes: 32
   num_envs: 32
 

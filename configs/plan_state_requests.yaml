@@ -1,4 +1,5 @@
-# AEMS-SR, AEMS and POMCP on POMDP-SR episodes (thesis §4.7): return ± s.e., expansions per step, error reduction.
+# AEMS-SR [Thesis §4.5], AEMS [AEMS] and POMCP [POMCP] on POMDP-SR episodes with the protocol and metrics of
+# [Thesis §4.7.2]: return ± s.e., expansions per step, error reduction.
 #   python trainers/plan_state_requests.py                                   # AEMS-SR on RobotDelivery-3, 0.1 s, 4 episodes
 #   python trainers/plan_state_requests.py domain=tag planner=aems budget=0.5 improve_bounds=true episodes=20 workers=2
 #   python trainers/plan_state_requests.py planner=pomcp domain.n_corridors=5
@@ -7,17 +8,17 @@ defaults:
   - _self_
 
 domain:
-  name: robot_delivery   # robot_delivery | tag
-  n_corridors: 3         # RobotDelivery only: 3, 5 or 7 in the thesis
-cost: null               # request cost; null = the thesis's (0.1 on RobotDelivery, 1 on Tag)
+  name: robot_delivery   # robot_delivery [Thesis §4.7.1] | tag [Tag]
+  n_corridors: 3         # RobotDelivery only: 3, 5 or 7 in [Thesis §4.7.2]
+cost: null               # request cost; null = the thesis's: 0.1 on RobotDelivery, 1 on Tag [Thesis Table 4.1]
 planner: aems_sr         # aems_sr | aems | pomcp
-budget: 0.1              # seconds per decision
+budget: 0.1              # seconds per decision (the thesis: 0.1, 0.5, 1 [Thesis §4.7.2])
 bounds:
-  upper: fib_sr          # fib_sr | qmdp_sr (the lower bound is blind)
-improve_bounds: false    # online refinement at corner beliefs (§4.6.4; AEMS-SR and AEMS)
+  upper: fib_sr          # fib_sr [Thesis §4.6.3] | qmdp_sr [Thesis §4.6.1] (the lower bound is blind)
+improve_bounds: false    # online refinement at corner beliefs [Thesis §4.6.4] (AEMS-SR and AEMS)
 keep_refinements: false  # one planner per worker for all its episodes: refinements carry over between episodes
-epsilon: 1.0e-3          # stop a search once the root gap is at most this
-pomcp_horizon: 100       # POMCP's depth limit in equivalent-POMDP steps (two per POMDP-SR step)
+epsilon: 1.0e-3          # stop a search once the root gap is at most this (ours)
+pomcp_horizon: 100       # POMCP's depth limit in equivalent-POMDP steps, two per POMDP-SR step (ours)
 episodes: 4
 max_steps: 100           # POMDP-SR steps before an episode is cut (truncated, not terminated)
 workers: 1               # processes running episodes in parallel (one thread each)

@@ -1,4 +1,4 @@
-# Checkers (VDN's credit-assignment probe, thesis §3.6.4). No battles: the win rate is not logged.
+# Checkers, the credit-assignment probe [VDN; Thesis §3.6.4, Fig. 3.6]. No battles: the win rate is not logged.
 name: checkers
 map: null
 num_envs: 8

@@ -1,5 +1,5 @@
 # @package _global_
-# Table 3.2 of the thesis (PyMARL's protocol): 2M steps, one env, 5000-episode buffer, 32 episodes
+# [Thesis §3.6.2, Table 3.2] (PyMARL's protocol [PyMARL; SMAC]): 2M steps, one env, 5000-episode buffer, 32 episodes
 # per batch, 2 updates per episode, target copy every 200 updates, eps 1 -> 0.05 over 50k steps,
 # Adam 5e-4, grad-norm clip 10, 32 greedy evaluation episodes every 10k steps.
 env:

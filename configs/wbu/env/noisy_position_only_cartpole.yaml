@@ -1,6 +1,6 @@
 # @package _global_
-# POPGym NoisyPositionOnlyCartPoleEasy (Gaussian noise sigma 0.1 on x and theta). Authors' settings (FACTS.md;
-# schedule and belief weights from their noisy_stateless_cartpole.toml).
+# POPGym NoisyPositionOnlyCartPoleEasy (Gaussian noise sigma 0.1 on x and theta) [POPGym; Thesis §5.5.1]. Every setting
+# below is the authors' [WBU code, noisy_stateless_cartpole.toml] (their key in comments where the name differs).
 env:
   kind: popgym
   name: NoisyPositionOnlyCartPoleEasy

@@ -1,6 +1,7 @@
 # @package _global_
-# POMinAtar SpaceInvaders with masking noise (aliens of rows 0-3 x columns 2-7 shown with p 0.8, enemy
-# bullets with p 2/3). Latent size 19 bits (FACTS.md); other settings as configs/wbu/env/space_invaders.yaml.
+# POMinAtar SpaceInvaders with masking noise: aliens of rows 0-3 x columns 2-7 shown with p 0.8, enemy bullets with
+# p 2/3 [WBU code, pominatar/environments/space_invaders.py]. Latent size 19 bits [WBU code,
+# noisy_space_invaders.toml]; other settings as configs/wbu/env/space_invaders.yaml.
 env:
   kind: minatar
   name: SpaceInvaders

@@ -1,6 +1,6 @@
 # @package _global_
-# POPGym PositionOnlyCartPoleEasy, the thesis's StatelessCartPole (hidden velocities). Authors' settings (FACTS.md;
-# schedule and belief weights from their stateless_cartpole.toml).
+# POPGym PositionOnlyCartPoleEasy, the thesis's StatelessCartPole (velocities hidden) [POPGym; Thesis §5.5.1]. Every
+# setting below is the authors' [WBU code, stateless_cartpole.toml] (their key in comments where the name differs).
 env:
   kind: popgym
   name: PositionOnlyCartPoleEasy

@@ -1,5 +1,6 @@
 # @package _global_
-# POPGym RepeatPrevious(num_decks=2, k=8) (long-term memory). Authors' settings (FACTS.md "WBU"; schedule and belief weights from their repeat_previous.toml).
+# POPGym RepeatPrevious(num_decks=2, k=8), the long-term-memory task [POPGym; Thesis §5.5.1]. Every setting below is
+# the authors' [WBU code, repeat_previous.toml] (their key in comments where the name differs).
 env:
   kind: popgym
   name: RepeatPrevious
@@ -27,7 +28,7 @@ belief:
   reward_coef: 100.0
   transition_coef: 50.0
   num_previous_samples: 32   # K samples of b_t (n_state_samples)
-  normalize_observation_log_prob: true   # normalize_log_obs_filter (measured neutral at 100k steps: docs/wbu.md)
+  normalize_observation_log_prob: true   # normalize_log_obs_filter
 a2c:
   entropy_coef: 1.0e-3
   lr: 1.0e-4

@@ -1,8 +1,9 @@
 # @package _global_
-# POMinAtar SpaceInvaders: direction channels dropped, bullets merged, 1,000-step limit; "state" = the
-# full MinAtar state. FACTS.md gives only the latent size (18 bits) and the 2M-step budget for this env;
-# the other WBU settings are RepeatPrevious's (elu, temperatures, coefficients, learning rates): a choice,
-# not the authors'. The replay buffer is smaller (600 + 300 floats per side of a transition).
+# POMinAtar SpaceInvaders [MinAtar; Thesis §5.5.1]: direction channels dropped, bullets merged, 1,000-step limit
+# [WBU code, pominatar/environments/space_invaders.py]; "state" = the full MinAtar state. Latent size (18 bits) and
+# the 2M-step budget are the authors' [WBU code, space_invaders.toml]; the other WBU settings are RepeatPrevious's
+# (ours: the authors' file sets its own, not adopted here). The replay buffer is smaller (600 + 300 floats per side
+# of a transition).
 env:
   kind: minatar
   name: SpaceInvaders
