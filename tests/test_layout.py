@@ -57,7 +57,7 @@ def test_trainers_are_thin_hydra_scripts_over_a_recipe(trainer):
 
 
 def test_nothing_loads_scripts_by_path_or_cites_files_outside_the_repository():
-    needles = ("spec_from_file_location", "FACTS" + ".md", "shared/" + "thesis")
+    needles = ("spec_from_" + "file_location", "FACTS" + ".md", "shared/" + "thesis")
     offenders = [
         f"{path.relative_to(REPO_ROOT)}: {needle}"
         for path in _files("**/*.py", "**/*.md", "**/*.yaml", "**/*.json", "**/*.cfg", "**/*.toml")
@@ -67,18 +67,26 @@ def test_nothing_loads_scripts_by_path_or_cites_files_outside_the_repository():
     assert offenders == []
 
 
+def _benches() -> set[str]:
+    """The bench scripts (``python -m bench.<name>``); helper modules of ``bench/`` have no main block."""
+    return {
+        path.stem
+        for path in (REPO_ROOT / "bench").glob("*.py")
+        if 'if __name__ == "__main__":' in path.read_text()
+    }
+
+
 def test_bench_results_hold_one_result_set_per_bench():
     results = REPO_ROOT / "bench" / "results"
     entries = sorted(results.iterdir())
     assert not [p for p in entries if p.is_dir()], "bench/results/ keeps no sub-folders (no records archive)"
     assert len(entries) <= MAX_RESULT_FILES
-    benches = {p.stem for p in (REPO_ROOT / "bench").glob("*.py") if not p.stem.startswith("_")}
+    benches = _benches()
     orphans = [p.name for p in entries if p.name.split(".")[0] not in benches]
     assert orphans == [], "every result file is named after the bench that writes it"
 
 
 def test_bench_readme_lists_every_bench_with_its_command():
     readme = (REPO_ROOT / "bench" / "README.md").read_text()
-    benches = [p.stem for p in (REPO_ROOT / "bench").glob("*.py") if not p.stem.startswith("_")]
-    missing = [name for name in benches if f"python -m bench.{name}" not in readme]
+    missing = [name for name in sorted(_benches()) if f"python -m bench.{name}" not in readme]
     assert missing == []

@@ -263,73 +263,84 @@ class Agent:
         return out
 
 
+def make_wae_mdp_loss(cfg: DictConfig, env, activation: type[nn.Module]) -> WAEMDPLoss:
+    """The WAE-MDP of ``cfg.wae`` for ``env``'s sizes, inside its loss (with the Lipschitz critics)."""
+    hidden = tuple(cfg.model.hidden)
+    clip = cfg.wae.transition_logit_clip
+    wae = WAEMDP(
+        env.state_dim,
+        env.observation_dim,
+        env.num_actions,
+        int(cfg.wae.latent_bits),
+        encoder_hidden=hidden,
+        fused_hidden=hidden,
+        hidden=hidden,
+        made_hidden=hidden,
+        encoder_temperature=float(cfg.wae.encoder_temperature),
+        encoder_relaxation=str(cfg.wae.encoder_relaxation),
+        transition_temperature=float(cfg.wae.transition_temperature),
+        transition_logit_clip=None if clip is None else float(clip),
+        min_observation_variance=float(cfg.wae.min_observation_variance),
+        activation=activation,
+    )
+    return WAEMDPLoss(
+        wae,
+        reconstruction_coef=float(cfg.wae.reconstruction_coef),
+        steady_state_coef=float(cfg.wae.steady_state_coef),
+        transition_coef=float(cfg.wae.transition_coef),
+        gradient_penalty_coef=float(cfg.wae.gradient_penalty_coef),
+        observation_gradient_penalty_coef=float(cfg.wae.observation_gradient_penalty_coef),
+        n_critic=int(cfg.wae.n_critic),
+        critic_hidden=hidden,
+        critic_activation=activation,
+        steady_state_over_transitions=bool(cfg.wae.steady_state_over_transitions),
+        transition_critic_context=str(cfg.wae.transition_critic_context),
+        transition_likelihood_coef=float(cfg.wae.transition_likelihood_coef),
+    )
+
+
+def make_belief_loss(cfg: DictConfig, wae: WAEMDP, env, activation: type[nn.Module]) -> BeliefLoss:
+    """The belief updater Φ of ``cfg.belief`` over ``wae``'s latent space, inside its loss."""
+    hidden = tuple(cfg.model.hidden)
+    updater = BeliefUpdater(
+        env.observation_dim,
+        env.num_actions,
+        wae.event_dim,
+        sub_belief_dim=int(cfg.belief.sub_belief_dim),
+        hidden=tuple(cfg.belief.hidden),
+        made_hidden=hidden,
+        temperature=float(cfg.belief.temperature),
+        logit_clip=None if cfg.belief.logit_clip is None else float(cfg.belief.logit_clip),
+        activation=activation,
+    )
+    return BeliefLoss(
+        updater,
+        wae,
+        num_belief_samples=int(cfg.belief.get("num_belief_samples", 1)),
+        num_previous_samples=int(cfg.belief.num_previous_samples),
+        kl_coef=float(cfg.belief.kl_coef),
+        reward_coef=float(cfg.belief.reward_coef),
+        transition_coef=float(cfg.belief.transition_coef),
+        gradient_penalty_coef=float(cfg.wae.gradient_penalty_coef),
+        critic_hidden=hidden,
+        critic_activation=activation,
+        normalizing_term=bool(cfg.belief.normalizing_term),
+        observation_variance_gradient=bool(cfg.belief.get("observation_variance_gradient", False)),
+        normalize_observation_log_prob=bool(cfg.belief.get("normalize_observation_log_prob", False)),
+    )
+
+
 def build_agent(cfg: DictConfig, env) -> Agent:
     """The networks, losses and optimizers of ``cfg.algorithm`` for ``env``'s sizes."""
     activation = ACTIVATIONS[cfg.model.activation]
-    observation_dim, state_dim, num_actions = env.observation_dim, env.state_dim, env.num_actions
+    observation_dim, num_actions = env.observation_dim, env.num_actions
     optimizers: dict[str, torch.optim.Optimizer] = {}
     wae_loss = belief_loss = updater = encoder = None
     shared_optimizer = cfg.algorithm == "wbu" and cfg.belief.get("shared_optimizer", False)
     if cfg.algorithm == "wbu":
-        hidden = tuple(cfg.model.hidden)
-        wae = WAEMDP(
-            state_dim,
-            observation_dim,
-            num_actions,
-            int(cfg.wae.latent_bits),
-            encoder_hidden=hidden,
-            fused_hidden=hidden,
-            hidden=hidden,
-            made_hidden=hidden,
-            encoder_temperature=float(cfg.wae.encoder_temperature),
-            encoder_relaxation=str(cfg.wae.encoder_relaxation),
-            transition_temperature=float(cfg.wae.transition_temperature),
-            transition_logit_clip=None
-            if cfg.wae.transition_logit_clip is None
-            else float(cfg.wae.transition_logit_clip),
-            min_observation_variance=float(cfg.wae.min_observation_variance),
-            activation=activation,
-        )
-        wae_loss = WAEMDPLoss(
-            wae,
-            reconstruction_coef=float(cfg.wae.reconstruction_coef),
-            steady_state_coef=float(cfg.wae.steady_state_coef),
-            transition_coef=float(cfg.wae.transition_coef),
-            gradient_penalty_coef=float(cfg.wae.gradient_penalty_coef),
-            observation_gradient_penalty_coef=float(cfg.wae.observation_gradient_penalty_coef),
-            n_critic=int(cfg.wae.n_critic),
-            critic_hidden=hidden,
-            critic_activation=activation,
-            steady_state_over_transitions=bool(cfg.wae.steady_state_over_transitions),
-            transition_critic_context=str(cfg.wae.transition_critic_context),
-            transition_likelihood_coef=float(cfg.wae.transition_likelihood_coef),
-        )
-        updater = BeliefUpdater(
-            observation_dim,
-            num_actions,
-            wae.event_dim,
-            sub_belief_dim=int(cfg.belief.sub_belief_dim),
-            hidden=tuple(cfg.belief.hidden),
-            made_hidden=hidden,
-            temperature=float(cfg.belief.temperature),
-            logit_clip=None if cfg.belief.logit_clip is None else float(cfg.belief.logit_clip),
-            activation=activation,
-        )
-        belief_loss = BeliefLoss(
-            updater,
-            wae,
-            num_belief_samples=int(cfg.belief.get("num_belief_samples", 1)),
-            num_previous_samples=int(cfg.belief.num_previous_samples),
-            kl_coef=float(cfg.belief.kl_coef),
-            reward_coef=float(cfg.belief.reward_coef),
-            transition_coef=float(cfg.belief.transition_coef),
-            gradient_penalty_coef=float(cfg.wae.gradient_penalty_coef),
-            critic_hidden=hidden,
-            critic_activation=activation,
-            normalizing_term=bool(cfg.belief.normalizing_term),
-            observation_variance_gradient=bool(cfg.belief.get("observation_variance_gradient", False)),
-            normalize_observation_log_prob=bool(cfg.belief.get("normalize_observation_log_prob", False)),
-        )
+        wae_loss = make_wae_mdp_loss(cfg, env, activation)
+        belief_loss = make_belief_loss(cfg, wae_loss.wae_mdp, env, activation)
+        updater = belief_loss.updater
         optimizers["wae_min"] = torch.optim.Adam(wae_loss.minimizer_parameters(), lr=float(cfg.wae.lr_min))
         optimizers["wae_max"] = torch.optim.Adam(wae_loss.maximizer_parameters(), lr=float(cfg.wae.lr_max))
         if not shared_optimizer:
