@@ -1,6 +1,6 @@
 """Expansions per decision and decision-time percentiles of AEMS-SR and AEMS (0.1 s budget).
 
-    python bench/aems_sr_speed.py [--steps 8] [--repeats 3] [--budget 0.1]
+    python -m bench.aems_sr_speed [--steps 8] [--repeats 3] [--budget 0.1]
 
 For RobotDelivery 3 / 5 / 7 (c = 0.1) and Tag (c = 1): the beliefs met along one AEMS-SR
 episode (seed 0, ``--steps`` decisions, 300 expansions per decision so that the beliefs do not
@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy loads: one core per search, no BLAS thread stalls
+os.environ.setdefault(
+    "OPENBLAS_NUM_THREADS", "1"
+)  # before NumPy loads: one core per search, no BLAS thread stalls
 
 import argparse
 import importlib.metadata
@@ -33,8 +35,12 @@ import torch
 from torchrl_statebelief.planning.evaluation import make_bounds, make_domain, make_planner, run_episode
 
 RESULTS = Path(__file__).parent / "results"
-THESIS_EXPANSIONS = {"robot_delivery_3": (55, 2525), "robot_delivery_5": (29, 1292), "robot_delivery_7": (17, 696),
-                     "tag": (20, 67)}  # (AEMS, AEMS-SR) at 0.1 s, Table 4.1
+THESIS_EXPANSIONS = {
+    "robot_delivery_3": (55, 2525),
+    "robot_delivery_5": (29, 1292),
+    "robot_delivery_7": (17, 696),
+    "tag": (20, 67),
+}  # (AEMS, AEMS-SR) at 0.1 s, Table 4.1
 
 
 class _Recorder:
@@ -48,8 +54,66 @@ class _Recorder:
         return self.planner.search(belief)
 
 
+def _planner_row(domain: str, name: str, planner, beliefs: list, repeats: int, budget: float) -> dict:
+    """``planner``'s expansions and decision times over ``repeats`` passes of the episode's ``beliefs``."""
+    planner.search(beliefs[0])  # warm the per-state caches
+    expansions, wall, cpu = [], [], []
+    for _ in range(repeats):
+        for belief in beliefs:
+            started = time.thread_time()
+            result = planner.search(belief)
+            cpu.append(time.thread_time() - started)
+            wall.append(result.elapsed)
+            expansions.append(result.expansions)
+    expansions, wall, cpu = np.array(expansions), np.array(wall), np.array(cpu)
+    return {
+        "domain": domain,
+        "planner": name,
+        "decisions": len(wall),
+        "expansions_mean": float(expansions.mean()),
+        "expansions_per_cpu_budget": float((expansions / np.maximum(cpu, 1e-9)).mean() * budget),
+        "cpu_share": float((cpu / wall).mean()),
+        "wall_p50_ms": float(np.percentile(wall, 50) * 1e3),
+        "wall_p99_ms": float(np.percentile(wall, 99) * 1e3),
+        "wall_max_ms": float(wall.max() * 1e3),
+        "thesis_expansions": THESIS_EXPANSIONS[domain][name == "aems_sr"],
+    }
+
+
+def _markdown(report: dict) -> str:
+    lines = [
+        "# AEMS-SR and AEMS: expansions per decision and decision time",
+        "",
+        f"`python -m bench.aems_sr_speed` — {report['machine']}; budget {report['budget']} s; load average "
+        f"{report['load_average_before'][0]:.2f} before, {report['load_average_after'][0]:.2f} after. "
+        '"per CPU budget" rescales the expansions to a search that had the whole core for the budget (the '
+        "thesis's setting). The first AEMS-SR planner took "
+        f"{report['aems_sr_first_build_s']:.2f} s to build (numba {report['numba']}: its import and the "
+        "compiled kernels).",
+        "",
+        "| domain | planner | expansions / decision | per CPU budget | thesis (C++) | CPU share | p50 ms | "
+        "p99 ms | max ms |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    rows = report["rows"]
+    for row in rows:
+        lines.append(
+            f"| {row['domain']} | {row['planner']} | {row['expansions_mean']:.0f} | "
+            f"{row['expansions_per_cpu_budget']:.0f} | {row['thesis_expansions']} | {row['cpu_share']:.2f} | "
+            f"{row['wall_p50_ms']:.1f} | {row['wall_p99_ms']:.1f} | {row['wall_max_ms']:.1f} |"
+        )
+    by = {(r["domain"], r["planner"]): r for r in rows}
+    ratios = [
+        f"{d} {by[d, 'aems_sr']['expansions_mean'] / max(by[d, 'aems']['expansions_mean'], 1e-9):.1f}×"
+        for d in dict.fromkeys(r["domain"] for r in rows)
+    ]
+    return "\n".join([*lines, "", "AEMS-SR / AEMS expansions: " + ", ".join(ratios), ""])
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--steps", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--budget", type=float, default=0.1)
@@ -61,63 +125,37 @@ def main() -> None:
     load_before = os.getloadavg()
     first_build = None
     for domain in args.domains.split(","):
-        pomdp, cost = (make_domain("tag") if domain == "tag"
-                       else make_domain("robot_delivery", n_corridors=int(domain.rsplit("_", 1)[1])))
+        pomdp, cost = (
+            make_domain("tag")
+            if domain == "tag"
+            else make_domain("robot_delivery", n_corridors=int(domain.rsplit("_", 1)[1]))
+        )
         bounds = make_bounds(pomdp, cost)
         started = time.perf_counter()
-        recorder = _Recorder(make_planner("aems_sr", pomdp, cost, bounds=bounds, time_budget=60.0, max_expansions=300))
+        recorder = _Recorder(
+            make_planner("aems_sr", pomdp, cost, bounds=bounds, time_budget=60.0, max_expansions=300)
+        )
         if first_build is None:
             first_build = time.perf_counter() - started
         run_episode(pomdp, cost, recorder, seed=0, episode=0, max_steps=args.steps)
         for name in ("aems", "aems_sr"):
             planner = make_planner(name, pomdp, cost, bounds=bounds, time_budget=args.budget, epsilon=0.0)
-            planner.search(recorder.beliefs[0])  # warm the per-state caches
-            expansions, wall, cpu = [], [], []
-            for _ in range(args.repeats):
-                for belief in recorder.beliefs:
-                    started = time.thread_time()
-                    result = planner.search(belief)
-                    cpu.append(time.thread_time() - started)
-                    wall.append(result.elapsed)
-                    expansions.append(result.expansions)
-            expansions, wall, cpu = np.array(expansions), np.array(wall), np.array(cpu)
-            rows.append({
-                "domain": domain, "planner": name, "decisions": len(wall),
-                "expansions_mean": float(expansions.mean()),
-                "expansions_per_cpu_budget": float((expansions / np.maximum(cpu, 1e-9)).mean() * args.budget),
-                "cpu_share": float((cpu / wall).mean()),
-                "wall_p50_ms": float(np.percentile(wall, 50) * 1e3), "wall_p99_ms": float(np.percentile(wall, 99) * 1e3),
-                "wall_max_ms": float(wall.max() * 1e3),
-                "thesis_expansions": THESIS_EXPANSIONS[domain][name == "aems_sr"],
-            })
+            rows.append(_planner_row(domain, name, planner, recorder.beliefs, args.repeats, args.budget))
             print(rows[-1], flush=True)
-    report = {"machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other jobs, torch threads 1",
-              "numba": importlib.metadata.version("numba"), "budget": args.budget,
-              "load_average_before": load_before, "load_average_after": os.getloadavg(),
-              "aems_sr_first_build_s": first_build, "rows": rows}
+    report = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores shared with other jobs, torch threads 1",
+        "numba": importlib.metadata.version("numba"),
+        "budget": args.budget,
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
+        "aems_sr_first_build_s": first_build,
+        "rows": rows,
+    }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2))
-    lines = [
-        "# AEMS-SR and AEMS: expansions per decision and decision time",
-        "",
-        f"`python bench/aems_sr_speed.py` — {report['machine']}; budget {args.budget} s; load average "
-        f"{load_before[0]:.2f} before, {report['load_average_after'][0]:.2f} after. \"per CPU budget\" rescales the "
-        "expansions to a search that had the whole core for the budget (the thesis's setting). The first AEMS-SR "
-        f"planner took {first_build:.2f} s to build (numba {report['numba']}: its import and the compiled kernels).",
-        "",
-        "| domain | planner | expansions / decision | per CPU budget | thesis (C++) | CPU share | p50 ms | p99 ms | max ms |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for row in rows:
-        lines.append(f"| {row['domain']} | {row['planner']} | {row['expansions_mean']:.0f} | "
-                     f"{row['expansions_per_cpu_budget']:.0f} | {row['thesis_expansions']} | {row['cpu_share']:.2f} | "
-                     f"{row['wall_p50_ms']:.1f} | {row['wall_p99_ms']:.1f} | {row['wall_max_ms']:.1f} |")
-    by = {(r["domain"], r["planner"]): r for r in rows}
-    lines += ["", "AEMS-SR / AEMS expansions: " + ", ".join(
-        f"{d} {by[d, 'aems_sr']['expansions_mean'] / max(by[d, 'aems']['expansions_mean'], 1e-9):.1f}×"
-        for d in dict.fromkeys(r["domain"] for r in rows)), ""]
-    args.output.with_suffix(".md").write_text("\n".join(lines))
-    print("\n".join(lines))
+    markdown = _markdown(report)
+    args.output.with_suffix(".md").write_text(markdown)
+    print(markdown)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """MicroBattleEnv throughput: env steps per second (battles × steps / s) with random legal actions.
 
-    python bench/env_throughput.py [--maps 3m 5m_vs_6m 27m_vs_30m] [--num-envs 1 8 64 256 1024]
+    python -m bench.env_throughput [--maps 3m 5m_vs_6m 27m_vs_30m] [--num-envs 1 8 64 256 1024]
                                    [--seconds 1.5] [--threads 1]
 
 Each (map, num_envs) runs in a fresh interpreter with ``torch.set_num_threads(1)`` (one CPU core),
@@ -32,11 +32,6 @@ from pathlib import Path
 MAPS = ("3m", "5m_vs_6m", "27m_vs_30m")
 NUM_ENVS = (1, 8, 64, 256, 1024)
 TARGET = {"map": "5m_vs_6m", "num_envs": 64, "env_steps_per_s": 20_000}
-PEERS = (
-    "peers from FACTS.md (2-core CPU, random actions, not measured here): SMAX (jaxmarl 0.2, JAX) 16-59k env "
-    "steps/s at 64 envs after a 5-7 s compile; numpy prototype 25k and torch prototype 17.7k at 32 envs; "
-    "VMAS 1.7-10k at 32 envs"
-)
 
 
 def _peak_rss_mb() -> float:
@@ -119,49 +114,65 @@ def worker(map_name: str, num_envs: int, seconds: float, threads: int, repeats: 
     }
 
 
+def _measure(args: argparse.Namespace) -> list[dict]:
+    """One row per (map, num_envs), each measured by a worker in a fresh interpreter; printed as they come."""
+    root = Path(__file__).resolve().parents[1]
+    environment = dict(os.environ)
+    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), environment.get("PYTHONPATH")]))
+    print(
+        f"{'map':12s} {'envs':>5s} {'env steps/s':>12s} {'ms/step':>9s} {'raw steps/s':>12s} {'raw ms':>9s} "
+        f"{'TorchRL':>8s} {'best':>10s} {'peak MB':>8s} {'+MB':>7s} {'load':>5s}"
+    )
+    rows = []
+    for map_name in args.maps:
+        for num_envs in args.num_envs:
+            command = [sys.executable, "-m", "bench.env_throughput", "--worker", map_name, str(num_envs)]
+            command += ["--seconds", str(args.seconds), "--threads", str(args.threads)]
+            command += ["--repeats", str(args.repeats)]
+            output = subprocess.run(
+                command, capture_output=True, text=True, check=True, env=environment, cwd=root
+            ).stdout
+            row = json.loads(output.strip().splitlines()[-1])
+            rows.append(row)
+            print(
+                f"{row['map']:12s} {row['num_envs']:5d} {row['env_steps_per_s']:12,.0f} "
+                f"{row['env_step_ms']:9.3f} {row['raw_steps_per_s']:12,.0f} {row['raw_step_ms']:9.3f} "
+                f"{100 * row['torchrl_overhead_fraction']:7.1f}% {row['env_steps_per_s_best']:10,.0f} "
+                f"{row['peak_rss_mb']:8.1f} {row['peak_rss_over_import_mb']:7.1f} "
+                f"{row['load_average_1min']:5.2f}",
+                flush=True,
+            )
+    return rows
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--maps", nargs="+", default=list(MAPS))
     parser.add_argument("--num-envs", nargs="+", type=int, default=list(NUM_ENVS))
     parser.add_argument("--seconds", type=float, default=2.0, help="time per loop and configuration")
-    parser.add_argument("--repeats", type=int, default=5, help="alternating repetitions; the median is reported")
+    parser.add_argument(
+        "--repeats", type=int, default=5, help="alternating repetitions; the median is reported"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (1 = one CPU core)")
-    parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "env_throughput.json")
+    parser.add_argument(
+        "--output", type=Path, default=Path(__file__).parent / "results" / "env_throughput.json"
+    )
     parser.add_argument("--worker", nargs=2, metavar=("MAP", "NUM_ENVS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.worker:
-        print(json.dumps(worker(args.worker[0], int(args.worker[1]), args.seconds, args.threads, args.repeats)))
+        print(
+            json.dumps(worker(args.worker[0], int(args.worker[1]), args.seconds, args.threads, args.repeats))
+        )
         return
 
     import torch
     import torchrl
 
-    root = Path(__file__).resolve().parents[1]
-    environment = dict(os.environ)
-    environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), environment.get("PYTHONPATH")]))
-    rows = []
-    header = (
-        f"{'map':12s} {'envs':>5s} {'env steps/s':>12s} {'ms/step':>9s} {'raw steps/s':>12s} {'raw ms':>9s} "
-        f"{'TorchRL':>8s} {'best':>10s} {'peak MB':>8s} {'+MB':>7s} {'load':>5s}"
-    )
     print(f"MicroBattleEnv throughput, random legal actions, torch.set_num_threads({args.threads})")
-    print(header)
-    for map_name in args.maps:
-        for num_envs in args.num_envs:
-            command = [sys.executable, __file__, "--worker", map_name, str(num_envs), "--seconds",
-                       str(args.seconds), "--threads", str(args.threads), "--repeats", str(args.repeats)]
-            output = subprocess.run(command, capture_output=True, text=True, check=True, env=environment).stdout
-            row = json.loads(output.strip().splitlines()[-1])
-            rows.append(row)
-            print(
-                f"{row['map']:12s} {row['num_envs']:5d} {row['env_steps_per_s']:12,.0f} {row['env_step_ms']:9.3f} "
-                f"{row['raw_steps_per_s']:12,.0f} {row['raw_step_ms']:9.3f} "
-                f"{100 * row['torchrl_overhead_fraction']:7.1f}% {row['env_steps_per_s_best']:10,.0f} "
-                f"{row['peak_rss_mb']:8.1f} {row['peak_rss_over_import_mb']:7.1f} {row['load_average_1min']:5.2f}",
-                flush=True,
-            )
-
+    rows = _measure(args)
     target_row = next(
         (r for r in rows if r["map"] == TARGET["map"] and r["num_envs"] == TARGET["num_envs"]), None
     )
@@ -178,11 +189,11 @@ def main() -> None:
         else "jaxmarl is not installed: no SMAX measurement on this machine"
     )
     print(jaxmarl_note)
-    print(PEERS)
     print(
-        "env/raw steps/s: medians of the repetitions; best = the fastest env repetition; TorchRL = share of the "
-        "env loop spent in TorchRL's step/step_mdp/maybe_reset around env._step/_reset; peak MB = the worker's "
-        "peak RSS, +MB = over the RSS after imports; load = 1-min load average (other processes share the cores)"
+        "env/raw steps/s: medians of the repetitions; best = the fastest env repetition; TorchRL = share of "
+        "the env loop spent in TorchRL's step/step_mdp/maybe_reset around env._step/_reset; peak MB = the "
+        "worker's peak RSS, +MB = over the RSS after imports; load = 1-min load average (other processes "
+        "share the cores)"
     )
     report = {
         "benchmark": "MicroBattleEnv env steps per second (battles x steps / s), random legal actions",
@@ -195,7 +206,6 @@ def main() -> None:
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or 'unknown cpu'}",
         "target": {**TARGET, "met": met},
         "jaxmarl": jaxmarl_note,
-        "peers": PEERS,
         "results": rows,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)

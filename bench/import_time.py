@@ -1,6 +1,6 @@
 """Import cost of the package, each measured in fresh interpreters.
 
-    python bench/import_time.py [--repeats 7]
+    python -m bench.import_time [--repeats 7]
 
 Prints a table and writes ``bench/results/import_time.json``.
 """
@@ -21,16 +21,18 @@ OPTIONAL = ("popgym", "minatar", "mpe2", "jaxmarl", "jax", "smac", "wandb")
 
 def _measure(module: str) -> dict:
     code = (
-        "import json, sys, time; start = time.perf_counter(); "
-        f"import {module}; elapsed = time.perf_counter() - start; "
-        f"print(json.dumps({{'seconds': elapsed, 'optional_loaded': [m for m in {OPTIONAL!r} if m in sys.modules]}}))"
+        f"import json, sys, time; start = time.perf_counter(); import {module}; elapsed = "
+        f"time.perf_counter() - start; loaded = [m for m in {OPTIONAL!r} if m in sys.modules]; "
+        "print(json.dumps({'seconds': elapsed, 'optional_loaded': loaded}))"
     )
     output = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     return json.loads(output.strip().splitlines()[-1])
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "import_time.json")
     args = parser.parse_args()
@@ -49,7 +51,10 @@ def main() -> None:
         )
     print(f"{'import':34s} {'median s':>9s} {'max s':>7s}  optional packages loaded")
     for row in rows:
-        print(f"{row['module']:34s} {row['median_s']:9.3f} {row['max_s']:7.3f}  {row['optional_loaded'] or 'none'}")
+        print(
+            f"{row['module']:34s} {row['median_s']:9.3f} {row['max_s']:7.3f}  "
+            f"{row['optional_loaded'] or 'none'}"
+        )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     report = {
         "repeats": args.repeats,

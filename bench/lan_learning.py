@@ -1,18 +1,18 @@
 """LAN's learning on MicroBattle: greedy win rate over seeds, and Table 3.3-style parameter counts.
 
-    python bench/lan_learning.py                         # the default run (LAN, 3m) for seeds 0 1 2
-    python bench/lan_learning.py --seeds 0 1 2 3 4 --overrides algorithm=qmix
-    python bench/lan_learning.py --params-only           # only the parameter table
-    python bench/lan_learning.py --name 5m_vs_6m --algorithms lan iql vdn qmix --workers 2 \
+    python -m bench.lan_learning                         # the default run (LAN, 3m) for seeds 0 1 2
+    python -m bench.lan_learning --seeds 0 1 2 3 4 --overrides algorithm=qmix
+    python -m bench.lan_learning --params-only           # only the parameter table
+    python -m bench.lan_learning --name 5m_vs_6m --algorithms lan iql vdn qmix --workers 2 \
         --overrides env.map=5m_vs_6m collector.total_frames=500000 time_limit_minutes=null
 
 Each seed runs ``trainers/lan_smac_like.py`` exactly as a user would (``seed=<s>`` plus
 ``--overrides``) in its own run directory under ``--runs``; a seed whose run directory already
 holds ``final_model.pt`` is not run again, so seeds can be run separately (in the background) and
 aggregated afterwards; a seed with a checkpoint but no final model resumes from it, and one that its
-``time_limit_minutes=`` stopped continues when the call gives a longer limit (``bench/trainer_runs.py``). Finished seeds
-are kept in the JSON: a later call (another session, whose ``runs/`` is empty) for other seeds of an
-experiment with the same overrides adds its seeds to the ones recorded. With
+``time_limit_minutes=`` stopped continues when the call gives a longer limit (:mod:`bench.trainer_runs`).
+Finished seeds are kept in the JSON: a later call (another session, whose ``runs/`` is empty) for other seeds
+of an experiment with the same overrides adds its seeds to the ones recorded. With
 ``--algorithms`` every algorithm runs the same overrides (experiments ``<name>_<algorithm>``) and a
 comparison table is written; ``--workers`` runs that many trainings at once (one CPU thread each).
 Reported: the final greedy win rate (the run's last 32-episode evaluation)
@@ -35,10 +35,18 @@ from pathlib import Path
 
 import torch
 
-from report import write_text_atomic
-from script_loader import load_script
-from trainer_runs import (REPO, compared_overrides, defining_overrides, exit_if_failed, merged_runs, run_jobs,
-                          trainer_command)
+from bench.report import write_text_atomic
+from bench.trainer_runs import (
+    REPO,
+    compared_overrides,
+    defining_overrides,
+    exit_if_failed,
+    merged_runs,
+    run_jobs,
+    trainer_command,
+)
+from torchrl_statebelief.modules.lan import make_greedy_policy
+from torchrl_statebelief.recipes import lan as recipe
 
 TRAINER = REPO / "trainers" / "lan_smac_like.py"
 RESULTS = Path(__file__).parent / "results"
@@ -46,9 +54,22 @@ WIN_TARGET = 0.9
 
 # SMAC's sizes (SC2 4.6.2, PyMARL defaults): obs, state without / with last actions, actions, agents.
 SMAC_SIZES = {
-    "5m_vs_6m": {"obs": 55, "state": 38, "state_last_action": 98, "actions": 12, "agents": 5, "thesis": (56, 32)},
-    "27m_vs_30m": {"obs": 285, "state": 198, "state_last_action": 1170, "actions": 36, "agents": 27,
-                   "thesis": (111, 283)},
+    "5m_vs_6m": {
+        "obs": 55,
+        "state": 38,
+        "state_last_action": 98,
+        "actions": 12,
+        "agents": 5,
+        "thesis": (56, 32),
+    },
+    "27m_vs_30m": {
+        "obs": 285,
+        "state": 198,
+        "state_last_action": 1170,
+        "actions": 36,
+        "agents": 27,
+        "thesis": (111, 283),
+    },
 }
 
 
@@ -59,40 +80,35 @@ def _quartiles(values: list[float]) -> tuple[float, float, float]:
     return q1, median, q3
 
 
-def load_trainer():
-    """``trainers/lan_smac_like.py`` as a module."""
-    return load_script(TRAINER, "lan_smac_like_bench")
-
-
 def seed_command(seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
-    """The trainer command for one seed (``None`` when there is nothing left to run; see :mod:`trainer_runs`)."""
+    """The trainer command for one seed (``None``: nothing left to run; see :mod:`bench.trainer_runs`)."""
     return trainer_command(TRAINER, run_dir, [f"seed={seed}"], overrides)
 
 
-def load_greedy_policy(trainer, run_dir: Path, *, num_envs: int, seed_offset: int = 123_456):
+def load_greedy_policy(run_dir: Path, *, num_envs: int, seed_offset: int = 123_456):
     """A finished run's saved model as a greedy policy, on fresh envs seeded apart from training.
 
-    Returns ``(env, policy, cfg)``; ``trainer`` is the loaded ``trainers/lan_smac_like.py`` module.
+    Returns ``(env, policy, cfg)``, built by :mod:`torchrl_statebelief.recipes.lan` from the run's config.
     """
     from omegaconf import OmegaConf
 
     cfg = OmegaConf.load(run_dir / "logs" / "config.yaml")
-    base = trainer.make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + seed_offset)
-    info = trainer.env_info(base)
-    agent = trainer.make_agent_network(cfg, info)
-    loss = trainer.make_loss(cfg, agent, info)
+    base = recipe.make_base_env(cfg, num_envs=num_envs, seed=int(cfg.seed) + seed_offset)
+    info = recipe.env_info(base)
+    agent = recipe.make_agent_network(cfg, info)
+    loss = recipe.make_loss(cfg, agent, info)
     loss.load_state_dict(torch.load(run_dir / "final_model.pt"))
-    env = trainer.transformed(base, agent)
+    env = recipe.transformed(base, agent)
     value_key = ("agents", "advantage") if cfg.algorithm == "lan" else ("agents", "action_value")
-    policy, _ = trainer.make_greedy_policy(agent, env.full_action_spec, n_actions=info.n_actions, value_key=value_key)
+    policy, _ = make_greedy_policy(agent, env.full_action_spec, n_actions=info.n_actions, value_key=value_key)
     return env, policy, cfg
 
 
-def _final_evaluation(trainer, run_dir: Path, episodes: int) -> dict[str, float]:
+def _final_evaluation(run_dir: Path, episodes: int) -> dict[str, float]:
     """Greedy evaluation of a finished run's saved model on ``episodes`` fresh battles."""
     from torchrl_statebelief.experiment.evaluation import evaluate_greedy
 
-    env, policy, _ = load_greedy_policy(trainer, run_dir, num_envs=min(episodes, 64))
+    env, policy, _ = load_greedy_policy(run_dir, num_envs=min(episodes, 64))
     return evaluate_greedy(env, policy, num_episodes=episodes)
 
 
@@ -110,41 +126,66 @@ def _parameter_rows() -> list[dict]:
 
     rows = []
     for name, size in SMAC_SIZES.items():
-        lan = count_parameters(CentralizedValue(64, size["obs"], size["actions"], size["agents"], size["state"]))
-        rows.append({"map": f"SMAC {name}", "agents": size["agents"], "obs": size["obs"], "state": size["state"],
-                     "state_with_last_action": size["state_last_action"], "actions": size["actions"],
-                     "lan_value": lan,
-                     "qmix_pymarl": pymarl_qmix(size["state_last_action"], size["agents"]),
-                     "qmix_torchrl": count_parameters(QMixer((size["state_last_action"],), 32, size["agents"], "cpu")),
-                     "thesis_lan_k": size["thesis"][0], "thesis_qmix_k": size["thesis"][1]})
+        lan = count_parameters(
+            CentralizedValue(64, size["obs"], size["actions"], size["agents"], size["state"])
+        )
+        rows.append(
+            {
+                "map": f"SMAC {name}",
+                "agents": size["agents"],
+                "obs": size["obs"],
+                "state": size["state"],
+                "state_with_last_action": size["state_last_action"],
+                "actions": size["actions"],
+                "lan_value": lan,
+                "qmix_pymarl": pymarl_qmix(size["state_last_action"], size["agents"]),
+                "qmix_torchrl": count_parameters(
+                    QMixer((size["state_last_action"],), 32, size["agents"], "cpu")
+                ),
+                "thesis_lan_k": size["thesis"][0],
+                "thesis_qmix_k": size["thesis"][1],
+            }
+        )
     for name in available_maps():
         bare = MicroBattleEnv(name, num_envs=1, seed=0, state_last_action=False)
         full = MicroBattleEnv(name, num_envs=1, seed=0, state_last_action=True)
         n, o, a = bare.n_agents, bare.obs_dim, bare.n_actions
-        rows.append({"map": name, "agents": n, "obs": o, "state": bare.state_dim,
-                     "state_with_last_action": full.state_dim, "actions": a,
-                     "lan_value": count_parameters(CentralizedValue(64, o, a, n, bare.state_dim)),
-                     "qmix_pymarl": pymarl_qmix(full.state_dim, n),
-                     "qmix_torchrl": count_parameters(QMixer((full.state_dim,), 32, n, "cpu"))})
+        rows.append(
+            {
+                "map": name,
+                "agents": n,
+                "obs": o,
+                "state": bare.state_dim,
+                "state_with_last_action": full.state_dim,
+                "actions": a,
+                "lan_value": count_parameters(CentralizedValue(64, o, a, n, bare.state_dim)),
+                "qmix_pymarl": pymarl_qmix(full.state_dim, n),
+                "qmix_torchrl": count_parameters(QMixer((full.state_dim,), 32, n, "cpu")),
+            }
+        )
     return rows
 
 
-def _seed_row(trainer, seed: int, run_dir: Path, final_episodes: int) -> dict:
-    """One finished seed: its curves, final evaluations and training time (kept in the JSON for later merges)."""
+def _seed_row(seed: int, run_dir: Path, final_episodes: int) -> dict:
+    """One finished seed: its curves, final evaluations and training time (in the JSON for later merges)."""
     from torchrl_statebelief.experiment import read_scalars
 
     curves = read_scalars(run_dir / "logs")
     config = (run_dir / "logs" / "config.yaml").read_text()
-    final = _final_evaluation(trainer, run_dir, final_episodes)
-    return {"seed": seed, "run_dir": str(run_dir.relative_to(REPO) if run_dir.is_relative_to(REPO) else run_dir),
-            "train_elapsed_s": curves["time/elapsed_s"][-1][1],
-            "frames": curves["eval/win_rate"][-1][0],
-            "final_win_rate_32": curves["eval/win_rate"][-1][1],
-            "best_win_rate_32": max(value for _, value in curves["eval/win_rate"]),
-            f"final_win_rate_{final_episodes}": final.get("win_rate"),
-            "final_return": final["return"], "curve": curves["eval/win_rate"],
-            "return_curve": curves["eval/return"],
-            "config_excerpt": [line for line in config.splitlines() if "total_frames" in line]}
+    final = _final_evaluation(run_dir, final_episodes)
+    return {
+        "seed": seed,
+        "run_dir": str(run_dir.relative_to(REPO) if run_dir.is_relative_to(REPO) else run_dir),
+        "train_elapsed_s": curves["time/elapsed_s"][-1][1],
+        "frames": curves["eval/win_rate"][-1][0],
+        "final_win_rate_32": curves["eval/win_rate"][-1][1],
+        "best_win_rate_32": max(value for _, value in curves["eval/win_rate"]),
+        f"final_win_rate_{final_episodes}": final.get("win_rate"),
+        "final_return": final["return"],
+        "curve": curves["eval/win_rate"],
+        "return_curve": curves["eval/return"],
+        "config_excerpt": [line for line in config.splitlines() if "total_frames" in line],
+    }
 
 
 def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) -> list[dict]:
@@ -162,19 +203,33 @@ def merged_seeds(previous: dict | None, overrides: list[str], rows: list[dict]) 
     keys_now = {key for row in rows for key in row if key.startswith("final_win_rate_")}
     keys_then = {key for row in previous["seeds"] for key in row if key.startswith("final_win_rate_")}
     if rows and keys_now != keys_then:
-        raise ValueError(f"the experiment's recorded seeds report {sorted(keys_then)}, these runs {sorted(keys_now)}: "
-                         f"use the same --final-episodes.")
-    return merged_runs(previous["seeds"], previous.get("overrides", []), rows, overrides, key=("seed",),
-                       fix="pass --name to record these runs as another experiment.")
+        raise ValueError(
+            f"the experiment's recorded seeds report {sorted(keys_then)}, these runs {sorted(keys_now)}: use "
+            "the same --final-episodes."
+        )
+    return merged_runs(
+        previous["seeds"],
+        previous.get("overrides", []),
+        rows,
+        overrides,
+        key=("seed",),
+        fix="pass --name to record these runs as another experiment.",
+    )
 
 
 def merged_comparison(previous: dict | None, name: str, algorithms: list[str], overrides: list[str]) -> dict:
     """The comparison ``name`` of ``algorithms`` under ``overrides``, keeping the algorithms an earlier call
-    compared with the same overrides (in any order): a call for two of them (one more seed) keeps the others."""
-    known = (previous["experiments"]
-             if previous and compared_overrides(previous["overrides"]) == compared_overrides(overrides) else {})
-    return {"overrides": list(overrides),
-            "experiments": {**known, **{algorithm: f"{name}_{algorithm}" for algorithm in algorithms}}}
+    compared with the same overrides (in any order): a call for two of them (one more seed) keeps the
+    others."""
+    known = (
+        previous["experiments"]
+        if previous and compared_overrides(previous["overrides"]) == compared_overrides(overrides)
+        else {}
+    )
+    return {
+        "overrides": list(overrides),
+        "experiments": {**known, **{algorithm: f"{name}_{algorithm}" for algorithm in algorithms}},
+    }
 
 
 def _summarise(name: str, overrides: list[str], seeds: list[dict], final_episodes: int) -> dict:
@@ -189,8 +244,10 @@ def _summarise(name: str, overrides: list[str], seeds: list[dict], final_episode
     experiment = {
         "overrides": overrides,
         "seeds": seeds,
-        "final_win_rate_32": dict(zip(("q1", "median", "q3"), _quartiles(finals))),
-        f"final_win_rate_{final_episodes}": dict(zip(("q1", "median", "q3"), _quartiles(larger))),
+        "final_win_rate_32": dict(zip(("q1", "median", "q3"), _quartiles(finals), strict=True)),
+        f"final_win_rate_{final_episodes}": dict(
+            zip(("q1", "median", "q3"), _quartiles(larger), strict=True)
+        ),
         "median_curve": median_curve,
         "max_train_elapsed_s": max(row["train_elapsed_s"] for row in seeds),
     }
@@ -205,11 +262,19 @@ def _read_result(path: Path, command: str) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--overrides", nargs="*", default=[], help="trainer overrides, e.g. algorithm=qmix env.map=8m")
-    parser.add_argument("--algorithms", nargs="*", default=None,
-                        help="run each of these algorithms with the same overrides and compare them")
+    parser.add_argument(
+        "--overrides", nargs="*", default=[], help="trainer overrides, e.g. algorithm=qmix env.map=8m"
+    )
+    parser.add_argument(
+        "--algorithms",
+        nargs="*",
+        default=None,
+        help="run each of these algorithms with the same overrides and compare them",
+    )
     parser.add_argument("--workers", type=int, default=1, help="trainings run at once")
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep finished runs' checkpoint.pt")
     parser.add_argument("--runs", type=Path, default=REPO / "runs" / "bench_lan_learning")
@@ -219,22 +284,30 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=RESULTS / "lan_learning.json")
     args = parser.parse_args()
 
-    call = "python bench/lan_learning.py " + " ".join(sys.argv[1:])
+    call = "python -m bench.lan_learning " + " ".join(sys.argv[1:])
     result = _read_result(args.output, call)
     if not args.params_only:
-        trainer = load_trainer()
         torch.set_num_threads(1)
         name = args.name or ("default" if not args.overrides else "_".join(args.overrides).replace("=", "-"))
         experiments = {name: list(args.overrides)}
         if args.algorithms:
-            experiments = {f"{name}_{algorithm}": [*args.overrides, f"algorithm={algorithm}"]
-                           for algorithm in args.algorithms}
-        run_dirs = {label: {seed: args.runs / label / f"seed{seed}" for seed in args.seeds} for label in experiments}
-        recorded = {label: {row["seed"] for row in result.get("experiments", {}).get(label, {}).get("seeds", [])}
-                    for label in experiments}
+            experiments = {
+                f"{name}_{algorithm}": [*args.overrides, f"algorithm={algorithm}"]
+                for algorithm in args.algorithms
+            }
+        run_dirs = {
+            label: {seed: args.runs / label / f"seed{seed}" for seed in args.seeds} for label in experiments
+        }
+        recorded = {
+            label: {row["seed"] for row in result.get("experiments", {}).get(label, {}).get("seeds", [])}
+            for label in experiments
+        }
         for label in experiments:  # seeds finished in an earlier session: recorded, their run directory gone
-            run_dirs[label] = {seed: run_dir for seed, run_dir in run_dirs[label].items()
-                               if run_dir.is_dir() or seed not in recorded[label]}
+            run_dirs[label] = {
+                seed: run_dir
+                for seed, run_dir in run_dirs[label].items()
+                if run_dir.is_dir() or seed not in recorded[label]
+            }
         jobs = []  # seed-major: a cut-off grid still has every algorithm on its first seeds
         for seed in args.seeds:
             for label, overrides in experiments.items():
@@ -245,15 +318,23 @@ def main() -> None:
                 if command is not None:
                     jobs.append((run_dirs[label][seed], command))
         exit_if_failed(run_jobs(jobs, workers=args.workers, keep_checkpoints=args.keep_checkpoints))
-        rows = {label: [_seed_row(trainer, seed, run_dir, args.final_episodes) for seed, run_dir in dirs.items()]
-                for label, dirs in run_dirs.items()}
-        result = _read_result(args.output, call)  # read again: a call running beside this one may have written it
+        rows = {
+            label: [_seed_row(seed, run_dir, args.final_episodes) for seed, run_dir in dirs.items()]
+            for label, dirs in run_dirs.items()
+        }
+        result = _read_result(
+            args.output, call
+        )  # read again: a call running beside this one may have written it
         for label, overrides in experiments.items():
             seeds = merged_seeds(result.get("experiments", {}).get(label), overrides, rows[label])
-            result.setdefault("experiments", {})[label] = _summarise(label, overrides, seeds, args.final_episodes)
+            result.setdefault("experiments", {})[label] = _summarise(
+                label, overrides, seeds, args.final_episodes
+            )
         if args.algorithms:
             comparisons = result.setdefault("comparisons", {})
-            comparisons[name] = merged_comparison(comparisons.get(name), name, args.algorithms, args.overrides)
+            comparisons[name] = merged_comparison(
+                comparisons.get(name), name, args.algorithms, args.overrides
+            )
     result["parameters"] = _parameter_rows()
     write_text_atomic(args.output, json.dumps(result, indent=2) + "\n")
     markdown = _markdown(result, args.final_episodes)
@@ -262,22 +343,30 @@ def main() -> None:
 
 
 def _last_at(curve: list[list[float]], step: int) -> float:
-    """The value of ``curve`` (``[[frames, value], ...]``, frames ascending) at its last point at or before ``step``.
+    """The value of ``curve`` (``[[frames, value], ...]``, frames ascending) at its last point at or before
+    ``step``.
 
     Raises:
         ValueError: ``step`` comes before the curve's first point.
     """
     index = bisect.bisect_right([point[0] for point in curve], step)
     if index == 0:
-        raise ValueError(f"no evaluation at or before frame {step} (the curve starts at frame {curve[0][0]}).")
+        raise ValueError(
+            f"no evaluation at or before frame {step} (the curve starts at frame {curve[0][0]})."
+        )
     return curve[index - 1][1]
 
 
 def _median_curves(seeds: list[dict], steps: list[int]) -> dict[int, tuple[float, float]]:
-    """``{step: (median win rate, median return)}`` over seeds, each seed's at its last evaluation at or before the
-    step (evaluations of resumed runs fall on frames a batch apart)."""
-    return {step: (statistics.median(_last_at(row["curve"], step) for row in seeds),
-                   statistics.median(_last_at(row["return_curve"], step) for row in seeds)) for step in steps}
+    """``{step: (median win rate, median return)}`` over seeds, each seed's at its last evaluation at or
+    before the step (evaluations of resumed runs fall on frames a batch apart)."""
+    return {
+        step: (
+            statistics.median(_last_at(row["curve"], step) for row in seeds),
+            statistics.median(_last_at(row["return_curve"], step) for row in seeds),
+        )
+        for step in steps
+    }
 
 
 def _thinned(items: list, rows: int) -> list:
@@ -294,85 +383,119 @@ def _comparison_steps(seeds: list[dict]) -> list[int]:
 
 def _train_minutes_range(seeds: list[dict]) -> str:
     """``"12.4–35.5"``: the fastest and slowest seed's training time in minutes (one number for one seed)."""
-    fastest, slowest = (f"{extreme(row['train_elapsed_s'] for row in seeds) / 60:.1f}" for extreme in (min, max))
+    fastest, slowest = (
+        f"{extreme(row['train_elapsed_s'] for row in seeds) / 60:.1f}" for extreme in (min, max)
+    )
     return fastest if fastest == slowest else f"{fastest}–{slowest}"
+
+
+def _comparison_lines(name: str, comparison: dict, experiments: dict, final_episodes: int) -> list[str]:
+    """The section of one comparison: final win rates per algorithm, then their median curves."""
+    defining = " ".join(defining_overrides(comparison["overrides"])) or "none"
+    lines = [
+        f"## Comparison `{name}` (overrides: `{defining}`)",
+        "",
+        "Same trainer, hyper-parameters and budget for every algorithm; final greedy win rate over seeds "
+        f"(last 32-episode evaluation, and {final_episodes} episodes of the saved model).",
+        "",
+        f"| algorithm | seeds | frames | final win, median (q1–q3) | final win {final_episodes} ep., median "
+        f"(q1–q3) | best win (median) | final return {final_episodes} ep., median (q1–q3) | train time, "
+        "fastest–slowest seed (min) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for algorithm, label in comparison["experiments"].items():
+        experiment = experiments[label]
+        q, large = experiment["final_win_rate_32"], experiment[f"final_win_rate_{final_episodes}"]
+        best = statistics.median(row["best_win_rate_32"] for row in experiment["seeds"])
+        frames = min(row["frames"] for row in experiment["seeds"])
+        r1, r2, r3 = _quartiles([row["final_return"] for row in experiment["seeds"]])
+        lines.append(
+            f"| {algorithm} | {len(experiment['seeds'])} | {frames} | {q['median']:.3f} "
+            f"({q['q1']:.3f}–{q['q3']:.3f}) | {large['median']:.3f} ({large['q1']:.3f}–{large['q3']:.3f}) | "
+            f"{best:.3f} | {r2:.2f} ({r1:.2f}–{r3:.2f}) | {_train_minutes_range(experiment['seeds'])} |"
+        )
+    lines += [
+        "",
+        "Median over seeds of the 32-episode greedy evaluations during training (win rate / return):",
+        "",
+        "| frames | " + " | ".join(comparison["experiments"]) + " |",
+        "|---|" + "---|" * len(comparison["experiments"]),
+    ]
+    seeds = [row for label in comparison["experiments"].values() for row in experiments[label]["seeds"]]
+    steps = _comparison_steps(seeds)
+    medians = {
+        algorithm: _median_curves(experiments[label]["seeds"], steps)
+        for algorithm, label in comparison["experiments"].items()
+    }
+    for step in steps:
+        cells = [f"{medians[a][step][0]:.2f} / {medians[a][step][1]:.1f}" for a in comparison["experiments"]]
+        lines.append(f"| {step} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def _experiment_lines(name: str, experiment: dict, final_episodes: int) -> list[str]:
+    """The section of one experiment: its seeds' final win rates and its median curve."""
+    q = experiment["final_win_rate_32"]
+    target = (
+        f"; target ≥ {experiment['target']}: {'met' if experiment['target_met'] else 'NOT met'}"
+        if "target" in experiment
+        else ""
+    )
+    lines = [
+        f"## `{name}` (trainer overrides: `{' '.join(experiment['overrides']) or 'none'}`)",
+        "",
+        f"Final greedy win rate (last 32-episode evaluation) over {len(experiment['seeds'])} seeds: median "
+        f"**{q['median']:.3f}** (q1 {q['q1']:.3f}, q3 {q['q3']:.3f}){target}. Longest run: "
+        f"{experiment['max_train_elapsed_s'] / 60:.1f} min.",
+        "",
+        f"| seed | frames | final win (32 ep.) | best win (32 ep.) | final win ({final_episodes} ep., saved "
+        "model) | train time (min) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in experiment["seeds"]:
+        lines.append(
+            f"| {row['seed']} | {row['frames']} | {row['final_win_rate_32']:.3f} | "
+            f"{row['best_win_rate_32']:.3f} | {row[f'final_win_rate_{final_episodes}']:.3f} | "
+            f"{row['train_elapsed_s'] / 60:.1f} |"
+        )
+    lines += ["", "Median (q1–q3) greedy win rate during training:", "", "| frames | median | q1 | q3 |"]
+    lines.append("|---|---|---|---|")
+    for step, q1, median, q3 in _thinned(experiment["median_curve"], 12):
+        lines.append(f"| {step} | {median:.3f} | {q1:.3f} | {q3:.3f} |")
+    return [*lines, ""]
+
+
+def _parameter_lines(parameters: list[dict]) -> list[str]:
+    """The Table 3.3-style parameter counts of LAN's centralized value and the QMIX mixer."""
+    lines = [
+        "## Parameters of the centralized component (Table 3.3 style)",
+        "",
+        "LAN's `CentralizedValue` (state without last actions, as the thesis's counts imply) vs the QMIX "
+        "mixer (state with last actions; PyMARL's 2-layer hyper-networks as in the thesis, and TorchRL's "
+        "1-layer `QMixer` used by the trainer). The SMAC rows use SMAC's sizes and match the thesis's "
+        "Table 3.3.",
+        "",
+        "| map | agents | obs | state | actions | LAN value | QMIX (PyMARL) | QMIX (TorchRL QMixer) | "
+        "thesis LAN / QMIX |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in parameters:
+        thesis = f"{row['thesis_lan_k']}k / {row['thesis_qmix_k']}k" if "thesis_lan_k" in row else ""
+        lines.append(
+            f"| {row['map']} | {row['agents']} | {row['obs']} | {row['state']} "
+            f"({row['state_with_last_action']}) | {row['actions']} | {row['lan_value'] / 1000:.1f}k | "
+            f"{row['qmix_pymarl'] / 1000:.1f}k | {row['qmix_torchrl'] / 1000:.1f}k | {thesis} |"
+        )
+    return [*lines, ""]
 
 
 def _markdown(result: dict, final_episodes: int) -> str:
     lines = ["# LAN learning on MicroBattle", "", f"Last command: `{result['command']}`", ""]
     for name, comparison in result.get("comparisons", {}).items():
-        defining = " ".join(defining_overrides(comparison["overrides"])) or "none"
-        lines += [f"## Comparison `{name}` (overrides: `{defining}`)",
-                  "",
-                  f"Same trainer, hyper-parameters and budget for every algorithm; final greedy win rate over seeds "
-                  f"(last 32-episode evaluation, and {final_episodes} episodes of the saved model).", "",
-                  f"| algorithm | seeds | frames | final win, median (q1–q3) | final win {final_episodes} ep., "
-                  f"median (q1–q3) | best win (median) | final return {final_episodes} ep., median (q1–q3) "
-                  "| train time, fastest–slowest seed (min) |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for algorithm, label in comparison["experiments"].items():
-            experiment = result["experiments"][label]
-            q, large = experiment["final_win_rate_32"], experiment[f"final_win_rate_{final_episodes}"]
-            best = statistics.median(row["best_win_rate_32"] for row in experiment["seeds"])
-            frames = min(row["frames"] for row in experiment["seeds"])
-            r1, r2, r3 = _quartiles([row["final_return"] for row in experiment["seeds"]])
-            lines.append(f"| {algorithm} | {len(experiment['seeds'])} | {frames} | {q['median']:.3f} "
-                         f"({q['q1']:.3f}–{q['q3']:.3f}) | {large['median']:.3f} ({large['q1']:.3f}–{large['q3']:.3f}) "
-                         f"| {best:.3f} | {r2:.2f} ({r1:.2f}–{r3:.2f}) | {_train_minutes_range(experiment['seeds'])} |")
-        lines += ["", "Median over seeds of the 32-episode greedy evaluations during training (win rate / return):", "",
-                  "| frames | " + " | ".join(comparison["experiments"]) + " |",
-                  "|---|" + "---|" * len(comparison["experiments"])]
-        steps = _comparison_steps([row for label in comparison["experiments"].values()
-                                   for row in result["experiments"][label]["seeds"]])
-        medians = {algorithm: _median_curves(result["experiments"][label]["seeds"], steps)
-                   for algorithm, label in comparison["experiments"].items()}
-        for step in steps:
-            lines.append(f"| {step} | " + " | ".join(f"{medians[a][step][0]:.2f} / {medians[a][step][1]:.1f}"
-                                                      for a in comparison["experiments"]) + " |")
-        lines.append("")
+        lines += _comparison_lines(name, comparison, result["experiments"], final_episodes)
     for name, experiment in result.get("experiments", {}).items():
-        q = experiment["final_win_rate_32"]
-        lines += [
-            f"## `{name}` (trainer overrides: `{' '.join(experiment['overrides']) or 'none'}`)",
-            "",
-            f"Final greedy win rate (last 32-episode evaluation) over {len(experiment['seeds'])} seeds: "
-            f"median **{q['median']:.3f}** (q1 {q['q1']:.3f}, q3 {q['q3']:.3f})"
-            + (f"; target ≥ {experiment['target']}: {'met' if experiment['target_met'] else 'NOT met'}"
-               if "target" in experiment else "")
-            + ". Longest run: "
-            f"{experiment['max_train_elapsed_s'] / 60:.1f} min.",
-            "",
-            f"| seed | frames | final win (32 ep.) | best win (32 ep.) | final win ({final_episodes} ep., saved model) "
-            "| train time (min) |",
-            "|---|---|---|---|---|---|",
-        ]
-        for row in experiment["seeds"]:
-            lines.append(f"| {row['seed']} | {row['frames']} | {row['final_win_rate_32']:.3f} | "
-                         f"{row['best_win_rate_32']:.3f} | {row[f'final_win_rate_{final_episodes}']:.3f} | "
-                         f"{row['train_elapsed_s'] / 60:.1f} |")
-        lines += ["", "Median (q1–q3) greedy win rate during training:", "", "| frames | median | q1 | q3 |",
-                  "|---|---|---|---|"]
-        curve = experiment["median_curve"]
-        for step, q1, median, q3 in _thinned(curve, 12):
-            lines.append(f"| {step} | {median:.3f} | {q1:.3f} | {q3:.3f} |")
-        lines.append("")
-    lines += [
-        "## Parameters of the centralized component (Table 3.3 style)",
-        "",
-        "LAN's `CentralizedValue` (state without last actions, as the thesis's counts imply) vs the QMIX mixer "
-        "(state with last actions; PyMARL's 2-layer hyper-networks as in the thesis, and TorchRL's 1-layer "
-        "`QMixer` used by the trainer). The SMAC rows use SMAC's sizes and match the thesis's Table 3.3.",
-        "",
-        "| map | agents | obs | state | actions | LAN value | QMIX (PyMARL) | QMIX (TorchRL QMixer) | thesis LAN / QMIX |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for row in result["parameters"]:
-        thesis = f"{row['thesis_lan_k']}k / {row['thesis_qmix_k']}k" if "thesis_lan_k" in row else ""
-        lines.append(f"| {row['map']} | {row['agents']} | {row['obs']} | {row['state']} ({row['state_with_last_action']}) "
-                     f"| {row['actions']} | {row['lan_value'] / 1000:.1f}k | {row['qmix_pymarl'] / 1000:.1f}k | "
-                     f"{row['qmix_torchrl'] / 1000:.1f}k | {thesis} |")
-    lines.append("")
-    return "\n".join(lines)
+        lines += _experiment_lines(name, experiment, final_episodes)
+    return "\n".join([*lines, *_parameter_lines(result["parameters"])])
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Speed of LAN's update and of the trainer's collection, on one CPU core.
 
-    python bench/lan_speed.py [--repeats 30] [--frames 20000]
+    python -m bench.lan_speed [--repeats 30] [--frames 20000]
 
 * **Update**: one LAN gradient step (loss forward and backward, grad-norm clip, Adam, target
   updater) on 32 episodes of 5m_vs_6m length (70 steps, 5 agents, MicroBattle's 5m_vs_6m
@@ -36,15 +36,17 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.objectives import HardUpdate
 
-from lan_learning import load_trainer
 from torchrl_statebelief.envs.microbattle import MicroBattleEnv
 from torchrl_statebelief.experiment.episodes import EpisodeAssembler, EpisodeLayout, EpisodeReplayBuffer
+from torchrl_statebelief.keys import PADDING_MASK
 from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork, make_greedy_policy
 from torchrl_statebelief.modules.multi_agent_gru import AGENT_HIDDEN
-from torchrl_statebelief.objectives.lan import PADDING_MASK, LANLoss
+from torchrl_statebelief.objectives.lan import LANLoss
 from torchrl_statebelief.objectives.value_decomposition import ValueDecompositionLoss, make_mixer
+from torchrl_statebelief.recipes.lan import reuse_freed_memory
 
 UPDATE_TARGET_MS = 100.0
+REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).parent / "results"
 
 
@@ -60,8 +62,9 @@ def _episode_batch(map_name: str, batch_size: int, seed: int = 0):
     with torch.no_grad():
         td = env.reset()
         while len(buffer) < batch_size:
-            rollout = env.rollout(base.episode_limit, policy, tensordict=td, auto_reset=False,
-                                  break_when_any_done=False)
+            rollout = env.rollout(
+                base.episode_limit, policy, tensordict=td, auto_reset=False, break_when_any_done=False
+            )
             buffer.extend(assembler.extend(rollout))
             td = env.reset()
             assembler.reset()
@@ -92,9 +95,13 @@ def _time_updates(losses: dict[str, object], batch, repeats: int) -> dict[str, d
     stats = {}
     for name in losses:
         quartiles = statistics.quantiles(walls[name], n=4)
-        stats[name] = {"wall_ms_median": statistics.median(walls[name]), "wall_ms_q1": quartiles[0],
-                       "wall_ms_q3": quartiles[2], "wall_ms_min": min(walls[name]),
-                       "cpu_ms_median": statistics.median(cpus[name])}
+        stats[name] = {
+            "wall_ms_median": statistics.median(walls[name]),
+            "wall_ms_q1": quartiles[0],
+            "wall_ms_q3": quartiles[2],
+            "wall_ms_min": min(walls[name]),
+            "cpu_ms_median": statistics.median(cpus[name]),
+        }
     return stats
 
 
@@ -129,12 +136,91 @@ def _collection_speed(frames: int, num_envs: int = 16) -> dict[str, float]:
     start = time.perf_counter()
     bare.rollout(steps, break_when_any_done=False)
     env_fps = steps * num_envs / (time.perf_counter() - start)
-    return {"num_envs": num_envs, "collector_with_lan_policy_frames_per_s": collector_fps,
-            "bare_env_random_actions_frames_per_s": env_fps}
+    return {
+        "num_envs": num_envs,
+        "collector_with_lan_policy_frames_per_s": collector_fps,
+        "bare_env_random_actions_frames_per_s": env_fps,
+    }
+
+
+def _reference_updates(args: argparse.Namespace) -> dict[str, dict[str, float]]:
+    """The same update timings without ``reuse_freed_memory`` (default glibc malloc), in a child process."""
+    with tempfile.TemporaryDirectory() as scratch:
+        reference_path = Path(scratch) / "reference.json"
+        command = [
+            sys.executable,
+            "-m",
+            "bench.lan_speed",
+            "--no-malloc-tuning",
+            "--repeats",
+            str(args.repeats),
+        ]
+        command += ["--map", args.map, "--updates-only", str(reference_path)]
+        subprocess.run(command, check=True, cwd=REPO)
+        return json.loads(reference_path.read_text())
+
+
+def _update_table(title: str, updates: dict[str, dict[str, float]]) -> list[str]:
+    lines = ["", title, "", "| loss | wall ms (median) | CPU ms (median) |", "|---|---|---|"]
+    return lines + [
+        f"| {name} | {row['wall_ms_median']:.1f} | {row['cpu_ms_median']:.1f} |"
+        for name, row in updates.items()
+    ]
+
+
+def _markdown(result: dict) -> str:
+    machine, batch, collection = result["machine"], result["update_batch"], result["collection"]
+    every_step = result["update_ms_every_step_valid"]
+    lines = [
+        "# LAN speed",
+        "",
+        f"`{result['command']}` — {machine['cores']} cores, torch {machine['torch']}, 1 thread; load "
+        f"average {machine['load_average_before'][0]:.2f} before, {machine['load_average_after'][0]:.2f} "
+        "after (shared machine).",
+        "",
+        f"One gradient update on {batch['episodes']} episodes × {batch['steps']} steps × {batch['agents']} "
+        f"agents ({batch['map']} sizes: obs {batch['obs_dim']}, state {batch['state_dim']}, "
+        f"{batch['n_actions']} actions); {100 * batch['valid_step_fraction']:.0f}% of the steps are real "
+        "(random-policy episodes), the rest padding:",
+        "",
+        "| loss | wall ms (median) | wall ms (q1–q3) | wall ms (min) | CPU ms (median) |",
+        "|---|---|---|---|---|",
+    ]
+    for name, row in result["update_ms"].items():
+        lines.append(
+            f"| {name} | {row['wall_ms_median']:.1f} | {row['wall_ms_q1']:.1f}–{row['wall_ms_q3']:.1f} | "
+            f"{row['wall_ms_min']:.1f} | {row['cpu_ms_median']:.1f} |"
+        )
+    lines += _update_table(
+        "Without the trainer's allocator setting (`reuse_freed_memory`, default glibc malloc):",
+        result["update_ms_without_reuse_freed_memory"],
+    )
+    lines += _update_table(
+        "The same update with every step marked valid (the worst case: 32 episodes that all last 70 steps):",
+        every_step,
+    )
+    met = "met" if result["lan_update_meets_target"] else "NOT met"
+    met_every_step = "met" if result["lan_update_every_step_valid_meets_target"] else "NOT met"
+    lines += [
+        "",
+        f"LAN / QMIX: {result['lan_over_qmix_wall']:.2f} (wall), {result['lan_over_qmix_cpu']:.2f} (CPU). "
+        f"Target ≤ {result['update_target_ms']:.0f} ms: {met} on these episodes, {met_every_step} with "
+        f"every step valid ({every_step['lan']['wall_ms_median']:.1f} ms).",
+        "",
+        f"Collection on 3m, {collection['num_envs']} battles: "
+        f"{collection['collector_with_lan_policy_frames_per_s']:.0f} frames/s through the trainer's "
+        "collector (LAN policy, ε-greedy, episode assembly); "
+        f"{collection['bare_env_random_actions_frames_per_s']:.0f} frames/s for the bare env with random "
+        "legal actions.",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--frames", type=int, default=20_000)
     parser.add_argument("--map", default="5m_vs_6m")
@@ -144,7 +230,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    tuned = False if args.no_malloc_tuning else load_trainer().reuse_freed_memory()
+    tuned = False if args.no_malloc_tuning else reuse_freed_memory()
     load_before = os.getloadavg()
 
     base, batch = _episode_batch(args.map, 32)
@@ -153,29 +239,37 @@ def main() -> None:
     if args.updates_only is not None:  # the child process of the reference timing
         args.updates_only.write_text(json.dumps(updates))
         return
-    with tempfile.TemporaryDirectory() as scratch:
-        reference_path = Path(scratch) / "reference.json"
-        subprocess.run([sys.executable, __file__, "--no-malloc-tuning", "--repeats", str(args.repeats),
-                        "--map", args.map, "--updates-only", str(reference_path)], check=True)
-        reference = json.loads(reference_path.read_text())
+    reference = _reference_updates(args)
     # the worst case: every one of the 70 steps valid (LAN's value skips padded steps)
     all_valid = batch.copy()  # shallow: the episodes keep their shared root / "next" memory
     all_valid.set(PADDING_MASK, torch.ones_like(batch.get(PADDING_MASK)))
-    updates_all_valid = _time_updates({name: losses[name] for name in ("lan", "qmix")}, all_valid, args.repeats)
-    valid_fraction = batch.get(PADDING_MASK).float().mean().item()
+    updates_all_valid = _time_updates(
+        {name: losses[name] for name in ("lan", "qmix")}, all_valid, args.repeats
+    )
     collection = _collection_speed(args.frames)
-    load_after = os.getloadavg()
 
     lan, qmix = updates["lan"], updates["qmix"]
     result = {
-        "command": f"python bench/lan_speed.py --repeats {args.repeats} --frames {args.frames} --map {args.map}",
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-                    "load_average_before": load_before, "load_average_after": load_after},
-        "update_batch": {"map": args.map, "episodes": batch.shape[0], "steps": batch.shape[1],
-                         "valid_step_fraction": valid_fraction,
-                         "agents": base.n_agents, "obs_dim": base.obs_dim, "state_dim": base.state_dim,
-                         "n_actions": base.n_actions},
+        "command": f"python -m bench.lan_speed --repeats {args.repeats} --frames {args.frames} "
+        f"--map {args.map}",
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "torch": torch.__version__,
+            "load_average_before": load_before,
+            "load_average_after": os.getloadavg(),
+        },
+        "update_batch": {
+            "map": args.map,
+            "episodes": batch.shape[0],
+            "steps": batch.shape[1],
+            "valid_step_fraction": batch.get(PADDING_MASK).float().mean().item(),
+            "agents": base.n_agents,
+            "obs_dim": base.obs_dim,
+            "state_dim": base.state_dim,
+            "n_actions": base.n_actions,
+        },
         "reuse_freed_memory": tuned,
         "update_ms": updates,
         "update_ms_without_reuse_freed_memory": reference,
@@ -184,50 +278,15 @@ def main() -> None:
         "lan_over_qmix_cpu": lan["cpu_ms_median"] / qmix["cpu_ms_median"],
         "update_target_ms": UPDATE_TARGET_MS,
         "lan_update_meets_target": lan["wall_ms_median"] <= UPDATE_TARGET_MS,
-        "lan_update_every_step_valid_meets_target": updates_all_valid["lan"]["wall_ms_median"] <= UPDATE_TARGET_MS,
+        "lan_update_every_step_valid_meets_target": updates_all_valid["lan"]["wall_ms_median"]
+        <= UPDATE_TARGET_MS,
         "collection": collection,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(result, indent=2) + "\n")
-    lines = [
-        "# LAN speed",
-        "",
-        f"`{result['command']}` — {result['machine']['cores']} cores, torch {torch.__version__}, "
-        f"1 thread; load average {load_before[0]:.2f} before, {load_after[0]:.2f} after (shared machine).",
-        "",
-        f"One gradient update on {batch.shape[0]} episodes × {batch.shape[1]} steps × {base.n_agents} agents "
-        f"({args.map} sizes: obs {base.obs_dim}, state {base.state_dim}, {base.n_actions} actions); "
-        f"{100 * valid_fraction:.0f}% of the steps are real (random-policy episodes), the rest padding:",
-        "",
-        "| loss | wall ms (median) | wall ms (q1–q3) | wall ms (min) | CPU ms (median) |",
-        "|---|---|---|---|---|",
-    ]
-    for name, row in updates.items():
-        lines.append(f"| {name} | {row['wall_ms_median']:.1f} | {row['wall_ms_q1']:.1f}–{row['wall_ms_q3']:.1f} | "
-                     f"{row['wall_ms_min']:.1f} | {row['cpu_ms_median']:.1f} |")
-    lines += ["", "Without the trainer's allocator setting (`reuse_freed_memory`, default glibc malloc):", "",
-              "| loss | wall ms (median) | CPU ms (median) |", "|---|---|---|"]
-    for name, row in reference.items():
-        lines.append(f"| {name} | {row['wall_ms_median']:.1f} | {row['cpu_ms_median']:.1f} |")
-    lines += ["", "The same update with every step marked valid (the worst case: 32 episodes that all last 70 steps):",
-              "", "| loss | wall ms (median) | CPU ms (median) |", "|---|---|---|"]
-    for name, row in updates_all_valid.items():
-        lines.append(f"| {name} | {row['wall_ms_median']:.1f} | {row['cpu_ms_median']:.1f} |")
-    lines += [
-        "",
-        f"LAN / QMIX: {result['lan_over_qmix_wall']:.2f} (wall), {result['lan_over_qmix_cpu']:.2f} (CPU). "
-        f"Target ≤ {UPDATE_TARGET_MS:.0f} ms: {'met' if result['lan_update_meets_target'] else 'NOT met'} on these "
-        f"episodes, {'met' if result['lan_update_every_step_valid_meets_target'] else 'NOT met'} with every step valid "
-        f"({updates_all_valid['lan']['wall_ms_median']:.1f} ms).",
-        "",
-        f"Collection on 3m, {collection['num_envs']} battles: "
-        f"{collection['collector_with_lan_policy_frames_per_s']:.0f} frames/s through the trainer's collector "
-        f"(LAN policy, ε-greedy, episode assembly); {collection['bare_env_random_actions_frames_per_s']:.0f} "
-        "frames/s for the bare env with random legal actions.",
-        "",
-    ]
-    args.output.with_suffix(".md").write_text("\n".join(lines))
-    print("\n".join(lines))
+    markdown = _markdown(result)
+    args.output.with_suffix(".md").write_text(markdown)
+    print(markdown)
 
 
 if __name__ == "__main__":

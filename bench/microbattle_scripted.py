@@ -1,15 +1,16 @@
 """A scripted focus-fire policy on MicroBattle maps: how hard is a map without learning?
 
-    python bench/microbattle_scripted.py                       # 5m_vs_6m, 1,024 battles
-    python bench/microbattle_scripted.py --map 3m --battles 256 --spawn-jitter 0
-    python bench/microbattle_scripted.py --enemy-ai closest smax     # both built-in AIs (MapSpec.enemy_ai)
-    python bench/microbattle_scripted.py --map 3m 8m 3s5z_vs_3s6z corridor   # several maps
+    python -m bench.microbattle_scripted                       # 5m_vs_6m, 1,024 battles
+    python -m bench.microbattle_scripted --map 3m --battles 256 --spawn-jitter 0
+    python -m bench.microbattle_scripted --enemy-ai closest smax     # both built-in AIs (MapSpec.enemy_ai)
+    python -m bench.microbattle_scripted --map 3m 8m 3s5z_vs_3s6z corridor   # several maps
 
 Every living agent attacks the enemy with the fewest hit points (+ shield) among those its
 action mask lets it attack, else moves along the larger axis towards the nearest living enemy.
 Finished battles are not reset (the win is read when a battle ends). Reports the win rate, the
 mean return, the mean battle length and the enemies and allies left. ``--spawn-jitter`` overrides
-the map's random spawn offset, ``--enemy-ai`` the built-in AI (one row per map, jitter and AI). Writes ``bench/results/microbattle_scripted.{json,md}``.
+the map's random spawn offset, ``--enemy-ai`` the built-in AI (one row per map, jitter and AI). Writes
+``bench/results/microbattle_scripted.{json,md}``.
 """
 
 from __future__ import annotations
@@ -21,10 +22,9 @@ from pathlib import Path
 
 import torch
 
+from bench.report import machine_description, write_report
 from torchrl_statebelief.envs.microbattle import MicroBattleEnv
 from torchrl_statebelief.envs.microbattle.maps import ENEMY_AIS
-
-from report import machine_description, write_report
 
 RESULTS = Path(__file__).parent / "results"
 _NO_OP, _STOP, _NORTH, _SOUTH, _EAST, _WEST, _FIRST_TARGET = range(7)  # SMAC's action layout
@@ -44,8 +44,11 @@ def focus_fire(env: MicroBattleEnv, mask: torch.Tensor) -> torch.Tensor:
     distance = torch.where(enemy_alive, dx.square() + dy.square(), torch.inf)
     nearest = distance.argmin(-1, keepdim=True)
     step_x, step_y = dx.gather(-1, nearest).squeeze(-1), dy.gather(-1, nearest).squeeze(-1)
-    move = torch.where(step_x.abs() >= step_y.abs(), torch.where(step_x > 0, _EAST, _WEST),
-                       torch.where(step_y > 0, _NORTH, _SOUTH))
+    move = torch.where(
+        step_x.abs() >= step_y.abs(),
+        torch.where(step_x > 0, _EAST, _WEST),
+        torch.where(step_y > 0, _NORTH, _SOUTH),
+    )
     move = torch.where(mask.gather(-1, move[..., None]).squeeze(-1), move, _STOP)
     action = torch.where(attackable.any(-1), _FIRST_TARGET + target, move)
     return torch.where(battle["hp"][:, :allies] > 0, action, _NO_OP)
@@ -67,42 +70,79 @@ def run(map_name: str, battles: int, seed: int, **env_options) -> dict[str, floa
         won |= ended & out["battle_won"].squeeze(-1)
         length = torch.where(ended, float(step + 1), length)
         allies_left = torch.where(ended, (hp[:, : env.n_agents] > 0).sum(-1).float(), allies_left)
-        enemies_left = torch.where(ended, (hp[:, env.n_agents:] > 0).sum(-1).float(), enemies_left)
+        enemies_left = torch.where(ended, (hp[:, env.n_agents :] > 0).sum(-1).float(), enemies_left)
         done |= ended
         if done.all():
             break
         td = out
-    return {"map": map_name, "battles": battles, "seed": seed, **env_options, "win_rate": won.float().mean().item(),
-            "return_mean": returns.mean().item(), "length_mean": length.mean().item(),
-            "allies_left": allies_left.mean().item(), "enemies_left": enemies_left.mean().item(),
-            "all_ended": bool(done.all())}
+    return {
+        "map": map_name,
+        "battles": battles,
+        "seed": seed,
+        **env_options,
+        "win_rate": won.float().mean().item(),
+        "return_mean": returns.mean().item(),
+        "length_mean": length.mean().item(),
+        "allies_left": allies_left.mean().item(),
+        "enemies_left": enemies_left.mean().item(),
+        "all_ended": bool(done.all()),
+    }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--map", nargs="+", default=["5m_vs_6m"], help="maps to try (one row each)")
     parser.add_argument("--battles", type=int, default=1024)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--spawn-jitter", type=float, nargs="*", default=[None],
-                        help="spawn offsets to try (default: the map's)")
-    parser.add_argument("--enemy-ai", nargs="+", default=[None], choices=ENEMY_AIS,
-                        help="built-in AIs to try (default: the map's)")
+    parser.add_argument(
+        "--spawn-jitter",
+        type=float,
+        nargs="*",
+        default=[None],
+        help="spawn offsets to try (default: the map's)",
+    )
+    parser.add_argument(
+        "--enemy-ai",
+        nargs="+",
+        default=[None],
+        choices=ENEMY_AIS,
+        help="built-in AIs to try (default: the map's)",
+    )
     parser.add_argument("--output", type=Path, default=RESULTS / "microbattle_scripted.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    rows = [run(map_name, args.battles, args.seed, **({} if jitter is None else {"spawn_jitter": jitter}),
-                **({} if enemy_ai is None else {"enemy_ai": enemy_ai}))
-            for map_name in args.map for enemy_ai in args.enemy_ai for jitter in args.spawn_jitter]
+    rows = [
+        run(
+            map_name,
+            args.battles,
+            args.seed,
+            **({} if jitter is None else {"spawn_jitter": jitter}),
+            **({} if enemy_ai is None else {"enemy_ai": enemy_ai}),
+        )
+        for map_name in args.map
+        for enemy_ai in args.enemy_ai
+        for jitter in args.spawn_jitter
+    ]
     report = {"machine": machine_description(), "rows": rows}
-    lines = ["# MicroBattle: a scripted focus-fire policy", "",
-             f"`{shlex.join(['python', 'bench/microbattle_scripted.py', *sys.argv[1:]])}` — {report['machine']}.", "",
-             "| map | enemy AI | spawn jitter | battles | win rate | return | length | allies left | enemies left |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# MicroBattle: a scripted focus-fire policy",
+        "",
+        f"`{shlex.join(['python', '-m', 'bench.microbattle_scripted', *sys.argv[1:]])}` — "
+        f"{report['machine']}.",
+        "",
+        "| map | enemy AI | spawn jitter | battles | win rate | return | length | allies left | enemies "
+        "left |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for row in rows:
-        lines.append(f"| {row['map']} | {row.get('enemy_ai', 'map default')} | {row.get('spawn_jitter', 'map default')} | "
-                     f"{row['battles']} | "
-                     f"{row['win_rate']:.3f} | {row['return_mean']:.2f} | {row['length_mean']:.1f} | "
-                     f"{row['allies_left']:.2f} | {row['enemies_left']:.2f} |")
+        lines.append(
+            f"| {row['map']} | {row.get('enemy_ai', 'map default')} | "
+            f"{row.get('spawn_jitter', 'map default')} | {row['battles']} | {row['win_rate']:.3f} | "
+            f"{row['return_mean']:.2f} | {row['length_mean']:.1f} | {row['allies_left']:.2f} | "
+            f"{row['enemies_left']:.2f} |"
+        )
     print(write_report(args.output, report, lines))
 
 

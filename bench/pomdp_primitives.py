@@ -1,6 +1,6 @@
 """Speed of the POMDP primitives the planners stand on: offline bounds and one node expansion.
 
-    python bench/pomdp_primitives.py [--expansions 5000]
+    python -m bench.pomdp_primitives [--expansions 5000]
 
 Bound computation (to tolerance 1e-6) on Tag and RobotDelivery-3/5/7, and the expansion
 primitive ``TabularPOMDP.expand`` (every action's and observation's posterior and
@@ -19,9 +19,9 @@ from pathlib import Path
 
 import torch
 
-from report import machine_description
+from bench.report import machine_description
 from torchrl_statebelief.planning import blind, fib, fib_sr, qmdp, qmdp_sr
-from torchrl_statebelief.planning.domains import robot_delivery, tag
+from torchrl_statebelief.pomdp.domains import robot_delivery, tag
 
 EXPANSION_TARGET_MS = 0.25
 
@@ -39,15 +39,27 @@ def _time_bounds(name, pomdp, cost):
         start = time.perf_counter()
         bound = build()
         elapsed = time.perf_counter() - start
-        rows.append({"domain": name, "states": pomdp.num_states, "bound": label, "seconds": elapsed,
-                     "iterations": bound.iterations, "value_at_b0": bound.value(belief)})
+        rows.append(
+            {
+                "domain": name,
+                "states": pomdp.num_states,
+                "bound": label,
+                "seconds": elapsed,
+                "iterations": bound.iterations,
+                "value_at_b0": bound.value(belief),
+            }
+        )
     return rows
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--expansions", type=int, default=5000)
-    parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "pomdp_primitives.json")
+    parser.add_argument(
+        "--output", type=Path, default=Path(__file__).parent / "results" / "pomdp_primitives.json"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -66,21 +78,31 @@ def main() -> None:
 
     print(f"{'domain':18s} {'S':>4s} {'bound':14s} {'seconds':>8s} {'iters':>6s} {'V(b0)':>9s}")
     for row in bound_rows:
-        print(f"{row['domain']:18s} {row['states']:4d} {row['bound']:14s} {row['seconds']:8.3f} "
-              f"{row['iterations']:6d} {row['value_at_b0']:9.4f}")
+        print(
+            f"{row['domain']:18s} {row['states']:4d} {row['bound']:14s} {row['seconds']:8.3f} "
+            f"{row['iterations']:6d} {row['value_at_b0']:9.4f}"
+        )
     support = int((belief > 0).sum())
     verdict = "meets" if expansion_ms <= EXPANSION_TARGET_MS else "MISSES"
-    print(f"\nTag expansion (support {support}, {expansion.states.size} reachable states, "
-          f"{pomdp.num_actions}x{pomdp.num_observations} successors): {expansion_ms:.3f} ms "
-          f"({verdict} the {EXPANSION_TARGET_MS} ms target)")
+    print(
+        f"\nTag expansion (support {support}, {expansion.states.size} reachable states, "
+        f"{pomdp.num_actions}x{pomdp.num_observations} successors): {expansion_ms:.3f} ms ({verdict} the "
+        f"{EXPANSION_TARGET_MS} ms target)"
+    )
 
     report = {
         "machine": machine_description(),
         "python": platform.python_version(),
         "torch": torch.__version__,
         "bounds": bound_rows,
-        "expansion": {"domain": "tag", "support": support, "reachable_states": int(expansion.states.size),
-                      "milliseconds": expansion_ms, "repeats": args.expansions, "target_ms": EXPANSION_TARGET_MS},
+        "expansion": {
+            "domain": "tag",
+            "support": support,
+            "reachable_states": int(expansion.states.size),
+            "milliseconds": expansion_ms,
+            "repeats": args.expansions,
+            "target_ms": EXPANSION_TARGET_MS,
+        },
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2) + "\n")

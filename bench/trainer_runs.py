@@ -25,7 +25,8 @@ from torchrl_statebelief.experiment import SUMMARY_FILENAME
 REPO = Path(__file__).resolve().parents[1]
 TIME_LIMIT_OVERRIDE = "time_limit_minutes="
 UNCOMPARED_OVERRIDES = (TIME_LIMIT_OVERRIDE,)
-"""Overrides that may differ between the seeds of one experiment (they change when a run stops, not what it runs)."""
+"""Overrides that may differ between the seeds of one experiment (they change when a run stops, not what it
+runs)."""
 CHECKPOINT = "checkpoint.pt"
 FINAL_MODEL = "final_model.pt"
 
@@ -40,15 +41,22 @@ def defining_overrides(overrides: list[str]) -> list[str]:
     return [o for o in overrides if not o.startswith(UNCOMPARED_OVERRIDES)]
 
 
-def merged_runs(previous: list[dict], previous_overrides: list[str], rows: list[dict], overrides: list[str], *,
-                key: tuple[str, ...], fix: str) -> list[dict]:
-    """``rows`` plus the ``previous`` rows of the same experiment, a row of ``rows`` replacing the earlier one with
-    its ``key`` fields; sorted by ``key``. Run directories do not outlive a session, so runs finished earlier
-    survive only in a bench's results file.
+def merged_runs(
+    previous: list[dict],
+    previous_overrides: list[str],
+    rows: list[dict],
+    overrides: list[str],
+    *,
+    key: tuple[str, ...],
+    fix: str,
+) -> list[dict]:
+    """``rows`` plus the ``previous`` rows of the same experiment, a row of ``rows`` replacing the earlier one
+    with its ``key`` fields; sorted by ``key``. Run directories do not outlive a session, so runs finished
+    earlier survive only in a bench's results file.
 
     Raises:
-        ValueError: ``previous`` was made with other overrides (in any order, :data:`UNCOMPARED_OVERRIDES` aside);
-            the message ends with ``fix``.
+        ValueError: ``previous`` was made with other overrides (in any order, :data:`UNCOMPARED_OVERRIDES`
+            aside); the message ends with ``fix``.
 
     Examples:
         >>> merged_runs([{"seed": 0, "r": 1}, {"seed": 1, "r": 2}], ["a=1"], [{"seed": 1, "r": 3}], ["a=1"],
@@ -56,8 +64,10 @@ def merged_runs(previous: list[dict], previous_overrides: list[str], rows: list[
         [{'seed': 0, 'r': 1}, {'seed': 1, 'r': 3}]
     """
     if previous and compared_overrides(previous_overrides) != compared_overrides(overrides):
-        raise ValueError(f"the recorded runs were made with overrides {' '.join(previous_overrides) or 'none'}, "
-                         f"not {' '.join(overrides) or 'none'}: {fix}")
+        raise ValueError(
+            f"the recorded runs were made with overrides {' '.join(previous_overrides) or 'none'}, not "
+            f"{' '.join(overrides) or 'none'}: {fix}"
+        )
     fresh = {tuple(row[k] for k in key) for row in rows}
     kept = [row for row in previous if tuple(row[k] for k in key) not in fresh]
     return sorted([*kept, *rows], key=lambda row: tuple(row[k] for k in key))
@@ -83,7 +93,9 @@ def can_continue(run_dir: Path, overrides: list[str]) -> bool:
     return limits[-1] in ("null", "None") or 60.0 * float(limits[-1]) > float(summary["elapsed_s"])
 
 
-def trainer_command(trainer: Path, run_dir: Path, arguments: list[str], overrides: list[str]) -> list[str] | None:
+def trainer_command(
+    trainer: Path, run_dir: Path, arguments: list[str], overrides: list[str]
+) -> list[str] | None:
     """``python <trainer> <arguments> hydra.run.dir=<run_dir> <overrides>`` for one run.
 
     ``None`` when it finished (or its time limit stopped it and it cannot continue, see :func:`can_continue`);
@@ -101,9 +113,9 @@ def run_jobs(jobs: list[tuple[Path, list[str]]], *, workers: int, keep_checkpoin
     """Runs ``(run_dir, command)`` jobs, ``workers`` at a time (each trainer uses one torch thread).
 
     A finished run's ``checkpoint.pt`` (it holds the replay buffer: up to hundreds of MB) is deleted unless
-    ``keep_checkpoints`` or its time limit stopped it (a later call may continue it, see :func:`can_continue`);
-    ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails does not stop the others (its
-    checkpoint stays, so the next call resumes it).
+    ``keep_checkpoints`` or its time limit stopped it (a later call may continue it, see
+    :func:`can_continue`); ``final_model.pt``, ``summary.json`` and the logs stay. A run that fails does not
+    stop the others (its checkpoint stays, so the next call resumes it).
 
     Returns:
         The run directories whose trainer exited with an error.

@@ -1,40 +1,43 @@
-"""WBU against R-A2C on POPGym / POMinAtar over seeds: final return (mean ± standard error), throughput, belief loss.
+"""WBU against R-A2C on POPGym / POMinAtar over seeds: final return (mean ± s.e.), throughput, belief loss.
 
-    python bench/wbu_learning.py                                   # RepeatPrevious, WBU and R-A2C, seeds 0 1 2,
-                                                                   #   the default preset (~17 min a run here)
-    python bench/wbu_learning.py --envs repeat_previous position_only_cartpole noisy_position_only_cartpole \\
-        --seeds 0 1 2 --name wbu_paper --overrides preset=paper    # the authors' 1M steps
-    python bench/wbu_learning.py --seeds 3 4 --envs repeat_previous --name wbu_paper --overrides preset=paper  # more
-    python bench/wbu_learning.py --aggregate-only --name wbu_paper --overrides preset=paper  # tables from the records
-    python bench/wbu_learning.py --overrides preset=smoke --runs /tmp/wbu_runs --output /tmp/wbu_out  # wiring check
+    python -m bench.wbu_learning                                   # RepeatPrevious: WBU, R-A2C, seeds 0 1 2
+    python -m bench.wbu_learning --envs position_only_cartpole --algorithms wbu --seeds 5 \\
+        --overrides time_limit_minutes=150                         # one more seed of a canonical experiment
+    python -m bench.wbu_learning --report-only                     # tables and figure from the records
+    python -m bench.wbu_learning --envs repeat_previous --overrides a2c.lr=1e-4 \\
+        --output /tmp/wbu_lr/wbu_learning.json                     # a variant, recorded apart
+    python -m bench.wbu_learning --overrides preset=smoke --runs /tmp/wbu_runs \\
+        --output /tmp/wbu_smoke/wbu_learning.json                  # wiring check (seconds)
 
-Each (env, algorithm, seed) runs ``trainers/wbu_popgym.py env=<env> algorithm=<algorithm> seed=<seed>
-<overrides>`` exactly as a user would, in its own run directory
-``<runs>/<name>/<env>/<algorithm>/seed<seed>``. A run whose directory holds ``final_model.pt`` is not
-run again; one with a ``checkpoint.pt`` but no final model (cut off: a killed session, a crash)
-resumes from it. A run that its ``time_limit_minutes=`` stopped keeps its checkpoint, and a call
-whose overrides give a longer limit continues it (the limit counts the run's whole training time,
-over resumes; ``bench/trainer_runs.py``), so a 1M-step run can span sessions whose ``runs/`` survives. Seeds can be run
-separately (one per session, in the background) and the tables rebuilt at any time from whatever
-finished. Runs go one at a time unless ``--workers``.
+**The canonical experiments.** Each env has one experiment, :data:`EXPERIMENTS`: the trainer overrides of its
+WBU run and of its R-A2C run (the settings the docs quote; ``preset=paper`` is the authors' 1M steps, 2M on
+SpaceInvaders). ``--overrides`` go on top of them (an override of the same key replaces the canonical one).
+The canonical result set is ``bench/results/wbu_learning.{json,md,png}``, one section per env; a variant
+(overrides that change what a run trains, rather than when it stops) is refused there and goes to its own
+``--output``.
 
-Run directories are scratch (``runs/`` is not versioned, and a fresh checkout has none), so every
-finished run is also kept as a small record, ``<records>/<name>/<env>/<algorithm>/seed<seed>.json``
-(its summary, the bench's ``--overrides`` and the curves below; ``--records`` defaults to
-``<output>/records``, i.e. ``bench/results/records``, which is versioned): the tables are built from
-the records, so seeds finished in different sessions or on different machines add up. A seed with a
-record and no run directory is not run again. Records of one experiment made with other overrides
-(``time_limit_minutes=`` aside) are refused, and so is a call whose ``<name>.json`` reports seeds
-that have no record (a result made before the records existed): it stops before training instead
-of dropping them later.
+**Runs.** Each (env, algorithm, seed) runs ``trainers/wbu_popgym.py env=<env> algorithm=<algorithm>
+seed=<seed> <overrides>`` exactly as a user would, in its own run directory
+``<runs>/<output stem>/<env>/<algorithm>/seed<seed>``. A run whose directory holds ``final_model.pt`` is not
+run again; one with a ``checkpoint.pt`` but no final model (cut off: a killed session, a crash) resumes from
+it. A run that its ``time_limit_minutes=`` stopped keeps its checkpoint, and a call whose overrides give a
+longer limit continues it (the limit counts the run's whole training time, over resumes;
+:mod:`bench.trainer_runs`), so a 1M-step run can span sessions whose ``runs/`` survives. Runs go one at a time
+unless ``--workers``.
 
-Reported per env and algorithm, over the finished seeds: the final greedy return (the trainer's
-last ``eval/return``) and the final training return (mean of the last ``final_episodes`` collected
-episodes of the stochastic policy), each as mean ± standard error (sample std / √n); the steps
-run; the training throughput (env steps/s, whole run); for WBU the belief loss (``belief/belief_kl``)
-at the start and end of training (means over the first and last 10 % of its logged points). Curves
-(mean ± s.e. over seeds) go to ``<output>/<name>.png``; numbers to ``<output>/<name>.json`` and
-``.md``. The authors' final returns (FACTS.md, read off their plots) are listed beside.
+**Records.** Run directories are scratch (``runs/`` is not versioned), so every finished run is also recorded
+in the result JSON (``cells``: per env and algorithm, the overrides and, per seed, the run's summary, the
+call's overrides and the curves of :data:`RECORDED_CURVES`): the tables are built from these records, so seeds
+finished in different sessions or on different machines add up, and a recorded seed is not run again.
+``--report-only`` runs and records nothing and rebuilds the markdown and the figure from the JSON.
+
+**Reported** per env and algorithm, over the recorded seeds: the final greedy return (the trainer's last
+``eval/return``) and the final training return (mean of the last ``final_episodes`` collected episodes of the
+stochastic policy: what the authors plot), each as mean ± standard error (sample std / √n); the steps run;
+the training throughput (env steps/s, whole run); for WBU the belief loss (``belief/belief_kl``) at the start
+and end of training (means over the first and last 10 % of its logged points). Curves (mean ± s.e. over seeds)
+go to ``<output>.png``, one column per env. The authors' final returns ([WBU], read off the paper's learning
+curves) are listed beside.
 """
 
 from __future__ import annotations
@@ -44,19 +47,71 @@ import json
 import math
 import os
 import platform
+import re
 import statistics
+import sys
 from pathlib import Path
 
-from report import write_text_atomic
-from trainer_runs import compared_overrides, run_jobs, trainer_command
+from bench.report import write_text_atomic
+from bench.trainer_runs import compared_overrides, defining_overrides, run_jobs, trainer_command
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER = REPO / "trainers" / "wbu_popgym.py"
 RESULTS = Path(__file__).parent / "results"
-ENVS = ("repeat_previous", "position_only_cartpole", "noisy_position_only_cartpole", "space_invaders",
-        "noisy_space_invaders")
+ENVS = (
+    "repeat_previous",
+    "position_only_cartpole",
+    "noisy_position_only_cartpole",
+    "space_invaders",
+    "noisy_space_invaders",
+)
+ENV_TITLES = {
+    "repeat_previous": "RepeatPrevious(2, 8)",
+    "position_only_cartpole": "PositionOnlyCartPoleEasy",
+    "noisy_position_only_cartpole": "NoisyPositionOnlyCartPoleEasy",
+    "space_invaders": "POMinAtar SpaceInvaders",
+    "noisy_space_invaders": "POMinAtar noisy SpaceInvaders",
+}
 ALGORITHMS = ("wbu", "r_a2c")
-# FACTS.md, read off the authors' plot (WBU / R-A2C final mean return; 1M steps, 2M on SpaceInvaders).
+PAPER = "preset=paper"
+# The belief's rate 1e-3 decaying to 1e-4 and straight-through encoder bits: ours (docs/wbu.md).
+BELIEF_RATE = ["belief.lr=1e-3", "belief.lr_end=1e-4"]
+STRAIGHT_THROUGH = "wae.encoder_relaxation=straight_through"
+# POPGym's A2C settings, those of the authors' R-A2C baseline [POPGym; WBU code], on WBU's belief heads.
+POPGYM_A2C = [
+    "a2c.lr=1e-4",
+    "a2c.entropy_coef=0.01",
+    "a2c.orthogonal_init=true",
+    "a2c.hidden=[128,128]",
+    "a2c.critic_coef=0.25",
+]
+EXPERIMENTS: dict[str, dict[str, list[str]]] = {
+    "repeat_previous": dict.fromkeys(
+        ALGORITHMS, [PAPER, STRAIGHT_THROUGH, *BELIEF_RATE, "wae.transition_likelihood_coef=1"]
+    ),
+    "position_only_cartpole": {
+        "wbu": [PAPER, STRAIGHT_THROUGH, *BELIEF_RATE, *POPGYM_A2C],
+        "r_a2c": [
+            PAPER,
+            "r_a2c.input_projection=128",
+            "a2c.hidden=[128,128]",
+            "a2c.orthogonal_init=true",
+            "a2c.lr=1e-4",
+            "a2c.entropy_coef=0.01",
+            "a2c.critic_coef=0.25",
+            "a2c.max_grad_norm=0.625",
+            "model.activation=leaky_relu",
+        ],
+    },
+    "noisy_position_only_cartpole": dict.fromkeys(ALGORITHMS, [PAPER, *BELIEF_RATE]),
+    "space_invaders": dict.fromkeys(ALGORITHMS, [PAPER]),
+    "noisy_space_invaders": dict.fromkeys(ALGORITHMS, [PAPER]),
+}
+"""The trainer overrides of each env's canonical WBU and R-A2C runs (the R-A2C runs of RepeatPrevious and the
+noisy CartPole were made with the WBU run's overrides; the ``wae.`` and ``belief.`` ones do not touch
+R-A2C)."""
+# [WBU] (Avalos et al.), read off the paper's curves: WBU / R-A2C final mean return at 1M steps (2M on
+# SpaceInvaders).
 AUTHORS = {
     "repeat_previous": {"wbu": 0.85, "r_a2c": -0.35},
     "position_only_cartpole": {"wbu": 0.85, "r_a2c": 0.88},
@@ -68,14 +123,35 @@ BELIEF_CURVE = "belief/belief_kl"
 RECORDED_CURVES = ("eval/return", "train/episode_return", BELIEF_CURVE)
 
 
+def _key(override: str) -> str:
+    return override.split("=", 1)[0].lstrip("+~")
+
+
+def cell_overrides(env: str, algorithm: str, extra: list[str]) -> list[str]:
+    """The canonical overrides of ``env``'s ``algorithm`` run with ``extra`` on top (on one key ``extra``
+    wins).
+
+    Examples:
+        >>> cell_overrides("noisy_position_only_cartpole", "wbu", ["preset=smoke", "seed_x=1"])
+        ['preset=smoke', 'belief.lr=1e-3', 'belief.lr_end=1e-4', 'seed_x=1']
+    """
+    merged = {_key(override): override for override in EXPERIMENTS[env][algorithm]}
+    merged.update({_key(override): override for override in extra})
+    return list(merged.values())
+
+
 def run_dir_for(runs: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
     """Where one seed's run lives."""
     return runs / name / env / algorithm / f"seed{seed}"
 
 
-def seed_command(env: str, algorithm: str, seed: int, run_dir: Path, overrides: list[str]) -> list[str] | None:
-    """The trainer command for one run (``None`` when there is nothing left to run; see :mod:`trainer_runs`)."""
-    return trainer_command(TRAINER, run_dir, [f"env={env}", f"algorithm={algorithm}", f"seed={seed}"], overrides)
+def seed_command(
+    env: str, algorithm: str, seed: int, run_dir: Path, overrides: list[str]
+) -> list[str] | None:
+    """The trainer command for one run (``None``: nothing left to run; see :mod:`bench.trainer_runs`)."""
+    return trainer_command(
+        TRAINER, run_dir, [f"env={env}", f"algorithm={algorithm}", f"seed={seed}"], overrides
+    )
 
 
 def mean_se(values: list[float]) -> tuple[float | None, float | None]:
@@ -109,7 +185,9 @@ def _curve_mean_se(curves: list[list[tuple[int, float]]], bins: int = 40) -> lis
     out = []
     for index in sorted(per_bin):
         mean, se = mean_se(per_bin[index])
-        out.append({"step": round((index + 0.5) * width), "mean": mean, "se": se, "seeds": len(per_bin[index])})
+        out.append(
+            {"step": round((index + 0.5) * width), "mean": mean, "se": se, "seeds": len(per_bin[index])}
+        )
     return out
 
 
@@ -121,113 +199,132 @@ def _start_end(curve: list[tuple[int, float]]) -> tuple[float, float] | None:
     return statistics.fmean(values[:k]), statistics.fmean(values[-k:])
 
 
-def record_path(records: Path, name: str, env: str, algorithm: str, seed: int) -> Path:
-    """Where one finished run's record lives."""
-    return records / name / env / algorithm / f"seed{seed}.json"
+def read_result(path: Path) -> dict:
+    """The result JSON at ``path`` (an empty one, with no recorded runs, when there is none)."""
+    return json.loads(path.read_text()) if path.is_file() else {"cells": {}}
 
 
-def record_finished_runs(runs: Path, records: Path, name: str, overrides: list[str]) -> list[Path]:
-    """Writes the record of every finished run under ``<runs>/<name>`` that has none (or an older one); returns them.
+def check_overrides(result: dict, env: str, algorithm: str, overrides: list[str], output: Path) -> None:
+    """Refuses a call whose ``overrides`` for ``env``'s ``algorithm`` define other runs than those recorded.
 
-    A record is ``{"summary": <the run's summary.json>, "overrides": overrides, "curves": {metric: [[step,
-    value], ...]}}`` for :data:`RECORDED_CURVES` (empty where the run logged no CSV), written atomically.
+    Raises:
+        SystemExit: the recorded runs were made with other overrides (in any order, ``time_limit_minutes=``
+            aside): record this variant in another ``--output``.
     """
+    cell = result["cells"].get(f"{env}/{algorithm}")
+    if cell and compared_overrides(cell["overrides"]) != compared_overrides(overrides):
+        raise SystemExit(
+            f"{output}: the {env} {algorithm} runs recorded there were made with --overrides "
+            f"{' '.join(cell['overrides'])}, not {' '.join(defining_overrides(overrides))}: record this "
+            "variant in another --output."
+        )
+
+
+def run_record(run_dir: Path, overrides: list[str]) -> dict | None:
+    """The record of the finished run in ``run_dir`` (``None`` if it has not finished): its ``summary.json``,
+    ``overrides`` and its :data:`RECORDED_CURVES` as ``[[step, value], ...]`` (empty where it logged no
+    CSV)."""
     from torchrl_statebelief.experiment import read_scalars
 
+    if not ((run_dir / "summary.json").is_file() and (run_dir / "final_model.pt").is_file()):
+        return None
+    scalars = read_scalars(run_dir / "logs") if (run_dir / "logs" / "scalars").is_dir() else {}
+    return {
+        "seed": int(run_dir.name[4:]),
+        "summary": json.loads((run_dir / "summary.json").read_text()),
+        "overrides": list(overrides),
+        "curves": {metric: [list(point) for point in scalars.get(metric, [])] for metric in RECORDED_CURVES},
+    }
+
+
+def recorded_seeds(result: dict, env: str, algorithm: str) -> set[int]:
+    """The seeds of ``env``'s ``algorithm`` that ``result`` has a record of."""
+    return {run["seed"] for run in result["cells"].get(f"{env}/{algorithm}", {}).get("runs", [])}
+
+
+def record_finished_runs(
+    runs: Path, name: str, result: dict, cells: dict[tuple[str, str], list[str]]
+) -> list[str]:
+    """Records in ``result`` every finished run under ``<runs>/<name>`` of the ``(env, algorithm)`` in
+    ``cells`` (their overrides) that has no record, or an older one; returns their ``env/algorithm/seed``.
+
+    Raises:
+        SystemExit: a cell is recorded with other overrides (:func:`check_overrides`).
+    """
     written = []
-    for run_dir in sorted((runs / name).glob("*/*/seed*")) if (runs / name).is_dir() else []:
-        seed = run_dir.name[4:]
-        if not (seed.isdigit() and (run_dir / "summary.json").is_file() and (run_dir / "final_model.pt").is_file()):
-            continue
-        summary = json.loads((run_dir / "summary.json").read_text())
-        path = record_path(records, name, run_dir.parts[-3], run_dir.parts[-2], int(seed))
-        if path.is_file() and json.loads(path.read_text())["summary"] == summary:
-            continue  # recorded already, with the overrides it was run with
-        scalars = read_scalars(run_dir / "logs") if (run_dir / "logs" / "scalars").is_dir() else {}
-        record = {"summary": summary, "overrides": list(overrides),
-                  "curves": {metric: [list(point) for point in scalars.get(metric, [])] for metric in RECORDED_CURVES}}
-        written.append(write_text_atomic(path, json.dumps(record) + "\n"))
+    for (env, algorithm), overrides in cells.items():
+        directories = sorted(run_dir_for(runs, name, env, algorithm, 0).parent.glob("seed*"))
+        for run_dir in directories:
+            if not run_dir.name[4:].isdigit() or (record := run_record(run_dir, overrides)) is None:
+                continue
+            check_overrides(result, env, algorithm, overrides, Path(f"{name}.json"))
+            cell = result["cells"].setdefault(
+                f"{env}/{algorithm}",
+                {"env": env, "algorithm": algorithm, "overrides": defining_overrides(overrides), "runs": []},
+            )
+            earlier = [run for run in cell["runs"] if run["seed"] == record["seed"]]
+            if earlier and earlier[0]["summary"] == record["summary"]:
+                continue  # recorded already, with the overrides it was run with
+            cell["runs"] = sorted(
+                [run for run in cell["runs"] if run["seed"] != record["seed"]] + [record],
+                key=lambda run: run["seed"],
+            )
+            written.append(f"{env}/{algorithm}/{record['seed']}")
     return written
 
 
-def with_recorded_runs(records: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int]) -> tuple:
-    """The requested envs, algorithms and seeds plus every one with a record under ``<records>/<name>``.
+def _row(cell: dict) -> dict:
+    """The table row of one env and algorithm: its seeds' final returns, steps, speed and belief KL."""
+    summaries = [run["summary"] for run in cell["runs"]]
+    eval_mean, eval_se = mean_se([s.get("final_return") for s in summaries])
+    train_mean, train_se = mean_se([s.get("final_train_return") for s in summaries])
+    row = {
+        "env": cell["env"],
+        "algorithm": cell["algorithm"],
+        "overrides": cell["overrides"],
+        "seeds": [run["seed"] for run in cell["runs"]],
+        "frames": [s["frames"] for s in summaries],
+        "stopped_early": [s["stopped_early"] for s in summaries],
+        "final_eval_return": {
+            "mean": eval_mean,
+            "se": eval_se,
+            "per_seed": [s.get("final_return") for s in summaries],
+        },
+        "final_train_return": {
+            "mean": train_mean,
+            "se": train_se,
+            "per_seed": [s.get("final_train_return") for s in summaries],
+        },
+        "frames_per_s": statistics.fmean(s["frames_per_s"] for s in summaries),
+        "elapsed_s": [s["elapsed_s"] for s in summaries],
+        "authors_final_return": AUTHORS.get(cell["env"], {}).get(cell["algorithm"]),
+    }
+    ends = [_start_end(run["curves"].get(BELIEF_CURVE, [])) for run in cell["runs"]]
+    ends = [end for end in ends if end is not None]
+    if ends:
+        row["belief_kl_start"] = statistics.fmean(start for start, _ in ends)
+        row["belief_kl_end"] = statistics.fmean(end for _, end in ends)
+    return row
 
-    The tables describe the experiment ``name``: a later call for one more env or seed adds to them instead
-    of replacing them with its own runs only.
-    """
-    found = [path for path in (records / name).glob("*/*/seed*.json")] if (records / name).is_dir() else []
-    found = [path for path in found if path.stem[4:].isdigit()]
 
-    def union(requested: list, extra: set) -> list:
-        return list(dict.fromkeys([*requested, *sorted(extra)]))
-
-    return (union(list(envs), {path.parts[-3] for path in found}),
-            union(list(algorithms), {path.parts[-2] for path in found}),
-            union(list(seeds), {int(path.stem[4:]) for path in found}))
-
-
-def aggregate(records: Path, name: str, envs: list[str], algorithms: list[str], seeds: list[int],
-              overrides: list[str]) -> dict:
-    """Collects every recorded run's summary and curves into the result dict (``rows`` and ``curves``).
-
-    Raises:
-        SystemExit: a record was made with other ``overrides`` (:func:`compared_overrides`).
-    """
+def aggregate(result: dict) -> dict:
+    """The table rows and mean ± s.e. curves of every recorded env and algorithm, in :data:`ENVS` order."""
+    order = {
+        f"{env}/{algorithm}": (i, j) for i, env in enumerate(ENVS) for j, algorithm in enumerate(ALGORITHMS)
+    }
     rows, curves = [], {}
-    for env in envs:
-        for algorithm in algorithms:
-            finished = []
-            for seed in seeds:
-                path = record_path(records, name, env, algorithm, seed)
-                if path.is_file():
-                    record = json.loads(path.read_text())
-                    if compared_overrides(record.get("overrides", [])) != compared_overrides(overrides):
-                        raise SystemExit(f"{path} was made with --overrides {' '.join(record.get('overrides', []))}, "
-                                         f"not {' '.join(overrides)}: use the record's overrides or another --name.")
-                    finished.append((seed, record))
-            if not finished:
-                continue
-            scalars = [{metric: [tuple(point) for point in points] for metric, points in record["curves"].items()}
-                       for _, record in finished]
-            summaries = [record["summary"] for _, record in finished]
-            eval_mean, eval_se = mean_se([s.get("final_return") for s in summaries])
-            train_mean, train_se = mean_se([s.get("final_train_return") for s in summaries])
-            row = {
-                "env": env,
-                "algorithm": algorithm,
-                "seeds": [seed for seed, _ in finished],
-                "frames": [s["frames"] for s in summaries],
-                "stopped_early": [s["stopped_early"] for s in summaries],
-                "final_eval_return": {"mean": eval_mean, "se": eval_se,
-                                      "per_seed": [s.get("final_return") for s in summaries]},
-                "final_train_return": {"mean": train_mean, "se": train_se,
-                                       "per_seed": [s.get("final_train_return") for s in summaries]},
-                "frames_per_s": statistics.fmean(s["frames_per_s"] for s in summaries),
-                "elapsed_s": [s["elapsed_s"] for s in summaries],
-                "authors_final_return": AUTHORS.get(env, {}).get(algorithm),
-            }
-            belief = [sc.get(BELIEF_CURVE, []) for sc in scalars]
-            ends = [_start_end(curve) for curve in belief if curve]
-            ends = [e for e in ends if e is not None]
-            if ends:
-                row["belief_kl_start"] = statistics.fmean(start for start, _ in ends)
-                row["belief_kl_end"] = statistics.fmean(end for _, end in ends)
-            rows.append(row)
-            curves[f"{env}/{algorithm}"] = {
-                "eval/return": _curve_mean_se([sc.get("eval/return", []) for sc in scalars]),
-                "train/episode_return": _curve_mean_se([sc.get("train/episode_return", []) for sc in scalars]),
-                BELIEF_CURVE: _curve_mean_se([curve for curve in belief if curve]),
-            }
+    for key in sorted(result["cells"], key=lambda key: order.get(key, (len(ENVS), 0))):
+        cell = result["cells"][key]
+        if not cell["runs"]:
+            continue
+        rows.append(_row(cell))
+        curves[key] = {
+            metric: _curve_mean_se(
+                [[tuple(point) for point in run["curves"].get(metric, [])] for run in cell["runs"]]
+            )
+            for metric in RECORDED_CURVES
+        }
     return {"rows": rows, "curves": curves}
-
-
-def dropped_runs(previous: dict, result: dict) -> list[str]:
-    """``env/algorithm/seed`` of every run in a previous result that ``result`` no longer reports."""
-    def runs_of(res: dict) -> set[str]:
-        return {f"{row['env']}/{row['algorithm']}/{seed}" for row in res.get("rows", []) for seed in row["seeds"]}
-
-    return sorted(runs_of(previous) - runs_of(result))
 
 
 def _fmt(mean: float | None, se: float | None, digits: int = 3) -> str:
@@ -236,41 +333,95 @@ def _fmt(mean: float | None, se: float | None, digits: int = 3) -> str:
     return f"{mean:.{digits}f}" + ("" if se is None else f" ± {se:.{digits}f}")
 
 
-def markdown(result: dict, command: str, records: Path) -> str:
-    """The results table as markdown; ``records`` is the directory the runs' records are kept in."""
-    record = record_path(records, result["name"], "<env>", "<algorithm>", "<s>")
-    if record.is_relative_to(REPO):
-        record = record.relative_to(REPO)
+def _table_line(row: dict) -> str:
+    steps = row["frames"] if len(set(row["frames"])) > 1 else row["frames"][:1]  # per seed where they differ
+    early = " (time limit)" if any(row["stopped_early"]) else ""
+    belief = f"{row['belief_kl_start']:.3g} → {row['belief_kl_end']:.3g}" if "belief_kl_start" in row else "—"
+    per_seed = ", ".join(
+        "—" if value is None else f"{value:.2f}" for value in row["final_eval_return"]["per_seed"]
+    )
+    authors = "—" if row["authors_final_return"] is None else row["authors_final_return"]
+    return (
+        f"| {row['algorithm']} | {', '.join(map(str, row['seeds']))} | "
+        f"{' / '.join(f'{s:,}' for s in steps)}{early} | "
+        f"{_fmt(row['final_eval_return']['mean'], row['final_eval_return']['se'])} | {per_seed} | "
+        f"{_fmt(row['final_train_return']['mean'], row['final_train_return']['se'])} | {authors} | "
+        f"{row['frames_per_s']:.0f} | {belief} |"
+    )
+
+
+def _section(env: str, rows: list[dict]) -> list[str]:
     lines = [
-        f"# WBU vs R-A2C: `{result['name']}`",
+        f"## {ENV_TITLES.get(env, env)} (`{env}`)",
         "",
-        f"Last command: `{command}`. Runs recorded by earlier commands of this experiment are kept (each record,",
-        f"`{record}`, holds the overrides it ran with).",
-        "",
-        "Final returns are mean ± standard error over the seeds listed (sample std / √n). *Eval*: the last",
-        "greedy evaluation of the run; *train*: the mean of the last `final_episodes` collected episodes",
-        "(stochastic policy). Steps: env steps per seed. Authors: FACTS.md, read off their plots at 1M steps",
-        "(2M on SpaceInvaders).",
-        "",
-        "| env | algorithm | seeds | steps | final return (eval) | final return (train) | authors | env steps/s | belief KL start → end |",
+        "| algorithm | seeds | steps | final return (eval) | per seed (eval) | final return (train) | "
+        "authors | env steps/s | belief KL start → end |",
         "|---|---|---|---|---|---|---|---|---|",
+        *(_table_line(row) for row in rows),
+        "",
+        "Trainer overrides (on top of `env=" + env + "`):",
+        "",
     ]
-    for row in result["rows"]:
-        steps = sorted(set(row["frames"]))
-        belief = (f"{row['belief_kl_start']:.3g} → {row['belief_kl_end']:.3g}" if "belief_kl_start" in row else "—")
-        early = " (time limit)" if any(row["stopped_early"]) else ""
-        lines.append(
-            f"| {row['env']} | {row['algorithm']} | {', '.join(map(str, row['seeds']))} | "
-            f"{'/'.join(f'{s:,}' for s in steps)}{early} | "
-            f"{_fmt(row['final_eval_return']['mean'], row['final_eval_return']['se'])} | "
-            f"{_fmt(row['final_train_return']['mean'], row['final_train_return']['se'])} | "
-            f"{'—' if row['authors_final_return'] is None else row['authors_final_return']} | "
-            f"{row['frames_per_s']:.0f} | {belief} |"
-        )
+    lines += [f"* {row['algorithm']}: `{' '.join(row['overrides']) or 'none'}`" for row in rows]
+    algorithms = [row["algorithm"] for row in rows]
+    seeds = sorted({seed for row in rows for seed in row["seeds"]})
+    command = (
+        f"python -m bench.wbu_learning --envs {env} --algorithms {' '.join(algorithms)} --seeds "
+        f"{' '.join(map(str, seeds))}"
+    )
+    return [
+        *lines,
+        "",
+        "Rerun (recorded seeds are not run again; add `--overrides time_limit_minutes=…` to stop a seed "
+        f"inside a session): `{command}`",
+        "",
+    ]
+
+
+def markdown(result: dict) -> str:
+    """The report: one section per env, its table and the overrides its runs were made with."""
+    lines = [
+        "# WBU vs R-A2C on POPGym",
+        "",
+        f"Last command: `{result['command']}`. The tables are built from the runs recorded in "
+        f"`{result['name']}.json` (every finished seed's summary and curves, kept across sessions); the "
+        f"curves, mean ± s.e. over seeds, are in `{result['name']}.png`, one column per env.",
+        "",
+        "Final returns are mean ± standard error over the seeds listed (sample std / √n). *Eval*: the "
+        "run's last greedy evaluation (16 episodes); *train*: the mean of the last `final_episodes` "
+        "collected episodes of the stochastic policy, the authors' metric. Steps: env steps per seed "
+        "(*time limit*: its `time_limit_minutes` stopped at least one seed first). Authors: [WBU] (Avalos "
+        "et al.), read off the paper's learning curves at 1M steps (2M on SpaceInvaders). Env steps/s: "
+        "each run's own over its whole training, one torch thread, on a 2-core machine shared with other "
+        "jobs.",
+        "",
+    ]
+    for env in dict.fromkeys(row["env"] for row in result["rows"]):
+        lines += _section(env, [row for row in result["rows"] if row["env"] == env])
     machine = result.get("machine", {})
-    lines += ["", f"Machine: {machine.get('platform', '?')}, {machine.get('cpus', '?')} CPUs, "
-              f"load average at the end {machine.get('load_average', '?')}; one torch thread per run."]
+    lines += [f"Machine of the last call: {machine.get('platform', '?')}, {machine.get('cpus', '?')} CPUs."]
     return "\n".join(lines) + "\n"
+
+
+def _plot_curves(ax, result: dict, env: str, metric: str) -> None:
+    for key, curves in result["curves"].items():
+        if not key.startswith(env + "/") or not curves.get(metric):
+            continue
+        points = curves[metric]
+        steps = [p["step"] for p in points]
+        mean = [p["mean"] for p in points]
+        se = [p["se"] or 0.0 for p in points]
+        ax.plot(steps, mean, label=key.split("/")[1])
+        ax.fill_between(
+            steps,
+            [m - s for m, s in zip(mean, se, strict=True)],
+            [m + s for m, s in zip(mean, se, strict=True)],
+            alpha=0.25,
+        )
+    ax.set_title(f"{ENV_TITLES.get(env, env)}: {metric}", fontsize=9)
+    ax.set_xlabel("environment steps", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
 
 
 def plot(result: dict, path: Path) -> Path | None:
@@ -280,27 +431,15 @@ def plot(result: dict, path: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    envs = sorted({key.split("/")[0] for key in result["curves"]})
+    envs = list(dict.fromkeys(key.split("/")[0] for key in result["curves"]))
     if not envs:
         return None
-    metrics = ["eval/return", "train/episode_return", BELIEF_CURVE]
-    fig, axes = plt.subplots(len(metrics), len(envs), figsize=(4.5 * len(envs), 3 * len(metrics)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(RECORDED_CURVES), len(envs), figsize=(4.5 * len(envs), 3 * len(RECORDED_CURVES)), squeeze=False
+    )
     for col, env in enumerate(envs):
-        for row, metric in enumerate(metrics):
-            ax = axes[row][col]
-            for key, curves in result["curves"].items():
-                if not key.startswith(env + "/") or not curves.get(metric):
-                    continue
-                points = curves[metric]
-                steps = [p["step"] for p in points]
-                mean = [p["mean"] for p in points]
-                se = [p["se"] or 0.0 for p in points]
-                ax.plot(steps, mean, label=key.split("/")[1])
-                ax.fill_between(steps, [m - s for m, s in zip(mean, se)], [m + s for m, s in zip(mean, se)], alpha=0.25)
-            ax.set_title(f"{env}: {metric}", fontsize=9)
-            ax.set_xlabel("environment steps", fontsize=8)
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize=8)
+        for row, metric in enumerate(RECORDED_CURVES):
+            _plot_curves(axes[row][col], result, env, metric)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
@@ -308,77 +447,109 @@ def plot(result: dict, path: Path) -> Path | None:
     return path
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+FLAT_LIST = r"\[[^\[\]{}\"]*\]"
+"""A JSON list of numbers (no string, object or list inside)."""
+
+
+def _one_line(match: re.Match) -> str:
+    return re.sub(r"\s+", " ", match.group()).replace("[ ", "[").replace(" ]", "]")
+
+
+def dumps(result: dict) -> str:
+    """``result`` as indented JSON, with every curve (a list of ``[step, value]`` points) on one line.
+
+    Examples:
+        >>> print(dumps({"curve": [[0, 1.5], [2, 3.0]], "overrides": ["a=1"]}), end="")
+        {
+          "curve": [[0, 1.5], [2, 3.0]],
+          "overrides": [
+            "a=1"
+          ]
+        }
+    """
+    text = re.sub(FLAT_LIST, _one_line, json.dumps(result, indent=2))
+    return re.sub(rf"\[\s*({FLAT_LIST},?\s*)+\]", _one_line, text) + "\n"
+
+
+def _arguments(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--envs", nargs="+", default=["repeat_previous"], choices=ENVS)
     parser.add_argument("--algorithms", nargs="+", default=list(ALGORITHMS), choices=ALGORITHMS)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--overrides", nargs="*", default=[], help="trainer overrides, e.g. preset=paper")
-    parser.add_argument("--name", default=None, help="experiment name (default: wbu_learning[_<preset>])")
-    parser.add_argument("--runs", type=Path, default=REPO / "runs", help="parent of the run directories")
-    parser.add_argument("--output", type=Path, default=RESULTS, help="where the JSON, markdown and PNG go")
-    parser.add_argument("--records", type=Path, default=None,
-                        help="where the finished runs' records go (default <output>/records; the tables are built "
-                             "from them)")
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--aggregate-only", action="store_true", help="run nothing, rebuild the tables")
-    parser.add_argument("--keep-checkpoints", action="store_true")
-    args = parser.parse_args(argv)
-    preset = next((o.split("=", 1)[1] for o in args.overrides if o.startswith("preset=")), None)
-    name = args.name or ("wbu_learning" if preset in (None, "default") else f"wbu_learning_{preset}")
-
-    records = args.records or args.output / "records"
-    record_finished_runs(args.runs, records, name, args.overrides)
-    previous_path = args.output / f"{name}.json"
-    if previous_path.is_file():
-        recorded = aggregate(records, name, *with_recorded_runs(records, name, [], [], []), args.overrides)
-        dropped = dropped_runs(json.loads(previous_path.read_text()), recorded)
-        if dropped:
-            raise SystemExit(f"{previous_path} reports runs that have no record under {records / name}: "
-                             f"{', '.join(dropped)}. Rebuilding it would drop them; use another --name (or delete "
-                             f"the file on purpose).")
-    if not args.aggregate_only:
-        jobs = []
-        for env in args.envs:
-            for algorithm in args.algorithms:
-                for seed in args.seeds:
-                    run_dir = run_dir_for(args.runs, name, env, algorithm, seed)
-                    record = record_path(records, name, env, algorithm, seed)
-                    command = seed_command(env, algorithm, seed, run_dir, list(args.overrides))
-                    if record.is_file() and not run_dir.is_dir():
-                        print(f"finished in an earlier session: {record}")
-                    elif command is None:
-                        print(f"finished already: {run_dir}")
-                    else:
-                        jobs.append((run_dir, command))
-        failed = run_jobs(jobs, workers=args.workers, keep_checkpoints=args.keep_checkpoints)
-    else:
-        failed = []
-
-    record_finished_runs(args.runs, records, name, args.overrides)
-    result = aggregate(records, name, *with_recorded_runs(records, name, args.envs, args.algorithms, args.seeds),
-                       args.overrides)
-    command = "python bench/wbu_learning.py " + " ".join(
-        [f"--envs {' '.join(args.envs)}", f"--seeds {' '.join(map(str, args.seeds))}"]
-        + ([f"--algorithms {' '.join(args.algorithms)}"] if list(args.algorithms) != list(ALGORITHMS) else [])
-        + ([f"--overrides {' '.join(args.overrides)}"] if args.overrides else [])
+    parser.add_argument(
+        "--overrides",
+        nargs="*",
+        default=[],
+        help="trainer overrides on top of each env's canonical ones, e.g. time_limit_minutes=150",
     )
-    result.update({
-        "name": name,
-        "command": command,
-        "overrides": list(args.overrides),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                    "load_average": [round(x, 2) for x in os.getloadavg()]},
-    })
-    write_text_atomic(args.output / f"{name}.json", json.dumps(result, indent=2) + "\n")
-    text = markdown(result, command, records)
-    write_text_atomic(args.output / f"{name}.md", text)
-    figure = plot(result, args.output / f"{name}.png")
+    parser.add_argument("--runs", type=Path, default=REPO / "runs", help="parent of the run directories")
+    parser.add_argument(
+        "--output",
+        type=Path,
+        default=RESULTS / "wbu_learning.json",
+        help="the result JSON (the markdown and the PNG go beside it)",
+    )
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--report-only", action="store_true", help="run and record nothing, rebuild the report"
+    )
+    parser.add_argument("--keep-checkpoints", action="store_true")
+    return parser.parse_args(argv)
+
+
+def _jobs(args: argparse.Namespace, result: dict, cells: dict[tuple[str, str], list[str]]) -> list:
+    jobs = []
+    for (env, algorithm), overrides in cells.items():
+        for seed in args.seeds:
+            run_dir = run_dir_for(args.runs, args.output.stem, env, algorithm, seed)
+            command = seed_command(env, algorithm, seed, run_dir, overrides)
+            if seed in recorded_seeds(result, env, algorithm) and not run_dir.is_dir():
+                print(f"recorded in an earlier session: {env} {algorithm} seed {seed}")
+            elif command is None:
+                print(f"finished already: {run_dir}")
+            else:
+                jobs.append((run_dir, command))
+    return jobs
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = _arguments(argv)
+    cells = {
+        (env, algorithm): cell_overrides(env, algorithm, args.overrides)
+        for env in args.envs
+        for algorithm in args.algorithms
+    }
+    result, failed = read_result(args.output), []
+    if not args.report_only:
+        for (env, algorithm), overrides in cells.items():  # refuse a variant before training
+            check_overrides(result, env, algorithm, overrides, args.output)
+        record_finished_runs(args.runs, args.output.stem, result, cells)
+        failed = run_jobs(
+            _jobs(args, result, cells), workers=args.workers, keep_checkpoints=args.keep_checkpoints
+        )
+        result = read_result(args.output)  # again: a call running beside this one may have written it
+        record_finished_runs(args.runs, args.output.stem, result, cells)
+    command = "python -m bench.wbu_learning " + " ".join(sys.argv[1:] if argv is None else argv)
+    result = {
+        "name": args.output.stem,
+        "command": command.strip(),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        **aggregate(result),
+        "cells": result["cells"],
+    }
+    write_text_atomic(args.output, dumps(result))
+    text = markdown(result)
+    write_text_atomic(args.output.with_suffix(".md"), text)
+    figure = plot(result, args.output.with_suffix(".png"))
     print(text)
-    print(f"wrote {args.output / (name + '.json')}, {args.output / (name + '.md')}" + (f", {figure}" if figure else ""))
+    print(f"wrote {args.output}, {args.output.with_suffix('.md')}" + (f", {figure}" if figure else ""))
     if failed:
-        raise SystemExit(f"{len(failed)} run(s) failed (rerun the same command to resume them): "
-                         + ", ".join(map(str, failed)))
+        raise SystemExit(
+            f"{len(failed)} run(s) failed (rerun the same command to resume them): "
+            + ", ".join(map(str, failed))
+        )
     return result
 
 

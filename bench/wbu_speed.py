@@ -1,8 +1,9 @@
 """Speed of WBU's two updates at the authors' batch sizes, on RepeatPrevious-sized inputs.
 
-    python bench/wbu_speed.py [--repeats 30]
+    python -m bench.wbu_speed [--repeats 30]
 
-Sizes (FACTS.md "WBU"): observation one-hot 4, 4 actions, 20 latent bits (incl. the reset bit),
+Sizes (the authors' RepeatPrevious settings, [WBU code]): observation one-hot 4, 4 actions, 20 latent bits
+(incl. the reset bit),
 every MLP and MADE [128, 128], sub-belief 128, Φ^sub [128]; the state is taken as an 8-float
 vector (RepeatPrevious's state is small; its exact layout does not change the cost much).
 
@@ -69,14 +70,9 @@ def _transitions(n: int) -> TensorDict:
     )
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=30)
-    parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "wbu_speed.json")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-
+def _wae_rows(repeats: int) -> tuple[list[dict], WAEMDP]:
+    """``wae_update`` and ``wae_critic_only`` (one WAE-MDP iteration on 256 transitions, with and without the
+    model step), and the WAE-MDP they trained."""
     wae = WAEMDP(STATE, OBS, ACTIONS, BITS, activation=nn.ELU)
     wae_loss = WAEMDPLoss(wae)
     opt_min = torch.optim.Adam(wae_loss.minimizer_parameters(), lr=3e-4)
@@ -95,24 +91,39 @@ def main() -> None:
         if step_model:
             opt_min.step()
 
-    updater = BeliefUpdater(OBS, ACTIONS, wae.event_dim, temperature=0.67)
-    belief_loss = BeliefLoss(updater, wae, num_previous_samples=16)
+    return [
+        {"update": "wae_update", "batch": f"{WAE_BATCH} transitions", **_timed(wae_update, repeats)},
+        {
+            "update": "wae_critic_only",
+            "batch": f"{WAE_BATCH} transitions",
+            **_timed(lambda: wae_update(False), repeats),
+        },
+    ], wae
+
+
+def _a2c_loss() -> tuple[A2CLoss, ProbabilisticActor]:
+    """TorchRL's ``A2CLoss`` (policy and value MLPs [128] on ``"sub_belief"``, GAE λ = 1) and its actor."""
     actor = ProbabilisticActor(
         TensorDictModule(
-            nn.Sequential(nn.Linear(128, 128), nn.ELU(), nn.Linear(128, ACTIONS)), in_keys=["sub_belief"], out_keys=["logits"]
+            nn.Sequential(nn.Linear(128, 128), nn.ELU(), nn.Linear(128, ACTIONS)),
+            in_keys=["sub_belief"],
+            out_keys=["logits"],
         ),
         in_keys=["logits"],
         distribution_class=torch.distributions.Categorical,
         spec=Categorical(ACTIONS),
         return_log_prob=True,
     )
-    critic = ValueOperator(nn.Sequential(nn.Linear(128, 128), nn.ELU(), nn.Linear(128, 1)), in_keys=["sub_belief"])
+    critic = ValueOperator(
+        nn.Sequential(nn.Linear(128, 128), nn.ELU(), nn.Linear(128, 1)), in_keys=["sub_belief"]
+    )
     a2c = A2CLoss(actor, critic, entropy_coeff=1e-3, critic_coeff=0.5)
     a2c.make_value_estimator(GAE, gamma=0.99, lmbda=1.0, value_network=critic)
-    opt_belief = torch.optim.Adam(belief_loss.minimizer_parameters(), lr=1e-4)
-    opt_belief_critic = torch.optim.Adam(belief_loss.maximizer_parameters(), lr=1e-4)
-    opt_a2c = torch.optim.Adam(a2c.parameters(), lr=1e-4)
+    return a2c, actor
 
+
+def _belief_rollout(updater: BeliefUpdater, actor: ProbabilisticActor) -> TensorDict:
+    """A ``[16 envs, 4 steps]`` rollout with the updater's sub-beliefs and the actor's log-probabilities."""
     rollout = _transitions(ENVS * STEPS).reshape(ENVS, STEPS)
     with torch.no_grad():
         beta = updater.reset(rollout["observation"][:, 0])
@@ -128,6 +139,21 @@ def main() -> None:
     rollout["next", "terminated"] = torch.zeros(ENVS, STEPS, 1, dtype=torch.bool)
     with torch.no_grad():
         actor(rollout)
+    return rollout
+
+
+def _belief_rows(wae: WAEMDP, repeats: int) -> list[dict]:
+    """``belief_a2c_update`` (belief loss + A2C, one backward, three optimizer steps) and
+    ``belief_transform_step`` (one ``BeliefTransform`` update of 16 envs)."""
+    updater = BeliefUpdater(OBS, ACTIONS, wae.event_dim, temperature=0.67)
+    belief_loss = BeliefLoss(updater, wae, num_previous_samples=16)
+    a2c, actor = _a2c_loss()
+    optimizers = (
+        torch.optim.Adam(belief_loss.minimizer_parameters(), lr=1e-4),
+        torch.optim.Adam(belief_loss.maximizer_parameters(), lr=1e-4),
+        torch.optim.Adam(a2c.parameters(), lr=1e-4),
+    )
+    rollout = _belief_rollout(updater, actor)
 
     def belief_a2c_update() -> None:
         out = belief_loss(rollout)
@@ -139,11 +165,11 @@ def main() -> None:
             + a2c_out["loss_critic"]
             + a2c_out["loss_entropy"]
         )
-        for opt in (opt_belief, opt_belief_critic, opt_a2c):
+        for opt in optimizers:
             opt.zero_grad()
         total.backward()
         nn.utils.clip_grad_norm_(a2c.parameters(), 10.0)
-        for opt in (opt_belief, opt_belief_critic, opt_a2c):
+        for opt in optimizers:
             opt.step()
 
     step_beta = rollout["sub_belief"][:, 0]
@@ -154,12 +180,28 @@ def main() -> None:
         with torch.no_grad():
             updater(step_beta, step_action, step_obs)
 
-    rows = [
-        {"update": "wae_update", "batch": f"{WAE_BATCH} transitions", **_timed(wae_update, args.repeats)},
-        {"update": "wae_critic_only", "batch": f"{WAE_BATCH} transitions", **_timed(lambda: wae_update(False), args.repeats)},
-        {"update": "belief_a2c_update", "batch": f"{ENVS} envs x {STEPS} steps", **_timed(belief_a2c_update, args.repeats)},
-        {"update": "belief_transform_step", "batch": f"{ENVS} envs", **_timed(transform_step, 10 * args.repeats)},
+    return [
+        {
+            "update": "belief_a2c_update",
+            "batch": f"{ENVS} envs x {STEPS} steps",
+            **_timed(belief_a2c_update, repeats),
+        },
+        {"update": "belief_transform_step", "batch": f"{ENVS} envs", **_timed(transform_step, 10 * repeats)},
     ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "wbu_speed.json")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+
+    wae_rows, wae = _wae_rows(args.repeats)
+    rows = [*wae_rows, *_belief_rows(wae, args.repeats)]
     print(f"{'update':<24} {'batch':<20} {'median ms':>10} {'min ms':>9}")
     for row in rows:
         print(f"{row['update']:<24} {row['batch']:<20} {row['median_ms']:>10.2f} {row['min_ms']:>9.2f}")

@@ -1,4 +1,4 @@
-"""bench/lan_checkers.py's episode replay: who ate what, the final board, the division-of-labour flag."""
+"""bench.lan_checkers's episode replay: who ate what, the final board, the division-of-labour flag."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
-from conftest import bench_module
+from bench import lan_checkers
 from torchrl_statebelief.envs import CheckersEnv
 
 S, N, E, W, STOP = CheckersEnv.SOUTH, CheckersEnv.NORTH, CheckersEnv.EAST, CheckersEnv.WEST, CheckersEnv.STOP
@@ -14,8 +14,7 @@ S, N, E, W, STOP = CheckersEnv.SOUTH, CheckersEnv.NORTH, CheckersEnv.EAST, Check
 
 @pytest.fixture(scope="module")
 def bench():
-    with bench_module("lan_checkers.py") as module:
-        yield module
+    return lan_checkers
 
 
 def _episode(moves):
@@ -32,8 +31,12 @@ def _episode(moves):
 def test_replay_credits_each_item_to_the_agent_on_its_cell(bench):
     # agent 1: south, then west onto the apple at (1, 5); agent 2: west onto the lemon at (2, 5), then stops
     result = bench.replay(_episode([(S, W), (W, STOP)]))
-    assert (result["agent1_apples"], result["agent1_lemons"], result["agent2_apples"], result["agent2_lemons"]) == (
-        1, 0, 0, 1)
+    assert (
+        result["agent1_apples"],
+        result["agent1_lemons"],
+        result["agent2_apples"],
+        result["agent2_lemons"],
+    ) == (1, 0, 0, 1)
     assert result["steps"] == 2 and result["return"] == pytest.approx(10.0 - 1.0 - 2 * 0.01)
     assert result["final_board"][1][5] == "1" and result["final_board"][2][5] == "2"
     assert result["final_board"][0][5] == "L" and result["final_board"][0][4] == "A"
@@ -44,14 +47,23 @@ def test_replay_credits_each_item_to_the_agent_on_its_cell(bench):
 
 
 def test_a_later_call_adds_its_seeds_to_the_earlier_ones(bench):
-    earlier = {"overrides": ["collector.total_frames=1200000", "time_limit_minutes=90"],
-               "runs": [{"algorithm": "lan", "seed": 0, "return": 83.75},
-                        {"algorithm": "lan", "seed": 1, "return": 72.0}]}
-    rows = bench.merged_rows(earlier, [{"algorithm": "lan", "seed": 1, "return": 80.0},
-                                       {"algorithm": "iql", "seed": 0, "return": 50.0}],
-                             ["time_limit_minutes=200", "collector.total_frames=1200000"])
+    earlier = {
+        "overrides": ["collector.total_frames=1200000", "time_limit_minutes=90"],
+        "runs": [
+            {"algorithm": "lan", "seed": 0, "return": 83.75},
+            {"algorithm": "lan", "seed": 1, "return": 72.0},
+        ],
+    }
+    rows = bench.merged_rows(
+        earlier,
+        [{"algorithm": "lan", "seed": 1, "return": 80.0}, {"algorithm": "iql", "seed": 0, "return": 50.0}],
+        ["time_limit_minutes=200", "collector.total_frames=1200000"],
+    )
     assert [(row["algorithm"], row["seed"], row["return"]) for row in rows] == [
-        ("iql", 0, 50.0), ("lan", 0, 83.75), ("lan", 1, 80.0)]
+        ("iql", 0, 50.0),
+        ("lan", 0, 83.75),
+        ("lan", 1, 80.0),
+    ]
     with pytest.raises(ValueError, match="its own --output"):
         bench.merged_rows(earlier, [], ["collector.total_frames=600000"])
     assert bench.merged_rows(None, [{"algorithm": "lan", "seed": 2}], []) == [{"algorithm": "lan", "seed": 2}]
@@ -59,12 +71,10 @@ def test_a_later_call_adds_its_seeds_to_the_earlier_ones(bench):
 
 def test_the_report_renders_rows_recorded_before_the_moves_were(bench):
     import json
+    from pathlib import Path
 
-    from conftest import REPO_ROOT
-
-    result = json.loads((REPO_ROOT / "bench" / "results" / "lan_checkers.json").read_text())
-    old = [row for row in result["runs"] if "agent1_moves" not in row]
-    assert old, "the committed file no longer has a row without moves: pick another old-style row"
-    new = {**old[0], "seed": 9, "agent1_moves": "S", "agent2_moves": "."}
-    markdown = bench._markdown({**result, "runs": [*old, new]})
+    result = json.loads((Path(bench.__file__).parent / "results" / "lan_checkers.json").read_text())
+    new = result["runs"][0]
+    old = {key: value for key, value in new.items() if key not in ("agent1_moves", "agent2_moves")}
+    markdown = bench._markdown({**result, "runs": [{**old, "seed": 9}, new]})
     assert markdown.count("moves (`.` stop") == 1 and "| lan | 9 |" in markdown

@@ -1,5 +1,5 @@
-"""The repository's layout rules: thin trainers, short functions and files, maintained benches, and no
-citation of files outside the repository."""
+"""The repository's layout rules: thin trainers, short functions and files, no citation of files outside
+the repository (bench/'s own rules: tests/test_readme_bench.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from conftest import REPO_ROOT
 MAX_FUNCTION_LINES = 100
 MAX_PACKAGE_FILE_LINES = 700
 MAX_TRAINER_LINES = 80
-MAX_RESULT_FILES = 40
 SKIPPED_DIRS = {".git", ".venv", "runs", "outputs", "__pycache__", "wandb"}
 
 
@@ -65,28 +64,3 @@ def test_nothing_loads_scripts_by_path_or_cites_files_outside_the_repository():
         if needle in path.read_text(errors="replace")
     ]
     assert offenders == []
-
-
-def _benches() -> set[str]:
-    """The bench scripts (``python -m bench.<name>``); helper modules of ``bench/`` have no main block."""
-    return {
-        path.stem
-        for path in (REPO_ROOT / "bench").glob("*.py")
-        if 'if __name__ == "__main__":' in path.read_text()
-    }
-
-
-def test_bench_results_hold_one_result_set_per_bench():
-    results = REPO_ROOT / "bench" / "results"
-    entries = sorted(results.iterdir())
-    assert not [p for p in entries if p.is_dir()], "bench/results/ keeps no sub-folders (no records archive)"
-    assert len(entries) <= MAX_RESULT_FILES
-    benches = _benches()
-    orphans = [p.name for p in entries if p.name.split(".")[0] not in benches]
-    assert orphans == [], "every result file is named after the bench that writes it"
-
-
-def test_bench_readme_lists_every_bench_with_its_command():
-    readme = (REPO_ROOT / "bench" / "README.md").read_text()
-    missing = [name for name in sorted(_benches()) if f"python -m bench.{name}" not in readme]
-    assert missing == []

@@ -1,17 +1,16 @@
-"""bench/microbattle_scripted.py: a scripted focus-fire policy on MicroBattle maps."""
+"""bench.microbattle_scripted: a scripted focus-fire policy on MicroBattle maps."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from conftest import bench_module
+from bench import microbattle_scripted
 
 
 @pytest.fixture(scope="module")
 def bench():
-    with bench_module("microbattle_scripted.py") as module:
-        yield module
+    return microbattle_scripted
 
 
 def test_focus_fire_only_takes_legal_actions_and_ends_every_battle(bench):
@@ -29,7 +28,8 @@ def test_focus_fire_only_takes_legal_actions_and_ends_every_battle(bench):
 
 
 def test_focus_fire_wins_the_even_map_and_loses_the_uneven_one(bench):
-    """Regression numbers (64 battles, seed 0): 3 vs 3 mostly won; 5 vs 6 never, ~3 enemies left (Lanchester)."""
+    """Regression numbers (64 battles, seed 0): 3 vs 3 mostly won; 5 vs 6 never, ~3 enemies left
+    (Lanchester)."""
     torch.manual_seed(0)
     even, uneven = bench.run("3m", 64, 0), bench.run("5m_vs_6m", 64, 0)
     assert 0.5 < even["win_rate"] < 0.8 and even["enemies_left"] < 1.0

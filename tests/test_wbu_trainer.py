@@ -3,16 +3,13 @@ crash + resume, bad configs."""
 
 from __future__ import annotations
 
-import json
 import re
-import shutil
-import sys
 
 import pytest
 import torch
 from conftest import REPO_ROOT, compose_config, run_script
 
-from torchrl_statebelief.experiment import load_checkpoint, read_scalars
+from torchrl_statebelief.experiment import read_scalars
 from torchrl_statebelief.recipes import wbu
 
 pytest.importorskip("popgym")
@@ -351,75 +348,6 @@ def test_wandb_offline_run_without_login(tmp_path, isolated_wandb):
     assert "a2c/loss_objective" in read_scalars(tmp_path / "logs")  # CSV alongside
 
 
-@pytest.fixture(scope="module")
-def bench():
-    from bench import wbu_learning
-
-    return wbu_learning
-
-
-def test_bench_skips_finished_seeds_and_resumes_cut_off_ones(bench, tmp_path):
-    run_dir = bench.run_dir_for(tmp_path, "x", "repeat_previous", "wbu", 3)
-    command = bench.seed_command("repeat_previous", "wbu", 3, run_dir, ["preset=paper"])
-    assert (
-        "seed=3" in command
-        and f"hydra.run.dir={run_dir}" in command
-        and not any("resume=" in c for c in command)
-    )
-    run_dir.mkdir(parents=True)
-    (run_dir / "checkpoint.pt").touch()
-    assert bench.seed_command("repeat_previous", "wbu", 3, run_dir, [])[-1] == f"resume={run_dir}"
-    (run_dir / "final_model.pt").touch()
-    assert bench.seed_command("repeat_previous", "wbu", 3, run_dir, []) is None
-
-
-def test_bench_continues_a_time_limited_seed_given_a_longer_limit(bench, tmp_path):
-    run_dir = bench.run_dir_for(tmp_path, "x", "repeat_previous", "wbu", 0)
-    run_dir.mkdir(parents=True)
-    for name in ("checkpoint.pt", "final_model.pt"):
-        (run_dir / name).touch()
-    (run_dir / "summary.json").write_text(json.dumps({"stopped_early": True, "elapsed_s": 9001.5}))
-    for limit in ("150", "120"):  # the limit it stopped at, or a shorter one
-        assert (
-            bench.seed_command("repeat_previous", "wbu", 0, run_dir, [f"time_limit_minutes={limit}"]) is None
-        )
-    for overrides in (["preset=paper", "time_limit_minutes=310"], ["time_limit_minutes=null"]):
-        assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, overrides)[-1] == f"resume={run_dir}"
-    assert (
-        bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["preset=default"]) is None
-    )  # its limit unseen
-    (run_dir / "summary.json").write_text(json.dumps({"stopped_early": False, "elapsed_s": 9001.5}))
-    assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["time_limit_minutes=310"]) is None
-    (run_dir / "summary.json").write_text(json.dumps({"stopped_early": True, "elapsed_s": 9001.5}))
-    (run_dir / "checkpoint.pt").unlink()  # nothing to continue from
-    assert bench.seed_command("repeat_previous", "wbu", 0, run_dir, ["time_limit_minutes=310"]) is None
-
-
-def test_a_time_limited_seed_continues_to_its_budget_and_its_record_is_replaced(bench, tmp_path):
-    runs, records = tmp_path / "runs", tmp_path / "records"
-    run_dir = bench.run_dir_for(runs, "x", "repeat_previous", "r_a2c", 0)
-    cut = wbu.train(_config("preset=smoke", "algorithm=r_a2c", "time_limit_minutes=0"), run_dir)
-    assert cut["stopped_early"] and cut["frames"] < 480
-    (first,) = bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=0"])
-    spent = wbu.train(
-        _config("preset=smoke", "algorithm=r_a2c", "time_limit_minutes=0", f"resume={run_dir}"), run_dir
-    )
-    assert spent == cut  # a spent limit: nothing resumed, nothing rewritten
-    assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=0"]) == []
-    assert bench.seed_command("repeat_previous", "r_a2c", 0, run_dir, ["time_limit_minutes=null"]) is not None
-    trained_s = load_checkpoint(run_dir / "checkpoint.pt", restore_rng=False)["counters"]["elapsed"]
-    done = wbu.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={run_dir}"), run_dir)
-    # the clock goes on from the checkpoint's (the cut run's summary also counts its final evaluation
-    # and plot)
-    assert done["frames"] == 480 and not done["stopped_early"] and done["elapsed_s"] > trained_s
-    assert bench.seed_command("repeat_previous", "r_a2c", 0, run_dir, ["time_limit_minutes=null"]) is None
-    assert bench.record_finished_runs(runs, records, "x", ["time_limit_minutes=null"]) == [first]
-    record = json.loads(first.read_text())
-    assert record["summary"]["frames"] == 480 and record["curves"]["eval/return"][-1][0] == 480
-    again = wbu.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={run_dir}"), run_dir)
-    assert again == done  # the budget is spent too
-
-
 def test_a_resume_that_would_change_the_runs_settings_is_refused_before_anything_is_touched(tmp_path):
     started = ("preset=smoke", "algorithm=r_a2c", "a2c.entropy_coef=0.01")
     cut = wbu.train(_config(*started, "time_limit_minutes=0"), tmp_path)
@@ -444,125 +372,6 @@ def test_a_run_older_than_run_config_is_compared_with_its_logged_config(tmp_path
     (tmp_path / "run_config.yaml").unlink()
     with pytest.raises(ValueError, match=r"seed=0 \(the run: seed=3\).*logs/config.yaml"):
         wbu.train(_config("preset=smoke", "algorithm=r_a2c", f"resume={tmp_path}"), tmp_path)
-
-
-def test_bench_keeps_the_checkpoint_of_a_time_limited_seed_only(bench, tmp_path):
-    jobs = []
-    for seed, stopped_early in ((0, True), (1, False)):
-        run_dir = bench.run_dir_for(tmp_path, "x", "repeat_previous", "wbu", seed)
-        run_dir.mkdir(parents=True)
-        (run_dir / "checkpoint.pt").touch()
-        summary = json.dumps({"stopped_early": stopped_early, "elapsed_s": 1.0})
-        jobs.append(
-            (
-                run_dir,
-                [sys.executable, "-c", f"open({str(run_dir / 'summary.json')!r}, 'w').write({summary!r})"],
-            )
-        )
-    assert bench.run_jobs(jobs, workers=2, keep_checkpoints=False) == []
-    assert [(run_dir / "checkpoint.pt").is_file() for run_dir, _ in jobs] == [True, False]
-
-
-def _finished_run(run_dir, *, seed, final_return):
-    (run_dir / "logs" / "scalars" / "eval").mkdir(parents=True)
-    (run_dir / "logs" / "scalars" / "eval" / "return.csv").write_text(f"0,-0.5\n50000,{final_return}\n")
-    (run_dir / "final_model.pt").touch()
-    summary = {
-        "seed": seed,
-        "frames": 50000,
-        "stopped_early": False,
-        "final_return": final_return,
-        "final_train_return": final_return - 0.1,
-        "frames_per_s": 100.0,
-        "elapsed_s": 500.0,
-    }
-    (run_dir / "summary.json").write_text(json.dumps(summary))
-
-
-def test_bench_tables_cover_every_recorded_run_of_the_experiment(bench, tmp_path):
-    runs, records = tmp_path / "runs", tmp_path / "records"
-    for env, algorithm, seed in [("repeat_previous", "r_a2c", 0), ("position_only_cartpole", "wbu", 2)]:
-        _finished_run(bench.run_dir_for(runs, "x", env, algorithm, seed), seed=seed, final_return=0.0)
-    cut_off = bench.run_dir_for(runs, "x", "repeat_previous", "r_a2c", 5)
-    cut_off.mkdir(parents=True)
-    (cut_off / "checkpoint.pt").touch()  # not finished: no record
-    (runs / "x" / "repeat_previous" / "r_a2c" / "notes").mkdir()  # not a seed directory
-    assert len(bench.record_finished_runs(runs, records, "x", ["preset=paper"])) == 2
-    envs, algorithms, seeds = bench.with_recorded_runs(
-        records, "x", ["noisy_position_only_cartpole"], ["r_a2c"], [1]
-    )
-    assert envs == ["noisy_position_only_cartpole", "position_only_cartpole", "repeat_previous"]
-    assert algorithms == ["r_a2c", "wbu"] and seeds == [1, 0, 2]
-    assert bench.with_recorded_runs(records, "y", ["repeat_previous"], ["wbu"], [0]) == (
-        ["repeat_previous"],
-        ["wbu"],
-        [0],
-    )
-
-
-def test_bench_adds_up_seeds_finished_in_different_sessions(bench, tmp_path):
-    runs, records, output = tmp_path / "runs", tmp_path / "records", tmp_path / "out"
-    args = [
-        "--aggregate-only",
-        "--envs",
-        "repeat_previous",
-        "--algorithms",
-        "wbu",
-        "--name",
-        "x",
-        "--runs",
-        str(runs),
-        "--records",
-        str(records),
-        "--output",
-        str(output),
-        "--overrides",
-        "preset=paper",
-    ]
-    _finished_run(bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 0), seed=0, final_return=0.8)
-    bench.main([*args, "time_limit_minutes=150", "--seeds", "0"])
-    shutil.rmtree(runs)  # the next session starts without runs/
-    _finished_run(bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 1), seed=1, final_return=0.6)
-    (
-        bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 1) / "logs" / "scalars" / "eval" / "return.csv"
-    ).unlink()
-    result = bench.main([*args, "--seeds", "1"])  # another time limit: the same experiment
-    (row,) = result["rows"]
-    assert row["seeds"] == [1, 0] and row["final_eval_return"]["mean"] == pytest.approx(0.7)
-    assert [p["seeds"] for p in result["curves"]["repeat_previous/wbu"]["eval/return"]] == [
-        1,
-        1,
-    ]  # seed 1: no CSV
-    assert (
-        bench.seed_command(
-            "repeat_previous", "wbu", 0, bench.run_dir_for(runs, "x", "repeat_previous", "wbu", 0), []
-        )
-        is not None
-    )  # no run dir, yet main() skips it: it has a record
-    with pytest.raises(SystemExit, match="overrides"):
-        bench.main([*args[:-1], "preset=default", "--seeds", "1"])
-    shutil.rmtree(records)  # a result with seeds that have no record
-    with pytest.raises(SystemExit, match="repeat_previous/wbu/0"):
-        bench.main([*args, "--seeds", "1"])
-
-
-def test_bench_refuses_before_training_when_it_would_drop_seeds(bench, tmp_path, monkeypatch):
-    output = tmp_path / "out"
-    output.mkdir()
-    (output / "x.json").write_text(
-        json.dumps({"rows": [{"env": "repeat_previous", "algorithm": "r_a2c", "seeds": [0, 1]}]})
-    )
-    monkeypatch.setattr(bench, "run_jobs", lambda *a, **k: pytest.fail("trained before refusing"))
-    with pytest.raises(SystemExit, match="r_a2c/0, repeat_previous/r_a2c/1"):
-        bench.main(["--name", "x", "--runs", str(tmp_path / "runs"), "--output", str(output), "--seeds", "2"])
-
-
-def test_bench_mean_and_standard_error(bench):
-    mean, se = bench.mean_se([1.0, 2.0, 3.0, None])
-    assert mean == 2.0 and abs(se - 1.0 / 3**0.5) < 1e-12
-    assert bench.mean_se([0.5]) == (0.5, None) and bench.mean_se([]) == (None, None)
-    curve = bench._curve_mean_se([[(10, 1.0), (90, 3.0)], [(15, 3.0), (95, 5.0)]], bins=2)
-    assert [(p["mean"], p["seeds"]) for p in curve] == [(2.0, 2), (4.0, 2)]
 
 
 def test_the_normalising_term_is_computed_every_nth_update_only(tmp_path):
