@@ -42,8 +42,14 @@ def _draws(generator, np_generator):
 def test_round_trip_restores_every_tensor_and_rng_state(tmp_path):
     net, optim, buffer, generator, np_generator = _trained_state()
     path = save_checkpoint(
-        tmp_path / "ckpt.pt", net=net, optim=optim, buffer=buffer, gen=generator, np_gen=np_generator,
-        frames=1234, returns=[1.0, 2.5],
+        tmp_path / "ckpt.pt",
+        net=net,
+        optim=optim,
+        buffer=buffer,
+        gen=generator,
+        np_gen=np_generator,
+        frames=1234,
+        returns=[1.0, 2.5],
     )
     expected_draws = _draws(generator, np_generator)
 
@@ -52,12 +58,16 @@ def test_round_trip_restores_every_tensor_and_rng_state(tmp_path):
     optim2 = torch.optim.Adam(net2.parameters(), lr=1e-2)
     buffer2 = ReplayBuffer(storage=LazyTensorStorage(32), batch_size=4)
     generator2, np_generator2 = torch.Generator().manual_seed(0), np.random.default_rng(0)
-    saved = load_checkpoint(path, net=net2, optim=optim2, buffer=buffer2, gen=generator2, np_gen=np_generator2)
+    saved = load_checkpoint(
+        path, net=net2, optim=optim2, buffer=buffer2, gen=generator2, np_gen=np_generator2
+    )
 
     assert saved["frames"] == 1234 and saved["returns"] == [1.0, 2.5]
     for key, value in net.state_dict().items():
         assert torch.equal(value, net2.state_dict()[key]), key
-    for state, state2 in zip(optim.state_dict()["state"].values(), optim2.state_dict()["state"].values()):
+    for state, state2 in zip(
+        optim.state_dict()["state"].values(), optim2.state_dict()["state"].values(), strict=True
+    ):
         for name in state:
             assert torch.equal(torch.as_tensor(state[name]), torch.as_tensor(state2[name])), name
     assert len(buffer2) == len(buffer) == 10

@@ -44,15 +44,27 @@ def test_assembled_episodes_reproduce_the_collected_steps_across_batch_boundarie
     for row in range(batch.shape[0]):
         length = int(batch["collector", "mask"][row].sum())
         matches = [
-            (e, s, end) for e, s, end in expected
+            (e, s, end)
+            for e, s, end in expected
             if end - s + 1 == length
             and torch.equal(rollout["agents", "observation"][e, s], batch["agents", "observation"][row, 0])
         ]
         assert len(matches) == 1, row
         e, s, end = matches[0]
-        for key in (("agents", "observation"), ("agents", "action_mask"), ("agents", "action"), "state", "is_init"):
+        for key in (
+            ("agents", "observation"),
+            ("agents", "action_mask"),
+            ("agents", "action"),
+            "state",
+            "is_init",
+        ):
             assert torch.equal(batch[key][row, :length], rollout[key][e, s : end + 1]), key
-        for key in (("next", "reward"), ("next", "terminated"), ("next", "agents", "observation"), ("next", "battle_won")):
+        for key in (
+            ("next", "reward"),
+            ("next", "terminated"),
+            ("next", "agents", "observation"),
+            ("next", "battle_won"),
+        ):
             assert torch.equal(batch[key][row, :length], rollout[key][e, s : end + 1]), key
         assert not batch["collector", "mask"][row, length:].any()
         assert batch["is_init"][row, 0] and not batch["next", "is_init"][row].any()
@@ -75,7 +87,9 @@ def test_unseen_starts_are_dropped_and_overlong_episodes_raise():
 def test_buffer_samples_trimmed_padded_batches_and_survives_a_checkpoint(tmp_path):
     env = _battles(num_envs=4)
     layout = EpisodeLayout.from_env(env, max_steps=env.base_env.episode_limit)
-    episodes = EpisodeAssembler(layout, num_envs=4).extend(env.rollout(60, env.base_env.rand_action, break_when_any_done=False))
+    episodes = EpisodeAssembler(layout, num_envs=4).extend(
+        env.rollout(60, env.base_env.rand_action, break_when_any_done=False)
+    )
     buffer = EpisodeReplayBuffer(layout, capacity=8, batch_size=5)
     buffer.extend(episodes)
     assert len(buffer) == min(8, episodes.shape[0])
@@ -96,7 +110,9 @@ def test_buffer_samples_trimmed_padded_batches_and_survives_a_checkpoint(tmp_pat
 
 def test_layout_names_a_missing_entry():
     layout = EpisodeLayout(("obs",), ("action",), ("reward",), max_steps=3)
-    steps = TensorDict({"obs": torch.zeros(2), "action": torch.zeros(2), "next": {"obs": torch.zeros(2)}}, [2])
+    steps = TensorDict(
+        {"obs": torch.zeros(2), "action": torch.zeros(2), "next": {"obs": torch.zeros(2)}}, [2]
+    )
     with pytest.raises(KeyError, match="reward"):
         layout.compact(steps)
 

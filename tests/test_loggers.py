@@ -3,9 +3,9 @@ from __future__ import annotations
 import pytest
 import yaml
 from omegaconf import OmegaConf
+from wandb_records import read_offline_run
 
 from torchrl_statebelief.experiment import make_logger, read_scalars
-from wandb_records import read_offline_run
 
 METRICS = [
     (0, {"train/loss": 1.5, "train/epsilon": 1.0}),

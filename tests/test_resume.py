@@ -8,8 +8,8 @@ import subprocess
 import sys
 
 import torch
-
 from conftest import REPO_ROOT
+
 from torchrl_statebelief.experiment import read_scalars
 
 TOY_TRAINER = REPO_ROOT / "tests" / "apps" / "toy_trainer.py"
@@ -19,7 +19,11 @@ TOY_CONFIGS = REPO_ROOT / "tests" / "apps" / "configs"
 def _train(cwd, *overrides, expect_rc=0):
     result = subprocess.run(
         [sys.executable, str(TOY_TRAINER), f"--config-dir={TOY_CONFIGS}", *overrides],
-        cwd=cwd, capture_output=True, text=True, env={**os.environ, "CI": "true"}, timeout=300,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "CI": "true"},
+        timeout=300,
     )
     assert result.returncode == expect_rc, result.stderr[-3000:]
     return result
@@ -52,7 +56,12 @@ def test_hydra_output_layout_overrides_and_working_directory(tmp_path):
     (run_dir,) = _run_dirs(tmp_path)
     assert run_dir.parent == tmp_path / "runs" / "toy_trainer"
     assert f"RUN_DIR={run_dir}" in result.stdout
-    for produced in ("logs/config.yaml", "logs/scalars/train/loss.csv", "final_model.pt", ".hydra/config.yaml"):
+    for produced in (
+        "logs/config.yaml",
+        "logs/scalars/train/loss.csv",
+        "final_model.pt",
+        ".hydra/config.yaml",
+    ):
         assert (run_dir / produced).is_file(), produced
     saved_config = (run_dir / "logs" / "config.yaml").read_text()
     assert "lr: 0.5" in saved_config and "exp_name: layout" in saved_config

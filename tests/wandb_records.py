@@ -61,7 +61,10 @@ def _records(run_file: Path, timeout: float) -> list[Any]:
             record = wandb_internal_pb2.Record()
             record.ParseFromString(payload)
             records.append(record)
-        if any(record.WhichOneof("record_type") == "exit" for record in records) or time.monotonic() > deadline:
+        if (
+            any(record.WhichOneof("record_type") == "exit" for record in records)
+            or time.monotonic() > deadline
+        ):
             return records
         time.sleep(0.1)
 
@@ -74,7 +77,10 @@ def read_offline_run(run_dir: Path, *, timeout: float = 30.0) -> dict[str, Any]:
         kind = record.WhichOneof("record_type")
         if kind == "history":
             history.append(
-                {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in record.history.item}
+                {
+                    item.key or "/".join(item.nested_key): json.loads(item.value_json)
+                    for item in record.history.item
+                }
             )
         elif kind == "config":
             for item in record.config.update:
