@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-
 from pomdp_reference import exact_sr_value
-from torchrl_statebelief.planning import TabularPOMDP
+
+from torchrl_statebelief.pomdp import TabularPOMDP
 
 HORIZON = 8
 
@@ -73,7 +73,9 @@ def revealing_pomdp(seed: int, discount: float = 0.9) -> TabularPOMDP:
     """Sparse dynamics and an observation that sometimes pins the state: posteriors that are corners."""
     rng = np.random.default_rng(seed)
     states, actions = 4, 2
-    transition = rng.dirichlet(np.ones(states), size=(actions, states)) * (rng.random((actions, states, states)) < 0.6)
+    transition = rng.dirichlet(np.ones(states), size=(actions, states)) * (
+        rng.random((actions, states, states)) < 0.6
+    )
     transition[..., 0] += 0.05
     transition /= transition.sum(-1, keepdims=True)
     observation = np.zeros((actions, states, 3))

@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from torchrl_statebelief.planning import TabularPOMDP
+from torchrl_statebelief.pomdp import TabularPOMDP
 
 
-def random_pomdp(seed: int, *, states: int = 3, actions: int = 2, observations: int = 2, discount: float = 0.5,
-                 sparse: bool = False) -> TabularPOMDP:
+def random_pomdp(
+    seed: int,
+    *,
+    states: int = 3,
+    actions: int = 2,
+    observations: int = 2,
+    discount: float = 0.5,
+    sparse: bool = False,
+) -> TabularPOMDP:
     rng = np.random.default_rng(seed)
     transition = rng.dirichlet(np.ones(states), size=(actions, states))
     if sparse:

@@ -122,12 +122,18 @@ def test_lan_primer_on_a_pettingzoo_env_with_group_resets(monkeypatch):
 
     monkeypatch.setitem(sys.modules, "mpe2", _fake_mpe2([]))
     net = LocalAdvantageNetwork(12, 5, n_agents=2)
-    with pytest.raises(Exception, match="reset key"):   # a root "_reset" and the group's: TorchRL cannot choose
-        TransformedEnv(adapters.make_mpe2_spread(n_agents=2, max_cycles=3),
-                       Compose(InitTracker(), net.make_tensordict_primer())).reset()
-    env = TransformedEnv(adapters.make_mpe2_spread(n_agents=2, max_cycles=3),
-                         Compose(InitTracker(), net.make_tensordict_primer(reset_key="_reset")))
-    td = env.rollout(3)                                          # random actions: the primer's zeros travel
+    with pytest.raises(
+        Exception, match="reset key"
+    ):  # a root "_reset" and the group's: TorchRL cannot choose
+        TransformedEnv(
+            adapters.make_mpe2_spread(n_agents=2, max_cycles=3),
+            Compose(InitTracker(), net.make_tensordict_primer()),
+        ).reset()
+    env = TransformedEnv(
+        adapters.make_mpe2_spread(n_agents=2, max_cycles=3),
+        Compose(InitTracker(), net.make_tensordict_primer(reset_key="_reset")),
+    )
+    td = env.rollout(3)  # random actions: the primer's zeros travel
     assert td["agents", "hidden"].shape == (3, 2, 64) and not td["agents", "hidden"].any()
     assert td["is_init"][0].all() and not td["is_init"][1:].any()
 
@@ -136,8 +142,11 @@ def test_lan_primer_on_a_pettingzoo_env_with_group_resets(monkeypatch):
 def test_make_mpe2_spread_takes_the_newest_scenario_version(monkeypatch):
     calls: list[dict] = []
     fake = _fake_mpe2(calls)
-    fake.simple_spread_v4 = types.SimpleNamespace(parallel_env=lambda **kwargs: calls.append({"v4": kwargs}) or
-                                                  fake.simple_spread_v3.parallel_env(**kwargs))
+    fake.simple_spread_v4 = types.SimpleNamespace(
+        parallel_env=lambda **kwargs: (
+            calls.append({"v4": kwargs}) or fake.simple_spread_v3.parallel_env(**kwargs)
+        )
+    )
     monkeypatch.setitem(sys.modules, "mpe2", fake)
     adapters.make_mpe2_spread(n_agents=2, max_cycles=3)
     assert "v4" in calls[0] and calls[1]["N"] == 2

@@ -1,4 +1,4 @@
-"""BeliefUpdater and BeliefLoss: stop-gradients, gradient routing, keys, and learning the exact latent belief update."""
+"""BeliefUpdater and BeliefLoss: stop-gradients, gradient routing, keys, learning the exact belief update."""
 
 from __future__ import annotations
 
@@ -24,7 +24,9 @@ def one_thread():
 def _pair(observation_dim=2, num_actions=2, bits=4, state_dim=3):
     torch.manual_seed(0)
     wae = WAEMDP(state_dim, observation_dim, num_actions, bits, **SMALL)
-    updater = BeliefUpdater(observation_dim, num_actions, wae.event_dim, sub_belief_dim=8, hidden=(16,), made_hidden=(16,))
+    updater = BeliefUpdater(
+        observation_dim, num_actions, wae.event_dim, sub_belief_dim=8, hidden=(16,), made_hidden=(16,)
+    )
     return wae, updater
 
 
@@ -127,13 +129,17 @@ def test_normalizing_term_has_no_gradient_and_shifts_the_value():
     wae, updater = _pair()
     td = _rollout(updater)
     with_term = BeliefLoss(updater, wae, num_previous_samples=8, reward_coef=0.0, transition_coef=0.0)
-    without = BeliefLoss(updater, wae, num_previous_samples=8, reward_coef=0.0, transition_coef=0.0, normalizing_term=False)
+    without = BeliefLoss(
+        updater, wae, num_previous_samples=8, reward_coef=0.0, transition_coef=0.0, normalizing_term=False
+    )
     torch.manual_seed(0)
     a = with_term(td)
     torch.manual_seed(0)
     b = without(td)
     assert a["belief_normalizer"] != 0 and b["belief_normalizer"] == 0
-    assert a["loss_belief"].item() == pytest.approx((b["loss_belief"] + a["belief_normalizer"]).item(), rel=1e-4)
+    assert a["loss_belief"].item() == pytest.approx(
+        (b["loss_belief"] + a["belief_normalizer"]).item(), rel=1e-4
+    )
 
 
 def test_keys_missing_and_renamed():
@@ -149,14 +155,18 @@ def test_keys_missing_and_renamed():
     loss.set_keys(sub_belief="beta")
     assert "beta" in loss.in_keys
     assert torch.isfinite(loss(renamed)["loss_belief"])
-    no_init = BeliefLoss(updater, wae, num_previous_samples=4, reward_coef=0.0, transition_coef=0.0, initial_terms=False)
+    no_init = BeliefLoss(
+        updater, wae, num_previous_samples=4, reward_coef=0.0, transition_coef=0.0, initial_terms=False
+    )
     assert torch.isfinite(no_init(td.exclude("is_init", "state", ("next", "state")))["loss_belief"])
 
 
 def test_size_mismatches_are_reported():
     wae, _ = _pair()
     with pytest.raises(ValueError, match="event_dim"):
-        BeliefLoss(BeliefUpdater(2, 2, wae.event_dim + 1, sub_belief_dim=4, hidden=(4,), made_hidden=(4,)), wae)
+        BeliefLoss(
+            BeliefUpdater(2, 2, wae.event_dim + 1, sub_belief_dim=4, hidden=(4,), made_hidden=(4,)), wae
+        )
     _, updater = _pair()
     td = _rollout(updater)
     td["sub_belief"] = torch.zeros(4, 5, 3)
@@ -196,7 +206,11 @@ def _matching_belief(wae: WAEMDP, updater: BeliefUpdater) -> None:
         head.context_layer.weight.zero_()
         head.context_layer.bias.copy_(source.context_layer.bias)
         head.event_layer.weight.copy_(source.event_layer.weight)
-        for mine, theirs in zip([*head.hidden_layers, head.output_layer], [*source.hidden_layers, source.output_layer]):
+        for mine, theirs in zip(
+            [*head.hidden_layers, head.output_layer],
+            [*source.hidden_layers, source.output_layer],
+            strict=True,
+        ):
             mine.weight.copy_(theirs.weight)
             mine.bias.copy_(theirs.bias)
 
@@ -205,16 +219,22 @@ def test_the_kl_of_eq_5_13_is_zero_when_the_belief_is_the_exact_update_and_posit
     # P̄(· | z, a) = D for every (z, a) and Ō(o | z) independent of z: the exact update is D itself
     torch.manual_seed(0)
     wae = WAEMDP(3, 2, 2, 4, **SMALL, transition_temperature=0.5)
-    updater = BeliefUpdater(2, 2, wae.event_dim, sub_belief_dim=8, hidden=(16,), made_hidden=(16,), temperature=0.5)
+    updater = BeliefUpdater(
+        2, 2, wae.event_dim, sub_belief_dim=8, hidden=(16,), made_hidden=(16,), temperature=0.5
+    )
     _matching_belief(wae, updater)
-    loss = BeliefLoss(updater, wae, num_belief_samples=64, num_previous_samples=4, reward_coef=0.0, transition_coef=0.0)
+    loss = BeliefLoss(
+        updater, wae, num_belief_samples=64, num_previous_samples=4, reward_coef=0.0, transition_coef=0.0
+    )
     td = _rollout(updater)
     out = loss(td)
     assert abs(out["loss_belief"].item()) < 1e-4
     # the normalising term is then log Ō(o'), averaged over the step rows and the reset rows
     model_obs = wae.observation_distribution(wae.reset_latent())
     first = td["observation"][td["is_init"][..., 0]]
-    expected = torch.cat([model_obs.log_prob(td["next", "observation"].reshape(-1, 2)), model_obs.log_prob(first)])
+    expected = torch.cat(
+        [model_obs.log_prob(td["next", "observation"].reshape(-1, 2)), model_obs.log_prob(first)]
+    )
     assert out["belief_normalizer"].item() == pytest.approx(expected.mean().item(), rel=1e-5)
     # shift b̄'s logits: the estimate is the MC KL(b̄ || D) > 0
     with torch.no_grad():
@@ -223,7 +243,11 @@ def test_the_kl_of_eq_5_13_is_zero_when_the_belief_is_the_exact_update_and_posit
     estimate = loss(td)["loss_belief"].item()
     q = updater.belief(torch.zeros(8))
     z = q.sample((20000,))
-    reference = (q.log_prob(z) - wae.transition_distribution(wae.reset_latent(), torch.zeros(2)).log_prob(z)).mean().item()
+    reference = (
+        (q.log_prob(z) - wae.transition_distribution(wae.reset_latent(), torch.zeros(2)).log_prob(z))
+        .mean()
+        .item()
+    )
     assert reference > 0.3
     assert estimate == pytest.approx(reference, rel=0.1)
 
@@ -273,16 +297,24 @@ def test_the_observation_term_stops_the_gradient_at_the_variance():
 def test_the_kl_estimate_is_not_negative_on_average_for_a_known_pair(one_thread):
     # A real latent POMDP (FixedLatentModel: 2 bits, P̄ fitted to a ring, Ō(o | z) = N(2z - 1, 0.8² I)) and a
     # belief trained close to its posterior (TV ≈ 0.09). The estimate of Eq. 5.13 is KL(b̄_{t+1} || posterior)
-    # >= 0 plus the MC errors of the two log-mean-exps; with many samples its mean must not be negative. Measured:
-    # 0.98 (log Ō), 1.18 (log Ō / d, the tempered posterior); -0.14 when the likelihood is scaled in the KL term
-    # and not in the normalising term -- the kind of inconsistency that lets a belief score below the posterior.
+    # >= 0 plus the MC errors of the two log-mean-exps; with many samples its mean must not be negative.
+    # Measured: 0.98 (log Ō), 1.18 (log Ō / d, the tempered posterior); -0.14 when the likelihood is scaled in
+    # the KL term and not in the normalising term -- the kind of inconsistency that lets a belief score below
+    # the posterior.
     model = FixedLatentModel(*default_tables(4), temperature=0.2, sigma=0.8)
     updater = train_belief_on_latent_model(model, 200, belief_temperature=0.5, seed=0)["updater"]
     observations, actions, _ = model.sample_episodes(16, 3, torch.Generator().manual_seed(1))
     td = rollout_tensordict(updater, observations, actions)
     for normalize in (False, True):
-        loss = BeliefLoss(updater, model, num_belief_samples=64, num_previous_samples=128, reward_coef=0.0,
-                          transition_coef=0.0, normalize_observation_log_prob=normalize)
+        loss = BeliefLoss(
+            updater,
+            model,
+            num_belief_samples=64,
+            num_previous_samples=128,
+            reward_coef=0.0,
+            transition_coef=0.0,
+            normalize_observation_log_prob=normalize,
+        )
         with torch.no_grad():
             estimates = torch.stack([loss(td)["belief_kl"] for _ in range(4)])
         assert estimates.mean() > 0.3, (normalize, estimates)

@@ -1,4 +1,4 @@
-"""BeliefTransform in TorchRL pipelines: specs, rollouts, Collector with partial resets, A2C isolation, docs/wbu.md."""
+"""BeliefTransform in TorchRL pipelines: specs, rollouts, partial resets in a Collector, A2C isolation."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from torchrl.objectives import A2CLoss
 
 from torchrl_statebelief.envs import TabularPOMDPEnv
 from torchrl_statebelief.modules import BeliefUpdater
-from torchrl_statebelief.planning import TabularPOMDP
+from torchrl_statebelief.pomdp import TabularPOMDP
 from torchrl_statebelief.transforms.belief_transform import BeliefTransform
 
 
@@ -25,7 +25,9 @@ def _pomdp(terminal: bool = False) -> TabularPOMDP:
     """4 states on a ring, 2 actions, 3 noisy observations; state 3 terminal when asked."""
     stay, step = torch.eye(4), torch.roll(torch.eye(4), 1, dims=1)
     transition = torch.stack([0.5 * stay + 0.5 * step, 0.2 * stay + 0.8 * step])
-    observation = torch.tensor([[0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8], [0.4, 0.3, 0.3]])[None].repeat(2, 1, 1)
+    observation = torch.tensor([[0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8], [0.4, 0.3, 0.3]])[
+        None
+    ].repeat(2, 1, 1)
     reward = torch.zeros(4, 2)
     reward[2] = 1.0
     flags = None
@@ -40,9 +42,15 @@ def _updater(seed: int = 0) -> BeliefUpdater:
     return BeliefUpdater(3, 2, 4, sub_belief_dim=6, hidden=(16,), made_hidden=(16,))
 
 
-def _env(updater, *, num_envs=4, terminal=False, observation_format="index", max_steps=None) -> TransformedEnv:
+def _env(
+    updater, *, num_envs=4, terminal=False, observation_format="index", max_steps=None
+) -> TransformedEnv:
     base = TabularPOMDPEnv(
-        _pomdp(terminal), num_envs=num_envs, observation_format=observation_format, max_steps=max_steps, seed=0
+        _pomdp(terminal),
+        num_envs=num_envs,
+        observation_format=observation_format,
+        max_steps=max_steps,
+        seed=0,
     )
     env = TransformedEnv(base, InitTracker())
     env.append_transform(BeliefTransform(updater))
@@ -50,9 +58,14 @@ def _env(updater, *, num_envs=4, terminal=False, observation_format="index", max
 
 
 def _actor(updater, env):
-    logits = TensorDictModule(nn.Linear(updater.sub_belief_dim, 2), in_keys=["sub_belief"], out_keys=["logits"])
+    logits = TensorDictModule(
+        nn.Linear(updater.sub_belief_dim, 2), in_keys=["sub_belief"], out_keys=["logits"]
+    )
     return ProbabilisticActor(
-        logits, in_keys=["logits"], distribution_class=torch.distributions.Categorical, spec=env.action_spec,
+        logits,
+        in_keys=["logits"],
+        distribution_class=torch.distributions.Categorical,
+        spec=env.action_spec,
         return_log_prob=True,
     )
 
@@ -68,7 +81,9 @@ def test_check_env_specs(observation_format):
 def test_check_env_specs_on_a_serial_batched_env():
     updater = _updater()
     pomdp = _pomdp()
-    env = TransformedEnv(SerialEnv(2, lambda: TabularPOMDPEnv(pomdp, num_envs=1, seed=0)), BeliefTransform(updater))
+    env = TransformedEnv(
+        SerialEnv(2, lambda: TabularPOMDPEnv(pomdp, num_envs=1, seed=0)), BeliefTransform(updater)
+    )
     check_env_specs(env, seed=0)
     rollout = env.rollout(3)
     assert rollout["sub_belief"].shape == (2, 1, 3, 6)
@@ -127,13 +142,15 @@ def test_errors_name_what_is_wrong():
     updater = _updater()
     with pytest.raises(ValueError, match="num_actions"):
         BeliefTransform(updater, num_actions=3)
-    env = TransformedEnv(TabularPOMDPEnv(_pomdp(), num_envs=2, seed=0), BeliefTransform(updater, observation_key="obs"))
+    env = TransformedEnv(
+        TabularPOMDPEnv(_pomdp(), num_envs=2, seed=0), BeliefTransform(updater, observation_key="obs")
+    )
     with pytest.raises(KeyError, match="'obs'"):
-        env.observation_spec
+        _ = env.observation_spec
     wrong = BeliefUpdater(5, 2, 4, sub_belief_dim=6, hidden=(8,), made_hidden=(8,))
     env = TransformedEnv(TabularPOMDPEnv(_pomdp(), num_envs=2, seed=0), BeliefTransform(wrong))
     with pytest.raises(ValueError, match="5 features"):
-        env.observation_spec
+        _ = env.observation_spec
     env = _env(updater)
     td = env.reset().exclude("sub_belief")
     td["action"] = torch.zeros(4, dtype=torch.long)

@@ -3,10 +3,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from pomdp_reference import exact_sr_value, exact_value, random_pomdp
-from torchrl_statebelief.planning import TabularPOMDP, blind, fib, fib_sr, qmdp, qmdp_sr
+
+from torchrl_statebelief.planning import blind, fib, fib_sr, qmdp, qmdp_sr
 from torchrl_statebelief.planning.bounds import REQUEST_VECTOR
+from torchrl_statebelief.pomdp import TabularPOMDP
 
 HORIZON = 9
 GAMMA = 0.5
@@ -41,7 +42,12 @@ def test_sr_valid_bounds_bracket_the_exact_pomdp_sr_value(seed, cost):
     pomdp = random_pomdp(seed, discount=GAMMA)
     low_tail, high_tail = _tail(pomdp)
     low_tail -= cost * GAMMA**HORIZON / (1 - GAMMA)
-    lower, fib_bound, qmdp_bound, qmdp_sr_bound = blind(pomdp), fib_sr(pomdp, cost), qmdp(pomdp), qmdp_sr(pomdp)
+    lower, fib_bound, qmdp_bound, qmdp_sr_bound = (
+        blind(pomdp),
+        fib_sr(pomdp, cost),
+        qmdp(pomdp),
+        qmdp_sr(pomdp),
+    )
     for belief in _beliefs(seed, 3):
         value, _, declined = exact_sr_value(pomdp, cost, belief, HORIZON)
         assert lower.value(belief) <= value + high_tail + 1e-9
@@ -58,12 +64,18 @@ def test_every_iterate_is_a_valid_bound(iterations):
     belief = pomdp.initial_belief.numpy()
     value, _ = exact_value(pomdp, belief, HORIZON)
     sr_value, _, _ = exact_sr_value(pomdp, 0.1, belief, HORIZON)
-    early = {name: f(pomdp, max_iterations=iterations) for name, f in [("blind", blind), ("qmdp", qmdp), ("fib", fib)]}
+    early = {
+        name: f(pomdp, max_iterations=iterations)
+        for name, f in [("blind", blind), ("qmdp", qmdp), ("fib", fib)]
+    }
     assert all(bound.iterations == iterations and not bound.converged for bound in early.values())
     assert early["blind"].value(belief) <= value + high_tail
     assert early["qmdp"].value(belief) >= value + low_tail
     assert early["fib"].value(belief) >= value + low_tail
-    assert fib_sr(pomdp, 0.1, max_iterations=iterations).value(belief) >= sr_value + low_tail - 0.1 * 2**-HORIZON * 2
+    assert (
+        fib_sr(pomdp, 0.1, max_iterations=iterations).value(belief)
+        >= sr_value + low_tail - 0.1 * 2**-HORIZON * 2
+    )
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -73,8 +85,13 @@ def test_fib_is_below_qmdp_pointwise(seed):
 
 
 def _lemma_4_4_pomdp(discount: float) -> TabularPOMDP:
-    return TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)), np.array([[1.0, -1.0], [-1.0, 1.0]]), discount,
-                        [0.5, 0.5])
+    return TabularPOMDP(
+        np.full((2, 2, 2), 0.5),
+        np.ones((2, 2, 1)),
+        np.array([[1.0, -1.0], [-1.0, 1.0]]),
+        discount,
+        [0.5, 0.5],
+    )
 
 
 def test_lemma_4_4_fib_is_not_a_pomdp_sr_bound_but_fib_sr_is():

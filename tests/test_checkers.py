@@ -14,7 +14,13 @@ from torchrl.envs.utils import check_env_specs
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs.checkers import CheckersEnv
 
-MOVE = dict(zip(".NSEW", (CheckersEnv.STOP, CheckersEnv.NORTH, CheckersEnv.SOUTH, CheckersEnv.EAST, CheckersEnv.WEST)))
+MOVE = dict(
+    zip(
+        ".NSEW",
+        (CheckersEnv.STOP, CheckersEnv.NORTH, CheckersEnv.SOUTH, CheckersEnv.EAST, CheckersEnv.WEST),
+        strict=True,
+    )
+)
 
 # A division-of-labour plan as Fig. 3.6 draws it, one "<agent 1><agent 2>" move pair per step: agent 2
 # clears the four lemons (2,5), (1,4), (1,2), (1,0) that open row 1 and steps aside into a cleared pocket;
@@ -231,7 +237,10 @@ def greedy_actions(state: torch.Tensor) -> torch.Tensor:
             r, c = pos[0, agent, 0].item() + dr, pos[0, agent, 1].item() + dc
             if not (0 <= r < 3 and 0 <= c < 8) or [r, c] == pos[0, 1 - agent].tolist():
                 r, c = pos[0, agent].tolist()
-            gain = CheckersEnv.APPLE_REWARD[agent] * apples[0, r, c] + CheckersEnv.LEMON_REWARD[agent] * lemons[0, r, c]
+            gain = (
+                CheckersEnv.APPLE_REWARD[agent] * apples[0, r, c]
+                + CheckersEnv.LEMON_REWARD[agent] * lemons[0, r, c]
+            )
             distance = (cells - torch.tensor([r, c])).abs().sum(-1).min().item() if len(cells) else 0
             score = float(gain) - 1e-3 * distance
             if best is None or score > best[0]:
@@ -309,8 +318,10 @@ def exhaustive_optimum(max_steps: int = 100) -> tuple[float, list[tuple[int, int
 
 def test_the_exact_optimum_by_exhaustive_search_replays_in_the_env():
     best, plan = exhaustive_optimum()
-    assert best == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-6) and len(plan) == CheckersEnv.OPTIMAL_STEPS
-    assert best == pytest.approx(90 - 3 * 1 - 0.01 * len(plan))    # 9 apples to agent 1, 3 lemons to agent 2
+    assert (
+        best == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-6) and len(plan) == CheckersEnv.OPTIMAL_STEPS
+    )
+    assert best == pytest.approx(90 - 3 * 1 - 0.01 * len(plan))  # 9 apples to agent 1, 3 lemons to agent 2
     env = CheckersEnv()
     td = env.reset()
     total = 0.0
@@ -322,10 +333,12 @@ def test_the_exact_optimum_by_exhaustive_search_replays_in_the_env():
     assert total == pytest.approx(CheckersEnv.OPTIMAL_RETURN, abs=1e-4)
     assert td[keys.TERMINATED].item()
     apples, lemons, _ = grids(td)
-    eaten = (~lemons[0, :, :CheckersEnv.ITEM_COLUMNS]).nonzero().tolist()
+    eaten = (~lemons[0, :, : CheckersEnv.ITEM_COLUMNS]).nonzero().tolist()
     eaten = [cell for cell in eaten if sum(cell) % 2 == 1]
-    assert eaten == [[1, 0], [1, 2], [1, 4]]                        # the middle row's lemons at columns 0, 2, 4
-    assert episode_return(FOUR_LEMON_PLAN) < CheckersEnv.OPTIMAL_RETURN  # Fig. 3.6's four lemons are one too many
+    assert eaten == [[1, 0], [1, 2], [1, 4]]  # the middle row's lemons at columns 0, 2, 4
+    assert (
+        episode_return(FOUR_LEMON_PLAN) < CheckersEnv.OPTIMAL_RETURN
+    )  # Fig. 3.6's four lemons are one too many
 
 
 def test_division_of_labour_beats_the_greedy_alternatives():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from torchrl_statebelief.planning import blind, fib, fib_sr, qmdp
-from torchrl_statebelief.planning.domains import TAG_CELLS, robot_delivery, robot_delivery_state_count, tag
+from torchrl_statebelief.pomdp.domains import TAG_CELLS, robot_delivery, robot_delivery_state_count, tag
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +31,9 @@ def test_tag_opponent_runs_away_and_walls_turn_moves_into_stays(tag_model):
     north_robot = _cell(3, 0)
     successors = {int(s): p for s, p in enumerate(transition[0, state]) if p > 0}
     # Same row: 0.2 north, 0.2 south (wall: stay); to the right of the robot: 0.4 east (edge: stay); 0.2 stay.
-    assert successors == pytest.approx({north_robot * 29 + opponent: 0.8, north_robot * 29 + _cell(3, 9): 0.2})
+    assert successors == pytest.approx(
+        {north_robot * 29 + opponent: 0.8, north_robot * 29 + _cell(3, 9): 0.2}
+    )
     assert reward[state].tolist() == [-1, -1, -1, -1, -10]
     assert observation[0, north_robot * 29 + opponent].argmax() == north_robot
 
@@ -62,7 +64,11 @@ def test_robot_delivery_dynamics_by_hand():
     pomdp = robot_delivery(n)
     transition, observation, reward = pomdp.arrays()
     statuses = n + 3
-    cells = [(r, c) for r in range(2) for c in range(0, 5, 2)] + [(r, c) for r in range(2, 5) for c in range(5)] + [(5, 2)]
+    cells = (
+        [(r, c) for r in range(2) for c in range(0, 5, 2)]
+        + [(r, c) for r in range(2, 5) for c in range(5)]
+        + [(5, 2)]
+    )
 
     def state(cell, status):
         return cells.index(cell) * statuses + status
@@ -93,8 +99,15 @@ def test_robot_delivery_dynamics_by_hand():
     assert pomdp.initial_belief.numpy()[[state((4, 2), p) for p in range(n)]].tolist() == [1 / 3] * 3
 
 
-@pytest.mark.parametrize("kwargs, match", [({"n_corridors": 1}, "at least 2"), ({"fail": 1.5}, "fail"),
-                                            ({"exit_row": 7}, "exit_row"), ({"delivery_column": 9}, "delivery")])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"n_corridors": 1}, "at least 2"),
+        ({"fail": 1.5}, "fail"),
+        ({"exit_row": 7}, "exit_row"),
+        ({"delivery_column": 9}, "delivery"),
+    ],
+)
 def test_robot_delivery_rejects_bad_layouts(kwargs, match):
     with pytest.raises(ValueError, match=match):
         robot_delivery(**kwargs)

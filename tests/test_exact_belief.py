@@ -11,7 +11,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs import TabularPOMDPEnv
-from torchrl_statebelief.planning import TabularPOMDP
+from torchrl_statebelief.pomdp import TabularPOMDP
 from torchrl_statebelief.transforms import ExactBelief, StateRequest
 
 
@@ -33,7 +33,9 @@ def index(value: torch.Tensor) -> int:
     return int(value.argmax()) if value.ndim else int(value)
 
 
-def brute_force_beliefs(rollout, pomdp: TabularPOMDP, *, two_phase: bool, state_request: bool, reset_update: bool):
+def brute_force_beliefs(
+    rollout, pomdp: TabularPOMDP, *, two_phase: bool, state_request: bool, reset_update: bool
+):
     """The beliefs a filter that only sees actions, observations and revealed states must hold."""
     transition, observation, _ = pomdp.arrays()
     num_envs, steps = rollout.batch_size
@@ -157,7 +159,12 @@ def test_partial_reset_keeps_the_other_beliefs():
     pomdp = swap_pomdp()
     env = make_env(pomdp, mode="joint", num_envs=3)
     td = env.reset()
-    td.update({keys.ACTION: torch.zeros(3, dtype=torch.int64), keys.REQUEST_STATE: torch.zeros(3, dtype=torch.int64)})
+    td.update(
+        {
+            keys.ACTION: torch.zeros(3, dtype=torch.int64),
+            keys.REQUEST_STATE: torch.zeros(3, dtype=torch.int64),
+        }
+    )
     td = step_mdp(env.step(td))
     assert td[keys.STATE_BELIEF].tolist() == [[0.0, 1.0]] * 3
     td["_reset"] = torch.tensor([[False], [True], [False]])

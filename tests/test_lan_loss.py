@@ -10,7 +10,9 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.objectives import HardUpdate
+from torchrl.objectives.utils import ValueEstimators
 
+import torchrl_statebelief.objectives._common as common_objectives
 import torchrl_statebelief.objectives.lan as lan_objectives
 from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetwork
 from torchrl_statebelief.objectives.lan import LANLoss
@@ -65,8 +67,16 @@ def _episode_batch(seed=0):
     legal = torch.ones(B, T + 1, N, A, dtype=torch.bool)
     legal[0, 1, 0, obs[0, 1, 0].argmax()] = False  # the greedy next action of agent 0 is illegal
     legal[1, 3] = False  # padding
-    root = {("agents", "observation"): obs[:, :T], ("agents", "action_mask"): legal[:, :T], "state": state[:, :T]}
-    nxt = {("agents", "observation"): obs[:, 1:], ("agents", "action_mask"): legal[:, 1:], "state": state[:, 1:]}
+    root = {
+        ("agents", "observation"): obs[:, :T],
+        ("agents", "action_mask"): legal[:, :T],
+        "state": state[:, :T],
+    }
+    nxt = {
+        ("agents", "observation"): obs[:, 1:],
+        ("agents", "action_mask"): legal[:, 1:],
+        "state": state[:, 1:],
+    }
     terminated = torch.zeros(B, T, 1, dtype=torch.bool)
     terminated[0, 2] = True
     mask = torch.tensor([[True, True, True], [True, True, False]])
@@ -75,7 +85,9 @@ def _episode_batch(seed=0):
             **root,
             ("agents", "action"): torch.randint(A, (B, T, N), generator=g),
             ("collector", "mask"): mask,
-            "next": TensorDict({**nxt, "reward": torch.randn(B, T, 1, generator=g), "terminated": terminated}, [B, T]),
+            "next": TensorDict(
+                {**nxt, "reward": torch.randn(B, T, 1, generator=g), "terminated": terminated}, [B, T]
+            ),
         },
         batch_size=[B, T],
     )
@@ -84,6 +96,7 @@ def _episode_batch(seed=0):
 
 def _hand_lan_loss(td, *, adv_bias, target_adv_bias, mean_advantage=False, double_q=True):
     """Eq. 3.7 with plain Python loops over episodes, steps and agents."""
+
     def advantage(obs, bias):
         row = [obs[a].item() + bias[a] for a in range(A)]
         if mean_advantage:
@@ -132,8 +145,9 @@ def test_lan_loss_matches_hand_computation(double_q, mean_advantage):
     target_bias = [0.3, -0.2, 0.5]  # the target networks differ from the online ones
     _set_target_bias(loss, target_bias)
     out = loss(td)
-    expected = _hand_lan_loss(td, adv_bias=[0.0] * A, target_adv_bias=target_bias,
-                              mean_advantage=mean_advantage, double_q=double_q)
+    expected = _hand_lan_loss(
+        td, adv_bias=[0.0] * A, target_adv_bias=target_bias, mean_advantage=mean_advantage, double_q=double_q
+    )
     assert out["loss_td"].item() == pytest.approx(expected, rel=1e-5)
     assert {"state_value", "advantage", "target_value", "td_error"} <= set(out.keys())
 
@@ -169,26 +183,30 @@ def test_one_hot_actions_give_the_categorical_loss():
     td = _episode_batch()
     one_hot = td.clone()
     one_hot["agents", "action"] = nn.functional.one_hot(td["agents", "action"], A)
-    assert _lan(action_space="one_hot")(one_hot)["loss_td"].item() == pytest.approx(_lan()(td)["loss_td"].item())
+    assert _lan(action_space="one_hot")(one_hot)["loss_td"].item() == pytest.approx(
+        _lan()(td)["loss_td"].item()
+    )
 
 
 def test_gradients_reach_both_recurrent_networks():
     torch.manual_seed(0)
-    O, S = 5, 6
-    adv = LocalAdvantageNetwork(O, A, N, hidden_size=8)
-    value = CentralizedValue(8, O, A, N, S, hidden_size=16)
+    OBS, S = 5, 6
+    adv = LocalAdvantageNetwork(OBS, A, N, hidden_size=8)
+    value = CentralizedValue(8, OBS, A, N, S, hidden_size=16)
     loss = LANLoss(adv, value)
-    td = _random_sequences(O, S)
+    td = _random_sequences(OBS, S)
     loss(td)["loss_td"].backward()
     for name, param in [*adv.named_parameters(), *value.named_parameters()]:
         assert param.grad is not None and param.grad.abs().sum() > 0, name
 
 
-def _random_sequences(O, S, *, batch=3, steps=5, seed=0):
+def _random_sequences(OBS, S, *, batch=3, steps=5, seed=0):
     g = torch.Generator().manual_seed(seed)
     full = {
-        ("agents", "observation"): torch.randn(batch, steps + 1, N, O, generator=g),
-        ("agents", "prev_action"): nn.functional.one_hot(torch.randint(A, (batch, steps + 1, N), generator=g), A).float(),
+        ("agents", "observation"): torch.randn(batch, steps + 1, N, OBS, generator=g),
+        ("agents", "prev_action"): nn.functional.one_hot(
+            torch.randint(A, (batch, steps + 1, N), generator=g), A
+        ).float(),
         ("agents", "action_mask"): torch.ones(batch, steps + 1, N, A, dtype=torch.bool),
         "state": torch.randn(batch, steps + 1, S, generator=g),
         "is_init": torch.zeros(batch, steps + 1, 1, dtype=torch.bool),
@@ -199,8 +217,11 @@ def _random_sequences(O, S, *, batch=3, steps=5, seed=0):
             **{k: v[:, :steps] for k, v in full.items()},
             ("agents", "action"): torch.randint(A, (batch, steps, N), generator=g),
             "next": TensorDict(
-                {**{k: v[:, 1:] for k, v in full.items()}, "reward": torch.randn(batch, steps, 1, generator=g),
-                 "terminated": torch.zeros(batch, steps, 1, dtype=torch.bool)},
+                {
+                    **{k: v[:, 1:] for k, v in full.items()},
+                    "reward": torch.randn(batch, steps, 1, generator=g),
+                    "terminated": torch.zeros(batch, steps, 1, dtype=torch.bool),
+                },
                 [batch, steps],
             ),
         },
@@ -210,38 +231,45 @@ def _random_sequences(O, S, *, batch=3, steps=5, seed=0):
 
 def test_the_t_plus_one_pass_equals_the_sequence_then_step_pass(monkeypatch):
     torch.manual_seed(0)
-    O, S = 5, 6
-    adv = LocalAdvantageNetwork(O, A, N, hidden_size=8)
-    value = CentralizedValue(8, O, A, N, S, hidden_size=16)
-    td = _random_sequences(O, S)  # root and next: overlapping views of the same T + 1 steps
+    OBS, S = 5, 6
+    adv = LocalAdvantageNetwork(OBS, A, N, hidden_size=8)
+    value = CentralizedValue(8, OBS, A, N, S, hidden_size=16)
+    td = _random_sequences(OBS, S)  # root and next: overlapping views of the same T + 1 steps
     copied = td.clone()  # same values, separate memory: the T + 1 layout is found by comparison
     key = ("agents", "observation")
-    assert lan_objectives._shifted_view(td[key], td["next", key], 1) is not None
-    assert lan_objectives._shifted_view(copied[key], copied["next", key], 1) is None
-    assert lan_objectives.extended_sequence(td, [("agents", "observation")]) is not None
-    assert lan_objectives.extended_sequence(copied, [("agents", "observation")]) is not None
+    assert common_objectives._shifted_view(td[key], td["next", key], 1) is not None
+    assert common_objectives._shifted_view(copied[key], copied["next", key], 1) is None
+    assert common_objectives.extended_sequence(td, [("agents", "observation")]) is not None
+    assert common_objectives.extended_sequence(copied, [("agents", "observation")]) is not None
     shuffled = td.clone()
     shuffled["next", "agents", "observation"] = shuffled["next", "agents", "observation"].flip(1)
-    assert lan_objectives.extended_sequence(shuffled, [("agents", "observation")]) is None
-    for network_loss in (LANLoss(adv, value), ValueDecompositionLoss(
-            LocalAdvantageNetwork(O, A, N, hidden_size=8, out_key=("agents", "action_value")), make_mixer("qmix", N, S))):
+    assert common_objectives.extended_sequence(shuffled, [("agents", "observation")]) is None
+    for network_loss in (
+        LANLoss(adv, value),
+        ValueDecompositionLoss(
+            LocalAdvantageNetwork(OBS, A, N, hidden_size=8, out_key=("agents", "action_value")),
+            make_mixer("qmix", N, S),
+        ),
+    ):
         fast = network_loss(td)["loss_td"].item()
         assert network_loss(copied)["loss_td"].item() == pytest.approx(fast, rel=1e-6)
         with monkeypatch.context() as patch:
             patch.setattr(lan_objectives, "extended_sequence", lambda *args, **kwargs: None)
-            patch.setattr("torchrl_statebelief.objectives.value_decomposition.extended_sequence",
-                          lambda *args, **kwargs: None)
+            patch.setattr(
+                "torchrl_statebelief.objectives.value_decomposition.extended_sequence",
+                lambda *args, **kwargs: None,
+            )
             slow = network_loss(td)["loss_td"].item()
         assert fast == pytest.approx(slow, rel=1e-5)
 
 
 def test_the_value_network_runs_on_valid_steps_only_with_the_same_loss_and_gradients(monkeypatch):
     torch.manual_seed(0)
-    O, S = 5, 6
-    adv = LocalAdvantageNetwork(O, A, N, hidden_size=8)
-    value = CentralizedValue(8, O, A, N, S, hidden_size=16)
+    OBS, S = 5, 6
+    adv = LocalAdvantageNetwork(OBS, A, N, hidden_size=8)
+    value = CentralizedValue(8, OBS, A, N, S, hidden_size=16)
     loss = LANLoss(adv, value)
-    td = _random_sequences(O, S, batch=4, steps=6)
+    td = _random_sequences(OBS, S, batch=4, steps=6)
     mask = torch.ones(4, 6, dtype=torch.bool)
     mask[0, 4:], mask[2, 1:] = False, False
     td["collector", "mask"] = mask
@@ -257,7 +285,9 @@ def test_the_value_network_runs_on_valid_steps_only_with_the_same_loss_and_gradi
     fast, fast_grads = loss_and_grads()
     assert seen == [int(mask.sum())] * 2  # online at t, target at t + 1: valid steps only
     original = LANLoss._run
-    monkeypatch.setattr(LANLoss, "_run", lambda self, *args, valid=None, **kwargs: original(self, *args, **kwargs))
+    monkeypatch.setattr(
+        LANLoss, "_run", lambda self, *args, valid=None, **kwargs: original(self, *args, **kwargs)
+    )
     seen.clear()
     slow, slow_grads = loss_and_grads()
     assert seen == [mask.numel()] * 2
@@ -268,31 +298,36 @@ def test_the_value_network_runs_on_valid_steps_only_with_the_same_loss_and_gradi
 
 def test_target_parameters_stay_fixed_until_the_updater_runs():
     torch.manual_seed(0)
-    O, S = 5, 6
-    loss = LANLoss(LocalAdvantageNetwork(O, A, N, hidden_size=8), CentralizedValue(8, O, A, N, S, hidden_size=16))
+    OBS, S = 5, 6
+    loss = LANLoss(
+        LocalAdvantageNetwork(OBS, A, N, hidden_size=8), CentralizedValue(8, OBS, A, N, S, hidden_size=16)
+    )
     updater = HardUpdate(loss, value_network_update_interval=2)
     optim = torch.optim.Adam(loss.parameters(), lr=0.1)
     targets = [loss.target_advantage_network_params, loss.target_value_network_params]
     onlines = [loss.advantage_network_params, loss.value_network_params]
     before = [t.clone() for t in targets]
-    td = _random_sequences(O, S)
-    for step in range(2):
+    td = _random_sequences(OBS, S)
+    for _ in range(2):
         optim.zero_grad()
         loss(td)["loss_td"].backward()
         optim.step()
-        for target, frozen in zip(targets, before):
+        for target, frozen in zip(targets, before, strict=True):
             assert (target == frozen).all(), "targets moved before the updater copied them"
         updater.step()
-    for target, online in zip(targets, onlines):  # the second step copies
+    for target, online in zip(targets, onlines, strict=True):  # the second step copies
         assert (target == online.data).all()
-    assert not all((t == f).all() for t, f in zip(targets, before))
+    assert not all((t == f).all() for t, f in zip(targets, before, strict=True))
 
 
 def test_missing_entries_raise_naming_the_key():
     td = _episode_batch()
     loss = _lan()
-    cases = [([("next", "reward")], ("next", "reward")), ([("agents", "action")], ("agents", "action")),
-             ([("next", "agents", "action_mask"), ("agents", "action_mask")], ("agents", "action_mask"))]
+    cases = [
+        ([("next", "reward")], ("next", "reward")),
+        ([("agents", "action")], ("agents", "action")),
+        ([("next", "agents", "action_mask"), ("agents", "action_mask")], ("agents", "action_mask")),
+    ]
     for excluded, named in cases:
         with pytest.raises(KeyError, match=re.escape(f"has no entry {named}")):
             loss(td.exclude(*excluded))
@@ -306,15 +341,16 @@ def test_action_mask_and_padding_mask_can_be_switched_off():
     everything_valid = td.clone()
     everything_valid["collector", "mask"].fill_(True)
     loss = _lan()
-    loss.set_keys(action_mask=None)                       # not TorchRL's "back to the default": no mask at all
+    loss.set_keys(action_mask=None)  # not TorchRL's "back to the default": no mask at all
     assert loss.tensor_keys.action_mask is None
     without_masks = td.exclude(("agents", "action_mask"), ("next", "agents", "action_mask"))
     assert loss(without_masks)["loss_td"].item() == pytest.approx(_lan()(everything_legal)["loss_td"].item())
     loss = _lan()
     loss.set_keys(mask=None)
     assert loss(td.exclude(("collector", "mask")))["loss_td"].item() == pytest.approx(
-        _lan()(everything_valid)["loss_td"].item())
-    loss.set_keys(reward=None)                            # other keys keep TorchRL's meaning
+        _lan()(everything_valid)["loss_td"].item()
+    )
+    loss.set_keys(reward=None)  # other keys keep TorchRL's meaning
     assert loss.tensor_keys.reward == "reward" and loss.tensor_keys.mask is None
 
 
@@ -324,13 +360,15 @@ def test_set_keys_and_options_are_validated():
     renamed["next", "rew"] = renamed["next", "reward"]
     loss = _lan()
     loss.set_keys(reward="rew")
-    assert loss(renamed.exclude(("next", "reward")))["loss_td"].item() == pytest.approx(_lan()(td)["loss_td"].item())
+    assert loss(renamed.exclude(("next", "reward")))["loss_td"].item() == pytest.approx(
+        _lan()(td)["loss_td"].item()
+    )
     with pytest.raises(ValueError):
         LANLoss(TableAdvantage(), StateValue(), action_space="binary")
     with pytest.raises(ValueError):
         LANLoss(TableAdvantage(), StateValue(), loss_function="huber")
     with pytest.raises(NotImplementedError):
-        _lan().make_value_estimator(lan_objectives.ValueEstimators.TDLambda, gamma=0.9)
+        _lan().make_value_estimator(ValueEstimators.TDLambda, gamma=0.9)
 
 
 def test_delay_value_false_bootstraps_from_the_online_networks():
@@ -360,7 +398,7 @@ def _hand_iql(td, mixer=None):
                 total += (r + GAMMA * (1 - term) * sum(nexts) - sum(qs)) ** 2
                 count += 1
             else:
-                for q, n in zip(qs, nexts):
+                for q, n in zip(qs, nexts, strict=True):
                     total += (r + GAMMA * (1 - term) * n - q) ** 2
                     count += 1
     return total / count
@@ -376,25 +414,25 @@ def test_iql_and_vdn_match_hand_computations(kind):
 
 def test_qmix_gradients_reach_agents_and_mixer():
     torch.manual_seed(0)
-    O, S = 5, 6
-    agent = LocalAdvantageNetwork(O, A, N, hidden_size=8, out_key=("agents", "action_value"))
+    OBS, S = 5, 6
+    agent = LocalAdvantageNetwork(OBS, A, N, hidden_size=8, out_key=("agents", "action_value"))
     mixer = make_mixer("qmix", N, S, mixing_embed_dim=8)
     loss = ValueDecompositionLoss(agent, mixer)
-    loss(_random_sequences(O, S))["loss_td"].backward()
+    loss(_random_sequences(OBS, S))["loss_td"].backward()
     for name, param in [*agent.named_parameters(), *mixer.named_parameters()]:
         assert param.grad is not None and param.grad.abs().sum() > 0, name
 
 
 def test_detached_agent_features_stop_the_value_gradient_at_the_advantage_network():
     torch.manual_seed(0)
-    O, S = 5, 6
-    td = _random_sequences(O, S)
+    OBS, S = 5, 6
+    td = _random_sequences(OBS, S)
     grads = {}
     for detach in (False, True):
-        adv = LocalAdvantageNetwork(O, A, N, hidden_size=8)
+        adv = LocalAdvantageNetwork(OBS, A, N, hidden_size=8)
         with torch.no_grad():  # A no longer depends on the encoder / GRU: only the value path remains
             adv.module[2].linear.weight.zero_()
-        value = CentralizedValue(8, O, A, N, S, hidden_size=16)
+        value = CentralizedValue(8, OBS, A, N, S, hidden_size=16)
         LANLoss(adv, value, detach_agent_features=detach)(td)["loss_td"].backward()
         grads[detach] = adv.module[1].grus[0].weight_hh_l0.grad
     assert grads[False].abs().sum() > 0

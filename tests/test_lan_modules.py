@@ -20,13 +20,16 @@ from torchrl_statebelief.modules.lan import (
 )
 from torchrl_statebelief.modules.multi_agent_gru import MultiAgentGRU
 
-O, A, N = 6, 4, 3
+OBS, A, N = 6, 4, 3
 
 
 def _step_td(batch, *, init=True, hidden=None):
     td = TensorDict(
-        {("agents", "observation"): torch.randn(batch, N, O), ("agents", "prev_action"): torch.zeros(batch, N, A),
-         "is_init": torch.full((batch, 1), init)},
+        {
+            ("agents", "observation"): torch.randn(batch, N, OBS),
+            ("agents", "prev_action"): torch.zeros(batch, N, A),
+            "is_init": torch.full((batch, 1), init),
+        },
         batch_size=[batch],
     )
     if hidden is not None:
@@ -35,14 +38,14 @@ def _step_td(batch, *, init=True, hidden=None):
 
 
 def test_local_advantage_network_shapes_and_inputs():
-    net = LocalAdvantageNetwork(O, A, N)
+    net = LocalAdvantageNetwork(OBS, A, N)
     out = net(_step_td(5))
     assert out["agents", "advantage"].shape == (5, N, A)
     assert out["agents", "history"].shape == (5, N, 64)
     assert out["next", "agents", "hidden"].shape == (5, N, 64)
-    assert net.module[0].linear.in_features == O + A + N  # observation, previous action, agent id
-    no_fog = LocalAdvantageNetwork(O, A, N, state_size=7)
-    assert no_fog.module[0].linear.in_features == O + A + N + 7
+    assert net.module[0].linear.in_features == OBS + A + N  # observation, previous action, agent id
+    no_fog = LocalAdvantageNetwork(OBS, A, N, state_size=7)
+    assert no_fog.module[0].linear.in_features == OBS + A + N + 7
     td = _step_td(5)
     with pytest.raises(KeyError, match="state"):
         no_fog(td)
@@ -51,15 +54,17 @@ def test_local_advantage_network_shapes_and_inputs():
 
 
 def test_agent_id_makes_shared_weights_give_individual_outputs():
-    net = LocalAdvantageNetwork(O, A, N)
+    net = LocalAdvantageNetwork(OBS, A, N)
     td = _step_td(2)
-    td["agents", "observation"] = td["agents", "observation"][:, :1].expand(2, N, O).clone()  # same input for all
+    td["agents", "observation"] = (
+        td["agents", "observation"][:, :1].expand(2, N, OBS).clone()
+    )  # same input for all
     adv = net(td)["agents", "advantage"]
     assert not torch.allclose(adv[:, 0], adv[:, 1])
 
 
 def test_missing_previous_action_names_the_key():
-    net = LocalAdvantageNetwork(O, A, N)
+    net = LocalAdvantageNetwork(OBS, A, N)
     with pytest.raises(KeyError, match="prev_action"):
         net(_step_td(2).exclude(("agents", "prev_action")))
 
@@ -67,10 +72,15 @@ def test_missing_previous_action_names_the_key():
 @pytest.mark.parametrize("share_params", [True, False])
 def test_gru_step_by_step_equals_sequence_pass_with_resets(share_params):
     torch.manual_seed(0)
-    gru = MultiAgentGRU(O, 8, N, share_params=share_params)
+    gru = MultiAgentGRU(OBS, 8, N, share_params=share_params)
     steps = 7
-    seq = TensorDict({("agents", "embedding"): torch.randn(2, steps, N, O),
-                      "is_init": torch.zeros(2, steps, 1, dtype=torch.bool)}, [2, steps])
+    seq = TensorDict(
+        {
+            ("agents", "embedding"): torch.randn(2, steps, N, OBS),
+            "is_init": torch.zeros(2, steps, 1, dtype=torch.bool),
+        },
+        [2, steps],
+    )
     seq["is_init"][:, 0] = True
     seq["is_init"][0, 4] = True  # a new episode inside row 0
     with set_recurrent_mode(True):
@@ -95,15 +105,17 @@ def test_gru_step_by_step_equals_sequence_pass_with_resets(share_params):
 def test_gru_sequence_pass_equals_a_per_agent_gru_cell_loop(share_params):
     """Each agent's τ_i is its own GRU recursion over its own inputs: no mixing of agents or steps."""
     torch.manual_seed(0)
-    gru = MultiAgentGRU(O, 8, N, share_params=share_params)
+    gru = MultiAgentGRU(OBS, 8, N, share_params=share_params)
     batch, steps = 3, 5
-    x = torch.randn(batch, steps, N, O)
+    x = torch.randn(batch, steps, N, OBS)
     with set_recurrent_mode(True):
         whole = gru(TensorDict({("agents", "embedding"): x}, [batch, steps]))["agents", "history"]
     for agent in range(N):
         reference = gru.grus[0 if share_params else agent]
-        cell = torch.nn.GRUCell(O, 8)
-        cell.load_state_dict({name.removesuffix("_l0"): value for name, value in reference.state_dict().items()})
+        cell = torch.nn.GRUCell(OBS, 8)
+        cell.load_state_dict(
+            {name.removesuffix("_l0"): value for name, value in reference.state_dict().items()}
+        )
         h = torch.zeros(batch, 8)
         for t in range(steps):
             h = cell(x[:, t, agent], h)
@@ -116,7 +128,9 @@ def test_collection_values_equal_the_training_sequence_pass():
     base = CheckersEnv(num_envs=2, seed=0, max_steps=6)
     net = LocalAdvantageNetwork(base.OBSERVATION_SIZE, base.NUM_ACTIONS, base.n_agents, hidden_size=16)
     env = TransformedEnv(base, Compose(InitTracker(), net.make_tensordict_primer()))
-    policy, _ = make_greedy_policy(net, env.full_action_spec, n_actions=base.NUM_ACTIONS, action_mask_key=None)
+    policy, _ = make_greedy_policy(
+        net, env.full_action_spec, n_actions=base.NUM_ACTIONS, action_mask_key=None
+    )
     with torch.no_grad():
         rollout = env.rollout(15, policy, break_when_any_done=False)  # 2 resets per row
         assert rollout["is_init"][:, 1:].any()
@@ -124,7 +138,9 @@ def test_collection_values_equal_the_training_sequence_pass():
         with set_recurrent_mode(True):
             replay = net(replay)
     # QValueModule masks nothing here (no action mask), so the stored advantages are the raw ones
-    torch.testing.assert_close(replay["agents", "advantage"], rollout["agents", "advantage"], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(
+        replay["agents", "advantage"], rollout["agents", "advantage"], rtol=1e-5, atol=1e-6
+    )
     # the previous action fed at t + 1 is the action taken at t, and zeros at every episode start
     prev = rollout["agents", "prev_action"]
     assert (prev[rollout["is_init"].squeeze(-1)] == 0).all()
@@ -134,15 +150,22 @@ def test_collection_values_equal_the_training_sequence_pass():
 
 def test_centralized_value_is_permutation_invariant_and_scales_with_inputs_only():
     torch.manual_seed(0)
-    value = CentralizedValue(8, O, A, N, state_size=5, hidden_size=16)
-    td = TensorDict({("agents", "history"): torch.randn(4, N, 8), ("agents", "observation"): torch.randn(4, N, O),
-                     ("agents", "prev_action"): torch.zeros(4, N, A), "state": torch.randn(4, 5)}, [4])
+    value = CentralizedValue(8, OBS, A, N, state_size=5, hidden_size=16)
+    td = TensorDict(
+        {
+            ("agents", "history"): torch.randn(4, N, 8),
+            ("agents", "observation"): torch.randn(4, N, OBS),
+            ("agents", "prev_action"): torch.zeros(4, N, A),
+            "state": torch.randn(4, 5),
+        },
+        [4],
+    )
     v = value(td.clone())["state_value"]
     assert v.shape == (4, 1)
     # swapping two agents' data *and* their ids leaves the sum of embeddings unchanged
     perm = [1, 0, 2]
     id_weight = value.embedding.weight[:, -N:]
-    swapped = CentralizedValue(8, O, A, N, state_size=5, hidden_size=16)
+    swapped = CentralizedValue(8, OBS, A, N, state_size=5, hidden_size=16)
     swapped.load_state_dict(value.state_dict())
     with torch.no_grad():
         swapped.embedding.weight[:, -N:] = id_weight[:, perm]
@@ -151,7 +174,7 @@ def test_centralized_value_is_permutation_invariant_and_scales_with_inputs_only(
         permuted[key] = td[key][:, perm]
     torch.testing.assert_close(swapped(permuted)["state_value"], v)
     # parameters grow only with the per-agent input sizes (the id one-hot), not with a per-agent network
-    small, large = CentralizedValue(64, O, A, 2, 10), CentralizedValue(64, O, A, 20, 10)
+    small, large = CentralizedValue(64, OBS, A, 2, 10), CentralizedValue(64, OBS, A, 20, 10)
     assert count_parameters(large) - count_parameters(small) == 18 * 128
 
 
@@ -160,7 +183,9 @@ def test_previous_action_recorder_and_one_hot_actions():
     out = PreviousActionRecorder(A)(td)
     assert out["next", "agents", "prev_action"].argmax(-1).tolist() == [[1, 0, 3]]
     one_hot = TensorDict({("agents", "action"): torch.eye(A)[[2, 2, 0]].unsqueeze(0)}, [1])
-    assert PreviousActionRecorder(A, one_hot_actions=True)(one_hot)["next", "agents", "prev_action"].shape == (1, 3, A)
+    assert PreviousActionRecorder(A, one_hot_actions=True)(one_hot)[
+        "next", "agents", "prev_action"
+    ].shape == (1, 3, A)
 
 
 def test_greedy_policy_respects_the_action_mask_and_runs_in_a_collector():
@@ -189,13 +214,13 @@ def test_bad_sizes_raise():
     with pytest.raises(ValueError):
         LocalAdvantageNetwork(0, A, N)
     with pytest.raises(ValueError, match="n_agents"):
-        MultiAgentGRU(O, 8, N)(TensorDict({("agents", "embedding"): torch.randn(2, N + 1, O)}, [2]))
+        MultiAgentGRU(OBS, 8, N)(TensorDict({("agents", "embedding"): torch.randn(2, N + 1, OBS)}, [2]))
     with pytest.raises(ValueError, match="next"):
-        MultiAgentGRU(O, 8, N, out_keys=[("agents", "history"), ("agents", "hidden")])
+        MultiAgentGRU(OBS, 8, N, out_keys=[("agents", "history"), ("agents", "hidden")])
 
 
 def test_unshared_parameters_give_every_agent_its_own_network():
-    shared, separate = LocalAdvantageNetwork(O, A, N), LocalAdvantageNetwork(O, A, N, share_params=False)
+    shared, separate = LocalAdvantageNetwork(OBS, A, N), LocalAdvantageNetwork(OBS, A, N, share_params=False)
     assert count_parameters(separate) == N * count_parameters(shared)
     td = _step_td(2)
     out = separate(td.clone())["agents", "advantage"]
@@ -210,18 +235,29 @@ def test_split_input_layers_equal_the_concatenated_layers():
     from torchrl_statebelief.modules.lan import AgentInputEncoder
 
     torch.manual_seed(0)
-    shared = AgentInputEncoder(O, A, N, hidden_size=8, state_size=5)
-    separate = AgentInputEncoder(O, A, N, hidden_size=8, state_size=5, share_params=False)  # the plain concat path
+    shared = AgentInputEncoder(OBS, A, N, hidden_size=8, state_size=5)
+    separate = AgentInputEncoder(
+        OBS, A, N, hidden_size=8, state_size=5, share_params=False
+    )  # the plain concat path
     with torch.no_grad():
         separate.linear.weight.copy_(shared.linear.weight.expand(N, -1, -1))
         separate.linear.bias.copy_(shared.linear.bias.expand(N, -1))
     td = _step_td(4)
     td["agents", "prev_action"] = torch.eye(A)[torch.randint(A, (4, N))]
     td["state"] = torch.randn(4, 5)
-    torch.testing.assert_close(shared(td.clone())["agents", "embedding"], separate(td.clone())["agents", "embedding"])
-    value = CentralizedValue(8, O, A, N, state_size=5, hidden_size=16)
+    torch.testing.assert_close(
+        shared(td.clone())["agents", "embedding"], separate(td.clone())["agents", "embedding"]
+    )
+    value = CentralizedValue(8, OBS, A, N, state_size=5, hidden_size=16)
     td["agents", "history"] = torch.randn(4, N, 8)
-    inputs = torch.cat([td["agents", "history"], td["agents", "observation"], td["agents", "prev_action"],
-                        torch.eye(N).expand(4, N, N)], -1)
+    inputs = torch.cat(
+        [
+            td["agents", "history"],
+            td["agents", "observation"],
+            td["agents", "prev_action"],
+            torch.eye(N).expand(4, N, N),
+        ],
+        -1,
+    )
     expected = value.head(torch.cat([torch.relu(value.embedding(inputs)).sum(-2), td["state"]], -1))
     torch.testing.assert_close(value(td.clone())["state_value"], expected)

@@ -41,9 +41,22 @@ TABLE_3_1 = {
     "corridor": ({"zealot": 6}, {"zergling": 24}),
 }
 SMAC_LIMITS = {
-    "3m": 60, "8m": 120, "2s3z": 120, "3s5z": 150, "1c3s5z": 180, "5m_vs_6m": 70, "10m_vs_11m": 150,
-    "27m_vs_30m": 180, "3s5z_vs_3s6z": 170, "MMM2": 180, "2s_vs_1sc": 300, "3s_vs_5z": 250, "6h_vs_8z": 150,
-    "bane_vs_bane": 200, "2c_vs_64zg": 400, "corridor": 400,
+    "3m": 60,
+    "8m": 120,
+    "2s3z": 120,
+    "3s5z": 150,
+    "1c3s5z": 180,
+    "5m_vs_6m": 70,
+    "10m_vs_11m": 150,
+    "27m_vs_30m": 180,
+    "3s5z_vs_3s6z": 170,
+    "MMM2": 180,
+    "2s_vs_1sc": 300,
+    "3s_vs_5z": 250,
+    "6h_vs_8z": 150,
+    "bane_vs_bane": 200,
+    "2c_vs_64zg": 400,
+    "corridor": 400,
 }
 BUILTIN = list(SMAC_LIMITS)
 
@@ -101,14 +114,14 @@ def episodes(rollout: TensorDict):
 
 
 def focus_fire(env: MicroBattleEnv):
-    """Scripted policy: every agent attacks the attackable enemy with the least hp + shield, else moves east."""
+    """Scripted policy: every agent attacks the attackable enemy of least hp + shield, else moves east."""
     width = env._tables.state_unit_dim
     n_units = env.n_agents + env.n_enemies
 
     def policy(td):
         mask = td[keys.AGENT_ACTION_MASK]
         units = td[keys.STATE][:, : n_units * width].view(mask.shape[0], n_units, width)
-        enemy_ehp = units[:, env.n_agents:, 0] + units[:, env.n_agents:, 1]
+        enemy_ehp = units[:, env.n_agents :, 0] + units[:, env.n_agents :, 1]
         attack = mask[..., 6 : 6 + env.n_enemies]
         best = torch.where(attack, -enemy_ehp.unsqueeze(1), -math.inf).argmax(-1) + 6
         approach = torch.where(mask[..., 4], 4, torch.where(mask[..., 1], 1, 0))
@@ -204,7 +217,9 @@ def test_batched_step_equals_each_battle_alone(map_name):
         td = TensorDict({keys.AGENTS: TensorDict({"action": action}, [4, batch.n_agents])}, [4])
         out = batch.step(td)["next"]
         for b, single in enumerate(singles):
-            td1 = TensorDict({keys.AGENTS: TensorDict({"action": action[b : b + 1]}, [1, batch.n_agents])}, [1])
+            td1 = TensorDict(
+                {keys.AGENTS: TensorDict({"action": action[b : b + 1]}, [1, batch.n_agents])}, [1]
+            )
             out1 = single.step(td1)["next"]
             for key in (keys.AGENT_ACTION_MASK, keys.DONE, keys.TERMINATED, keys.BATTLE_WON):
                 assert torch.equal(out[key][b : b + 1], out1[key]), key
@@ -359,7 +374,7 @@ def test_smax_ai_keeps_its_target_while_in_range():
     for ai in ("closest", "smax"):
         env = arena((("marine", 2),), (("marine", 1),), enemy_ai=ai)
         place(env, positions)
-        act(env, 1, 1)                                   # one shot at A, the closest in range
+        act(env, 1, 1)  # one shot at A, the closest in range
         assert unit_state(env, "hp")[:2] == [36.0, 45.0]
         state = env.get_battle_state()
         state["x"][0, 1], state["y"][0, 1] = 13.0, 17.0  # B now closer (1.41) while A stays in range
@@ -372,19 +387,25 @@ def test_smax_ai_keeps_its_target_while_in_range():
 def test_smax_ai_without_allies_in_sight_heads_for_its_rotated_spawn_on_one_axis():
     for ai, expected in (("smax", (23.0 - 1.575, 20.0)), ("closest", None)):
         env = arena((("marine", 1),), (("marine", 1),), enemy_ai=ai)  # enemy spawn (23, 16): goal (9, 16)
-        place(env, [(3.0, 16.0), (23.0, 20.0)])                       # the ally is 20.4 away, out of sight 9
+        place(env, [(3.0, 16.0), (23.0, 20.0)])  # the ally is 20.4 away, out of sight 9
         act(env, 1)
         x, y = unit_state(env, "x")[1], unit_state(env, "y")[1]
         if expected is None:
-            assert y < 20.0 - 0.2                                     # straight at the closest ally
+            assert y < 20.0 - 0.2  # straight at the closest ally
         else:
             assert (x, y) == pytest.approx(expected)
 
 
 def test_smax_ai_chases_a_random_ally_in_sight():
     battles = 400
-    spec = MapSpec(allies=(("marine", 3),), enemies=(("marine", 1),), spawn_jitter=0.0, episode_limit=100,
-                   collisions=False, enemy_ai="smax")
+    spec = MapSpec(
+        allies=(("marine", 3),),
+        enemies=(("marine", 1),),
+        spawn_jitter=0.0,
+        episode_limit=100,
+        collisions=False,
+        enemy_ai="smax",
+    )
     moves = {}
     for seed in (0, 0, 1):
         env = MicroBattleEnv(spec, num_envs=battles, seed=seed)
@@ -394,17 +415,19 @@ def test_smax_ai_chases_a_random_ally_in_sight():
         for unit, (x, y) in enumerate([(16.0, 23.0), (16.0, 9.5), (26.0, 16.0), (16.0, 16.0)]):
             state["x"][:, unit], state["y"][:, unit] = x, y
         env.set_battle_state(state)
-        td = TensorDict({keys.AGENTS: TensorDict({"action": torch.ones(battles, 3, dtype=torch.long)},
-                                                 [battles, 3])}, [battles])
+        td = TensorDict(
+            {keys.AGENTS: TensorDict({"action": torch.ones(battles, 3, dtype=torch.long)}, [battles, 3])},
+            [battles],
+        )
         env.step(td)
         after = env.get_battle_state()
         moves.setdefault(seed, []).append((after["x"][:, 3].clone(), after["y"][:, 3].clone()))
     x, y = moves[0][0]
-    assert torch.equal(x, torch.full_like(x, 16.0))                   # never east, towards C
+    assert torch.equal(x, torch.full_like(x, 16.0))  # never east, towards C
     north = torch.isclose(y, torch.tensor(16.0 + 1.575))
     assert bool((north | torch.isclose(y, torch.tensor(16.0 - 1.575))).all())
     assert 0.4 < north.float().mean().item() < 0.6
-    assert torch.equal(y, moves[0][1][1])                             # same seed, same draws
+    assert torch.equal(y, moves[0][1][1])  # same seed, same draws
     assert not torch.equal(y, moves[1][0][1])
 
 
@@ -418,7 +441,7 @@ def test_smax_ai_draws_do_not_move_the_spawns_and_partial_resets_reset_its_memor
             td = env.step(td)["next"]
         env.reset()
         spawns.append(env.get_battle_state()["x"])
-    assert torch.equal(*spawns)                                       # the AI's draws use their own generator
+    assert torch.equal(*spawns)  # the AI's draws use their own generator
     env = MicroBattleEnv("5m_vs_6m", num_envs=4, seed=0, enemy_ai="smax")
     td = env.reset()
     for _ in range(6):
@@ -431,8 +454,12 @@ def test_smax_ai_draws_do_not_move_the_spawns_and_partial_resets_reset_its_memor
     na = env.n_agents
     assert bool((after["enemy_target"][rows] == -1).all())
     torch.testing.assert_close(after["enemy_target"][~rows], before["enemy_target"][~rows])
-    torch.testing.assert_close(after["enemy_goal_x"][rows], env.map_spec.map_size[0] - after["x"][rows][:, na:])
-    torch.testing.assert_close(after["enemy_goal_y"][rows], env.map_spec.map_size[1] - after["y"][rows][:, na:])
+    torch.testing.assert_close(
+        after["enemy_goal_x"][rows], env.map_spec.map_size[0] - after["x"][rows][:, na:]
+    )
+    torch.testing.assert_close(
+        after["enemy_goal_y"][rows], env.map_spec.map_size[1] - after["y"][rows][:, na:]
+    )
     td = env.rand_action(env.observe())
     td["_step"] = ~rows
     env.step(td)
@@ -454,15 +481,21 @@ def test_collisions_push_overlapping_ground_units_apart():
     place(env, [(10.0, 16.0), (10.2, 16.0), (10.1, 16.0), (28.0, 16.0)])
     act(env, 1, 1, 1)
     x = unit_state(env, "x")
-    assert x[1] - x[0] == pytest.approx(0.375 + 0.375, abs=1e-5) and x[0] + x[1] == pytest.approx(20.2, abs=1e-5)
+    assert x[1] - x[0] == pytest.approx(0.375 + 0.375, abs=1e-5) and x[0] + x[1] == pytest.approx(
+        20.2, abs=1e-5
+    )
     assert x[2] == pytest.approx(10.1)  # the medivac flies over
     place(env, [(27.0, 16.0), (10.0, 16.0), (10.0, 20.0), (28.0, 16.0)])
     act(env, 1, 1, 1)
-    assert unit_state(env, "x")[3] == 28.0 and unit_state(env, "x")[0] == pytest.approx(28.0 - 1.375, abs=1e-5)
+    assert unit_state(env, "x")[3] == 28.0 and unit_state(env, "x")[0] == pytest.approx(
+        28.0 - 1.375, abs=1e-5
+    )
 
 
 def test_corridor_walls_block_ground_moves():
-    env = arena((("zealot", 1),), (("zergling", 1),), walls=((12.0, 0.0, 20.0, 14.0), (12.0, 18.0, 20.0, 32.0)))
+    env = arena(
+        (("zealot", 1),), (("zergling", 1),), walls=((12.0, 0.0, 20.0, 14.0), (12.0, 18.0, 20.0, 32.0))
+    )
     td = place(env, [(11.5, 10.0), (30.0, 30.0)])
     assert td[keys.AGENT_ACTION_MASK][0, 0, 4].item() is False  # east: into the wall
     for _ in range(3):
@@ -532,7 +565,9 @@ def test_random_battles_end_within_the_limit_with_return_in_0_20(map_name):
     assert (reward >= 0).all()
     done = rollout["next", keys.DONE][..., 0]
     assert done.any(-1).all()  # every battle's first episode ended within the limit
-    assert torch.equal(done, rollout["next", keys.TERMINATED][..., 0] | rollout["next", keys.TRUNCATED][..., 0])
+    assert torch.equal(
+        done, rollout["next", keys.TERMINATED][..., 0] | rollout["next", keys.TRUNCATED][..., 0]
+    )
     assert not (rollout["next", keys.BATTLE_WON] & ~rollout["next", keys.TERMINATED]).any()
     for b, start, end in episodes(rollout):
         assert end - start + 1 <= limit
@@ -545,7 +580,9 @@ def test_timeout_is_a_defeat_terminated_or_truncated():
     def stop(td):  # stop when alive, no-op when dead
         return td.set(keys.AGENT_ACTION, td[keys.AGENT_ACTION_MASK][..., 1].long())
 
-    env = MicroBattleEnv("2s_vs_1sc", num_envs=2, seed=0, episode_limit=5)  # the spine crawler is out of reach
+    env = MicroBattleEnv(
+        "2s_vs_1sc", num_envs=2, seed=0, episode_limit=5
+    )  # the spine crawler is out of reach
     rollout = env.rollout(5, stop)
     assert rollout["next", keys.DONE][:, -1].all() and not rollout["next", keys.DONE][:, :-1].any()
     assert rollout["next", keys.TERMINATED][:, -1].all() and not rollout["next", keys.TRUNCATED].any()
@@ -565,7 +602,7 @@ def test_focus_fire_on_3m_wins_with_return_20():
             returns.append(float(reward[b, : end + 1].sum()))
             wins.append(bool(rollout["next", keys.BATTLE_WON][b, end]))
     assert sum(wins) >= 4
-    for ret, won in zip(returns, wins):
+    for ret, won in zip(returns, wins, strict=True):
         assert ret <= 20.0 + 1e-4
         if won:
             assert ret == pytest.approx(20.0, abs=1e-3)

@@ -8,7 +8,7 @@ from torchrl.envs.utils import check_env_specs
 
 pytest.importorskip("minatar")
 
-from torchrl_statebelief.envs.minatar_env import POMinAtarEnv  # noqa: E402
+from torchrl_statebelief.envs.minatar_env import POMinAtarEnv
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::UserWarning")
 CANNON, ALIEN, LEFT, RIGHT, FRIENDLY, ENEMY = range(6)
@@ -16,7 +16,9 @@ CANNON, ALIEN, LEFT, RIGHT, FRIENDLY, ENEMY = range(6)
 
 def _grids(td):
     n, t = td.batch_size
-    return td["next", "observation"].reshape(n, t, 10, 10, 3), td["next", "state"].reshape(n, t, 10, 10, 6).bool()
+    return td["next", "observation"].reshape(n, t, 10, 10, 3), td["next", "state"].reshape(
+        n, t, 10, 10, 6
+    ).bool()
 
 
 @pytest.mark.parametrize("noisy", [False, True])
@@ -44,19 +46,22 @@ def test_noise_masks_have_the_stated_probabilities():
     block = torch.zeros(10, 10, dtype=torch.bool)
     block[0:4, 2:8] = True
     alien, shown = state[..., ALIEN], obs[..., 1].bool()
-    assert not (shown & ~alien).any()                                   # noise only hides
+    assert not (shown & ~alien).any()  # noise only hides
     inside = shown[alien & block].float().mean().item()
     assert abs(inside - 0.8) < 0.03, inside
-    assert shown[alien & ~block].all()                                  # outside the block: always shown
+    assert shown[alien & ~block].all()  # outside the block: always shown
     enemy_only = state[..., ENEMY] & ~state[..., FRIENDLY]
     bullet_shown = obs[..., 2].bool()[enemy_only].float().mean().item()
     assert enemy_only.sum() > 300 and abs(bullet_shown - 2 / 3) < 0.06, bullet_shown
-    assert obs[..., 2].bool()[state[..., FRIENDLY]].all() and torch.equal(obs[..., 0].bool(), state[..., CANNON])
+    assert obs[..., 2].bool()[state[..., FRIENDLY]].all() and torch.equal(
+        obs[..., 0].bool(), state[..., CANNON]
+    )
 
 
 def test_time_limit_truncates():
     td = POMinAtarEnv(num_envs=2, max_episode_steps=15, sticky_action_prob=0.0, seed=0).rollout(
-        15, lambda td: td.set("action", torch.zeros(2, dtype=torch.long))  # "no-op": survives 15 steps
+        15,
+        lambda td: td.set("action", torch.zeros(2, dtype=torch.long)),  # "no-op": survives 15 steps
     )
     assert td["next", "truncated"][:, -1].all() and not td["next", "terminated"].any()
     assert POMinAtarEnv(seed=0).max_episode_steps == 1000

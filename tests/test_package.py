@@ -16,9 +16,12 @@ def test_import_is_fast_and_pulls_no_optional_package():
     code = (
         "import json, sys, time; start = time.perf_counter(); import torchrl_statebelief; "
         "elapsed = time.perf_counter() - start; "
-        f"print(json.dumps({{'seconds': elapsed, 'loaded': [m for m in {OPTIONAL_PACKAGES!r} if m in sys.modules]}}))"
+        f"print(json.dumps({{'seconds': elapsed, "
+        f"'loaded': [m for m in {OPTIONAL_PACKAGES!r} if m in sys.modules]}}))"
     )
-    report = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    report = json.loads(
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    )
     assert report["loaded"] == []
     assert report["seconds"] < 2.0
 
@@ -27,7 +30,7 @@ def test_subpackages_load_on_first_access():
     assert torchrl_statebelief.experiment.make_logger.__module__ == "torchrl_statebelief.experiment.loggers"
     assert "experiment" in dir(torchrl_statebelief)
     with pytest.raises(AttributeError, match="no_such_thing"):
-        torchrl_statebelief.no_such_thing
+        _ = torchrl_statebelief.no_such_thing
 
 
 def test_keys_follow_the_design_table():

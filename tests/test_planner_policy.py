@@ -8,16 +8,24 @@ from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 
 from torchrl_statebelief.envs import TabularPOMDPEnv
-from torchrl_statebelief.planning import AEMS, AEMSSR, POMCP, PlannerPolicy, TabularPOMDP, blind, fib_sr
+from torchrl_statebelief.planning import AEMS, AEMSSR, POMCP, PlannerPolicy, blind, fib_sr
+from torchrl_statebelief.pomdp import TabularPOMDP
 from torchrl_statebelief.transforms import ExactBelief, StateRequest
 
 # Two states that reshuffle at random, seen through a noisy sensor; each state pays a different action.
-POMDP = TabularPOMDP(torch.full((2, 2, 2), 0.5), torch.tensor([[[0.7, 0.3], [0.3, 0.7]]] * 2),
-                     [[1.0, -1.0], [-1.0, 1.0]], 0.5, [0.5, 0.5])
+POMDP = TabularPOMDP(
+    torch.full((2, 2, 2), 0.5),
+    torch.tensor([[[0.7, 0.3], [0.3, 0.7]]] * 2),
+    [[1.0, -1.0], [-1.0, 1.0]],
+    0.5,
+    [0.5, 0.5],
+)
 
 
 def _env(cost: float, *, num_envs: int = 3, state_format: str = "index", seed: int = 0):
-    base = TabularPOMDPEnv(POMDP, num_envs=num_envs, state_format=state_format, reset_observation=0, seed=seed)
+    base = TabularPOMDPEnv(
+        POMDP, num_envs=num_envs, state_format=state_format, reset_observation=0, seed=seed
+    )
     return TransformedEnv(TransformedEnv(base, StateRequest(cost)), ExactBelief(POMDP), auto_unwrap=False)
 
 
@@ -54,7 +62,9 @@ def test_expensive_requests_are_declined():
 def test_runs_in_a_collector():
     env = _env(0.05, num_envs=2)
     policy = PlannerPolicy(_planner("aems_sr", 0.05))
-    collector = Collector(env, policy, frames_per_batch=8, total_frames=16, auto_register_policy_transforms=False)
+    collector = Collector(
+        env, policy, frames_per_batch=8, total_frames=16, auto_register_policy_transforms=False
+    )
     batches = list(collector)
     collector.shutdown()
     assert len(batches) == 2

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
-from planner_reference import HORIZON, example_4_1, exact_q, tail
+from planner_reference import HORIZON, exact_q, example_4_1, tail
 from pomdp_reference import exact_sr_value, random_pomdp
+
 from torchrl_statebelief.planning import AEMS, AEMSSR, POMCP, SearchResult, blind, fib, fib_sr, qmdp_sr
-from torchrl_statebelief.planning.domains import robot_delivery
+from torchrl_statebelief.pomdp.domains import robot_delivery
 
 GAMMA = 0.3
 BOUNDED = [AEMSSR, AEMS]
@@ -121,8 +121,10 @@ def test_pomcp_uses_the_legal_actions_of_each_phase():
 
 def test_pomcp_is_reproducible_with_a_seed():
     pomdp = random_pomdp(3, discount=0.5)
-    runs = [POMCP(pomdp, 0.2, max_expansions=300, time_budget=10.0, seed=7).search(pomdp.initial_belief)
-            for _ in range(2)]
+    runs = [
+        POMCP(pomdp, 0.2, max_expansions=300, time_budget=10.0, seed=7).search(pomdp.initial_belief)
+        for _ in range(2)
+    ]
     assert runs[0].lower == runs[1].lower and runs[0].action == runs[1].action
 
 
@@ -184,6 +186,7 @@ def test_pomcp_refuses_bad_input():
 @pytest.mark.parametrize("seed", range(4))
 def test_successors_are_every_possible_posterior_by_action(seed):
     from planner_reference import revealing_pomdp
+
     from torchrl_statebelief.planning.search import SuccessorCache, belief_support
 
     pomdp = revealing_pomdp(seed)
@@ -219,14 +222,16 @@ def test_corner_successors_come_from_the_memo_unchanged(delivery):
     cache = SuccessorCache(pomdp)
     fresh = [cache(np.array([state]), np.ones(1)) for state in (5, 7)]
     again = SuccessorCache(pomdp)
-    for state, first in zip((5, 7), fresh):
+    for state, first in zip((5, 7), fresh, strict=True):
         for _ in range(2):  # computed once, then read from the memo
             second = again(np.array([state]), np.ones(1))
             for name in ("splits", "weights", "reachable", "posteriors", "corner_states", "reward"):
                 np.testing.assert_array_equal(getattr(second, name), getattr(first, name))
         expansion = pomdp.expand_support(np.array([state]), np.ones(1))
         np.testing.assert_array_equal(first.posteriors, expansion.posterior[expansion.probability > 0])
-        np.testing.assert_array_equal(first.weights, pomdp.discount * expansion.probability[expansion.probability > 0])
+        np.testing.assert_array_equal(
+            first.weights, pomdp.discount * expansion.probability[expansion.probability > 0]
+        )
 
 
 def test_bound_tables_take_the_best_vector_at_every_belief(delivery):
@@ -239,8 +244,9 @@ def test_bound_tables_take_the_best_vector_at_every_belief(delivery):
     beliefs = rng.dirichlet(np.ones(12), size=(3, 4)) * (rng.random((3, 4, 12)) < 0.6)
     beliefs /= beliefs.sum(-1, keepdims=True)
     for bounds, upper_vectors, lower_vectors in (
-            (tables.belief_bounds, tables.upper_stack, tables.lower_stack),
-            (tables.phase1_bounds, tables.upper_actions, tables.lower_vectors)):
+        (tables.belief_bounds, tables.upper_stack, tables.lower_stack),
+        (tables.phase1_bounds, tables.upper_actions, tables.lower_vectors),
+    ):
         high, low = bounds(states, beliefs)
         assert high.shape == low.shape == (3, 4)
         np.testing.assert_allclose(high, (beliefs @ upper_vectors[:, states].T).max(-1), rtol=1e-13)

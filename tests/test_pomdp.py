@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 import pytest
-
 from pomdp_reference import bayes, exact_sr_value, exact_value, random_pomdp
-from torchrl_statebelief.planning import SR_NO_REQUEST, SR_REQUEST, TabularPOMDP
+
+from torchrl_statebelief.pomdp import SR_NO_REQUEST, SR_REQUEST, TabularPOMDP
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -74,8 +74,14 @@ def test_validation_errors_say_what_to_fix(change, match):
     transition, observation, reward, kwargs = change(transition, observation, reward, {})
     arguments = {"discount": 0.9, "initial_belief": [0.5, 0.5], **kwargs}
     with pytest.raises(ValueError, match=match):
-        TabularPOMDP(transition, observation, reward, arguments.pop("discount"), arguments.pop("initial_belief"),
-                     **arguments)
+        TabularPOMDP(
+            transition,
+            observation,
+            reward,
+            arguments.pop("discount"),
+            arguments.pop("initial_belief"),
+            **arguments,
+        )
 
 
 def test_terminal_state_needs_zero_reward():

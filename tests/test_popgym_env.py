@@ -12,13 +12,15 @@ from torchrl_statebelief.envs.privileged_gym import space_features, space_size
 
 pytest.importorskip("popgym")
 
-from torchrl_statebelief.envs.popgym_env import POPGymEnv, available_popgym_envs, register_popgym_env  # noqa: E402
+from torchrl_statebelief.envs.popgym_env import POPGymEnv, available_popgym_envs, register_popgym_env
 
 SUITS, K, DECKS = 4, 8, 2
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::UserWarning")
 
 
-@pytest.mark.parametrize("name", ["RepeatPrevious", "PositionOnlyCartPoleEasy", "NoisyPositionOnlyCartPoleEasy"])
+@pytest.mark.parametrize(
+    "name", ["RepeatPrevious", "PositionOnlyCartPoleEasy", "NoisyPositionOnlyCartPoleEasy"]
+)
 def test_specs_match_outputs(name):
     env = POPGymEnv(name, num_envs=3, seed=0)
     check_env_specs(env, seed=0)
@@ -40,8 +42,8 @@ def _suits(one_hot: torch.Tensor) -> torch.Tensor:
 def test_repeat_previous_state_is_the_observation_history():
     env = POPGymEnv("RepeatPrevious", num_envs=2, seed=1)
     td = env.rollout(60, break_when_any_done=False)
-    observed = td["observation"].argmax(-1)                # [envs, t]: the suit shown at t
-    history = _suits(td["state"][..., : K * SUITS])        # [envs, t, K]: the last K suits
+    observed = td["observation"].argmax(-1)  # [envs, t]: the suit shown at t
+    history = _suits(td["state"][..., : K * SUITS])  # [envs, t, K]: the last K suits
     for t in range(K - 1, 60):
         assert torch.equal(history[:, t], observed[:, t - K + 1 : t + 1])
     # the fraction of each suit still in the shoe, from the observations so far
@@ -69,9 +71,11 @@ def test_cartpole_observation_is_the_position_part_of_the_state():
     td = env.rollout(30, break_when_any_done=False)
     assert (env.observation_dim, env.state_dim, env.num_actions) == (2, 4, 2)
     assert torch.equal(td["next", "observation"], td["next", "state"][..., [0, 2]])
-    noisy = POPGymEnv("NoisyPositionOnlyCartPoleEasy", num_envs=8, seed=0).rollout(50, break_when_any_done=False)
+    noisy = POPGymEnv("NoisyPositionOnlyCartPoleEasy", num_envs=8, seed=0).rollout(
+        50, break_when_any_done=False
+    )
     noise = noisy["next", "observation"] - noisy["next", "state"][..., [0, 2]]
-    assert 0.08 < noise[..., 0].std().item() < 0.12          # sigma 0.1 on x (theta is clipped to its bounds)
+    assert 0.08 < noise[..., 0].std().item() < 0.12  # sigma 0.1 on x (theta is clipped to its bounds)
 
 
 def test_seeding_is_reproducible_and_per_copy():
@@ -80,7 +84,7 @@ def test_seeding_is_reproducible_and_per_copy():
     c = POPGymEnv("RepeatPrevious", num_envs=3, seed=6).rollout(20)
     assert torch.equal(a["observation"], b["observation"])
     assert not torch.equal(a["observation"], c["observation"])
-    assert not torch.equal(a["observation"][0], a["observation"][1])    # copies differ
+    assert not torch.equal(a["observation"][0], a["observation"][1])  # copies differ
 
 
 def test_partial_reset_resets_only_the_masked_copies():
@@ -97,8 +101,10 @@ def test_partial_reset_resets_only_the_masked_copies():
 def test_unknown_name_and_registration():
     with pytest.raises(ValueError, match="RepeatPrevious"):
         POPGymEnv("RepeatPreviouss")
-    assert {"RepeatPrevious", "PositionOnlyCartPoleEasy", "NoisyPositionOnlyCartPoleEasy"} <= set(available_popgym_envs())
-    assert POPGymEnv("RepeatFirstEasy", seed=0).num_actions == SUITS       # any popgym.envs class
+    assert {"RepeatPrevious", "PositionOnlyCartPoleEasy", "NoisyPositionOnlyCartPoleEasy"} <= set(
+        available_popgym_envs()
+    )
+    assert POPGymEnv("RepeatFirstEasy", seed=0).num_actions == SUITS  # any popgym.envs class
     with pytest.raises(ValueError, match="already registered"):
         register_popgym_env("RepeatPrevious", lambda: None)
 

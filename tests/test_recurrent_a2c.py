@@ -14,7 +14,11 @@ def test_the_input_projection_is_popgyms_feature_map_then_preprocessor():
     torch.manual_seed(0)
     encoder = RecurrentEncoder(2, hidden_size=5, input_projection=8)
     first, norm, second, activation = encoder.project
-    assert isinstance(norm, nn.LayerNorm) and not norm.elementwise_affine and isinstance(activation, nn.LeakyReLU)
+    assert (
+        isinstance(norm, nn.LayerNorm)
+        and not norm.elementwise_affine
+        and isinstance(activation, nn.LeakyReLU)
+    )
     assert encoder.cell.input_size == 8
     observation, previous = torch.randn(3, 2), torch.randn(3, 5)
     z = first(observation)
@@ -53,7 +57,7 @@ def test_popgym_init_orthogonal_hidden_small_outputs_near_uniform_policy():
         assert linears[-1].weight.std() < 0.02
     td = TensorDict({"h": torch.randn(256, 16)}, [256])
     logits = actor(td.clone())["logits"]
-    assert (logits - logits.mean(-1, keepdim=True)).abs().max() < 0.2       # near uniform, whatever the input
+    assert (logits - logits.mean(-1, keepdim=True)).abs().max() < 0.2  # near uniform, whatever the input
     default_actor, _ = make_actor_critic("h", 16, 4, hidden=(16, 16))
     default_first = default_actor.module[0].module[0].weight
     assert not torch.allclose(default_first @ default_first.T, torch.eye(16), atol=1e-2)  # the default is not

@@ -1,4 +1,4 @@
-"""AutoregressiveRelaxedBernoulli: exact density (normalised, binary-concrete by hand), gradients, hard samples."""
+"""AutoregressiveRelaxedBernoulli: exact density (normalised, binary concrete), gradients, hard bits."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ from torchrl_statebelief.modules import AutoregressiveRelaxedBernoulli, binary_c
 from torchrl_statebelief.modules.relaxed_bernoulli import logistic_noise
 
 
-def _made(d: int, context_dim: int, *, temperature: float, hidden=(16, 16), seed: int = 0, scale: float = 1.0):
+def _made(
+    d: int, context_dim: int, *, temperature: float, hidden=(16, 16), seed: int = 0, scale: float = 1.0
+):
     torch.manual_seed(seed)
     made = AutoregressiveRelaxedBernoulli(d, context_dim, hidden=hidden, temperature=temperature).double()
     with torch.no_grad():
@@ -22,9 +24,14 @@ def _made(d: int, context_dim: int, *, temperature: float, hidden=(16, 16), seed
 
 
 def _hand_density(y: torch.Tensor, logit: float, lam: float) -> torch.Tensor:
-    """Maddison et al. (2017), Eq. 2 for n = 2 written for one relaxed bit: λ α y^{-λ-1}(1-y)^{-λ-1} / (α y^{-λ} + (1-y)^{-λ})²."""
+    """Maddison et al. (2017), Eq. 2 for n = 2 written for one relaxed bit.
+
+    ``λ α y^{-λ-1}(1-y)^{-λ-1} / (α y^{-λ} + (1-y)^{-λ})²``.
+    """
     alpha = math.exp(logit)
-    return lam * alpha * y ** (-lam - 1) * (1 - y) ** (-lam - 1) / (alpha * y ** (-lam) + (1 - y) ** (-lam)) ** 2
+    return (
+        lam * alpha * y ** (-lam - 1) * (1 - y) ** (-lam - 1) / (alpha * y ** (-lam) + (1 - y) ** (-lam)) ** 2
+    )
 
 
 @pytest.mark.parametrize("lam", [0.3, 0.67, 1.5])
@@ -66,8 +73,12 @@ def test_log_prob_is_the_binary_concrete_density_for_a_fixed_logit():
     y = torch.tensor([0.01, 0.2, 0.5, 0.77, 0.999], dtype=torch.float64)
     expected = _hand_density(y, 0.8, 0.4)
     assert torch.allclose(dist.log_prob(y[:, None]).exp(), expected, rtol=1e-10)
-    assert torch.allclose(binary_concrete_log_prob(y, torch.tensor(0.8, dtype=torch.float64), 0.4).exp(), expected)
-    reference = torch.distributions.RelaxedBernoulli(torch.tensor(0.4, dtype=torch.float64), logits=torch.tensor(0.8))
+    assert torch.allclose(
+        binary_concrete_log_prob(y, torch.tensor(0.8, dtype=torch.float64), 0.4).exp(), expected
+    )
+    reference = torch.distributions.RelaxedBernoulli(
+        torch.tensor(0.4, dtype=torch.float64), logits=torch.tensor(0.8)
+    )
     assert torch.allclose(dist.log_prob(y[:, None]), reference.log_prob(y), rtol=1e-8)
 
 
@@ -139,13 +150,17 @@ def test_hard_samples_have_the_autoregressive_bit_probabilities():
     bits = dist.sample_hard((40000,))
     assert set(bits.unique().tolist()) <= {0.0, 1.0}
     first = torch.sigmoid(dist.logits(torch.zeros(2, dtype=torch.float64))[0]).item()
-    second = [torch.sigmoid(dist.logits(torch.tensor([v, 0.0], dtype=torch.float64))[1]).item() for v in (0.0, 1.0)]
+    second = [
+        torch.sigmoid(dist.logits(torch.tensor([v, 0.0], dtype=torch.float64))[1]).item() for v in (0.0, 1.0)
+    ]
     assert abs(second[0] - second[1]) > 0.2, "the test needs a real dependence of bit 1 on bit 0"
     tol = 4 * math.sqrt(0.25 / 40000)
     assert bits[:, 0].mean().item() == pytest.approx(first, abs=tol)
     for v in (0, 1):
         rows = bits[:, 0] == v
-        assert bits[rows, 1].mean().item() == pytest.approx(second[v], abs=4 * math.sqrt(0.25 / int(rows.sum())))
+        assert bits[rows, 1].mean().item() == pytest.approx(
+            second[v], abs=4 * math.sqrt(0.25 / int(rows.sum()))
+        )
     # and the enumerated zero-temperature distribution sums to one and matches the frequencies
     every = torch.tensor(list(itertools.product([0.0, 1.0], repeat=2)), dtype=torch.float64)
     probs = dist.log_prob_hard(every).exp()
@@ -183,7 +198,9 @@ def test_logit_clip_bounds_every_logit_and_keeps_the_distribution_normalised():
     every = torch.tensor(list(itertools.product([0.0, 1.0], repeat=3)), dtype=torch.float64)
     logits = dist.logits(every[:, None].expand(8, 4, 3))
     assert logits.abs().max() <= 2.0 and logits.min() > 1.9  # 2 tanh(~50 / 2): 2 in float64, never past it
-    assert torch.allclose(dist.log_prob_hard(every[:, None].expand(8, 4, 3)).exp().sum(0), torch.ones(4, dtype=torch.float64))
+    assert torch.allclose(
+        dist.log_prob_hard(every[:, None].expand(8, 4, 3)).exp().sum(0), torch.ones(4, dtype=torch.float64)
+    )
     y, log_q = dist.rsample_with_log_prob((5,))
     assert torch.allclose(log_q, dist.log_prob(y))
     raw = AutoregressiveRelaxedBernoulli(3, 2, hidden=(8,), temperature=0.5)
@@ -195,7 +212,7 @@ def test_logit_clip_bounds_every_logit_and_keeps_the_distribution_normalised():
 
 
 def _bit_by_bit(dist, sample_shape: torch.Size, hard: bool) -> torch.Tensor:
-    """The reference sampler: one full network pass (``logits``) per bit, the same random draws in the same order."""
+    """The reference sampler: one full network pass (``logits``) per bit, the same random draws in order."""
     shape = torch.Size(sample_shape) + dist.batch_shape
     bits = []
     for i in range(dist.event_shape[0]):
@@ -214,7 +231,9 @@ def _bit_by_bit(dist, sample_shape: torch.Size, hard: bool) -> torch.Tensor:
 )
 def test_sampling_computes_each_degree_once_and_equals_one_pass_per_bit(event_dim, hidden, context_dim, clip):
     # (7, (4, 6)): fewer hidden units than bits, so some degrees have no unit
-    made = AutoregressiveRelaxedBernoulli(event_dim, context_dim, hidden=hidden, temperature=0.5, logit_clip=clip).double()
+    made = AutoregressiveRelaxedBernoulli(
+        event_dim, context_dim, hidden=hidden, temperature=0.5, logit_clip=clip
+    ).double()
     context = torch.randn(5, context_dim, dtype=torch.float64, requires_grad=True)
     dist = made(context)
     for hard in (False, True):
@@ -225,11 +244,18 @@ def test_sampling_computes_each_degree_once_and_equals_one_pass_per_bit(event_di
         torch.testing.assert_close(fast, reference, rtol=0, atol=1e-12)
     weights = torch.randn(2, 5, event_dim, dtype=torch.float64)
     torch.manual_seed(4)
-    fast_grads = torch.autograd.grad((dist.rsample((2,)) * weights).sum(), [context, *made.parameters()],
-                                     allow_unused=True, retain_graph=True)
+    fast_grads = torch.autograd.grad(
+        (dist.rsample((2,)) * weights).sum(),
+        [context, *made.parameters()],
+        allow_unused=True,
+        retain_graph=True,
+    )
     torch.manual_seed(4)
-    reference_grads = torch.autograd.grad((_bit_by_bit(dist, torch.Size([2]), False) * weights).sum(),
-                                          [context, *made.parameters()], allow_unused=True)
+    reference_grads = torch.autograd.grad(
+        (_bit_by_bit(dist, torch.Size([2]), False) * weights).sum(),
+        [context, *made.parameters()],
+        allow_unused=True,
+    )
     for fast_grad, reference_grad in zip(fast_grads, reference_grads, strict=True):
         if reference_grad is None:
             assert fast_grad is None or not fast_grad.any()

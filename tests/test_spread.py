@@ -18,7 +18,9 @@ def place(env: POSpreadEnv, agents, landmarks, velocities=None) -> TensorDict:
     n = env.n_agents
     agents = torch.as_tensor(agents, dtype=torch.float32).reshape(-1, n, 2)
     landmarks = torch.as_tensor(landmarks, dtype=torch.float32).reshape(-1, n, 2)
-    velocities = torch.zeros_like(agents) if velocities is None else torch.as_tensor(velocities).reshape(-1, n, 2)
+    velocities = (
+        torch.zeros_like(agents) if velocities is None else torch.as_tensor(velocities).reshape(-1, n, 2)
+    )
     state = torch.cat([agents.flatten(1), velocities.float().flatten(1), landmarks.flatten(1)], -1)
     state = state.expand(env.batch_size[0], -1)
     return env.reset(TensorDict({keys.STATE: state}, env.batch_size), set_state=True)

@@ -12,7 +12,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs import TabularPOMDPEnv
-from torchrl_statebelief.planning import domains
+from torchrl_statebelief.pomdp import domains
 from torchrl_statebelief.transforms import ExactBelief, StateRequest
 
 
@@ -27,7 +27,8 @@ class DriftEnv(EnvBase):
         super().__init__(batch_size=torch.Size([num_envs]))
         self.state_key = state_key
         self.observation_spec = Composite(
-            {keys.OBSERVATION: Unbounded((num_envs, 1)), state_key: Unbounded((num_envs, 2))}, shape=(num_envs,)
+            {keys.OBSERVATION: Unbounded((num_envs, 1)), state_key: Unbounded((num_envs, 2))},
+            shape=(num_envs,),
         )
         self.action_spec = Categorical(2, shape=(num_envs,))
         self.reward_spec = Unbounded((num_envs, 1))
@@ -36,7 +37,8 @@ class DriftEnv(EnvBase):
 
     def _out(self) -> TensorDict:
         return TensorDict(
-            {keys.OBSERVATION: self._state[:, :1].round(), self.state_key: self._state.clone()}, self.batch_size
+            {keys.OBSERVATION: self._state[:, :1].round(), self.state_key: self._state.clone()},
+            self.batch_size,
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -160,10 +162,14 @@ def test_two_phase_semantics_along_a_rollout():
     request_step = phase == 0
     # request sub-steps: the base state does not move, never done, reward = -cost * request
     assert torch.equal(rollout["next", keys.STATE][request_step], rollout[keys.STATE][request_step])
-    assert torch.equal(rollout["next", keys.OBSERVATION][request_step], rollout[keys.OBSERVATION][request_step])
+    assert torch.equal(
+        rollout["next", keys.OBSERVATION][request_step], rollout[keys.OBSERVATION][request_step]
+    )
     assert not rollout["next", keys.DONE][request_step].any()
     requested = rollout[keys.REQUEST_STATE].bool() & request_step
-    assert torch.equal(rollout["next", keys.REWARD][request_step][:, 0], -1.0 * requested[request_step].float())
+    assert torch.equal(
+        rollout["next", keys.REWARD][request_step][:, 0], -1.0 * requested[request_step].float()
+    )
     # the revealed state is the true state exactly when requested, zeros otherwise
     flag = rollout["next", keys.STATE_REVEALED][..., 0]
     assert torch.equal(flag, requested)
@@ -202,7 +208,11 @@ def test_mixed_phases_step_the_base_env_only_where_phase_is_one():
     assert base._elapsed.tolist() == [1, 0, 1]
     assert base._state[1] == before[1]
     assert out[keys.PHASE][:, 0].tolist() == [0, 1, 0]
-    assert out[keys.REWARD][:, 0].tolist() == [-1.0, -1.0, -1.0]  # Tag's move cost, the request cost, move cost
+    assert out[keys.REWARD][:, 0].tolist() == [
+        -1.0,
+        -1.0,
+        -1.0,
+    ]  # Tag's move cost, the request cost, move cost
     assert out[keys.STATE_REVEALED][:, 0].tolist() == [False, True, False]
     assert out[keys.REVEALED_STATE][1] == before[1] and out[keys.STATE][1] == before[1]
     assert out[keys.STATE_BELIEF][1, before[1]] == 1.0
@@ -221,7 +231,9 @@ def test_random_partial_resets_keep_per_env_phases_right():
         td, td_next = env.step_and_maybe_reset(td)
         out = td["next"]
         acted = phase == 1
-        assert torch.equal(base._elapsed[~acted & ~out[keys.DONE][:, 0]], elapsed[~acted & ~out[keys.DONE][:, 0]])
+        assert torch.equal(
+            base._elapsed[~acted & ~out[keys.DONE][:, 0]], elapsed[~acted & ~out[keys.DONE][:, 0]]
+        )
         assert torch.equal(out[keys.STATE][~acted], state[~acted])
         assert torch.equal(out[keys.PHASE][:, 0], 1 - phase)
         assert not out[keys.DONE][~acted].any()
@@ -247,7 +259,7 @@ def test_joint_mode_reveals_the_next_state():
     assert (rollout["next", keys.REVEALED_STATE][~flag] == 0).all()
     base = pomdp.reward.float()[rollout[keys.STATE], rollout[keys.ACTION]]
     assert torch.equal(rollout["next", keys.REWARD][..., 0], base - cost * requested.float())
-    assert not (keys.PHASE in rollout.keys())
+    assert keys.PHASE not in rollout.keys()
 
 
 def test_joint_mode_composes_in_the_same_env():
@@ -287,7 +299,9 @@ def test_two_phase_must_be_last_in_its_env():
     env = TransformedEnv(TabularPOMDPEnv(pomdp, num_envs=2, seed=0))
     env.append_transform(StateRequest(1.0))
     env.append_transform(StepCounter())
-    with pytest.raises(RuntimeError, match=r"must be the last transform.*\['StepCounter'\].*auto_unwrap=False"):
+    with pytest.raises(
+        RuntimeError, match=r"must be the last transform.*\['StepCounter'\].*auto_unwrap=False"
+    ):
         env.rollout(2)
 
 
@@ -321,7 +335,11 @@ class StatelessWalk(EnvBase):
     def _step(self, tensordict):
         action = tensordict[keys.ACTION].float()
         state = tensordict[keys.STATE] + torch.stack([action, torch.ones_like(action)], -1)
-        out = {keys.OBSERVATION: state[..., :1].clone(), keys.STATE: state, keys.REWARD: state[..., :1].clone()}
+        out = {
+            keys.OBSERVATION: state[..., :1].clone(),
+            keys.STATE: state,
+            keys.REWARD: state[..., :1].clone(),
+        }
         out[keys.DONE] = torch.zeros(*tensordict.shape, 1, dtype=torch.bool)
         return TensorDict(out, batch_size=tensordict.shape)
 

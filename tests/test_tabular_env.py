@@ -11,7 +11,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs import TabularPOMDPEnv
-from torchrl_statebelief.planning import TabularPOMDP, domains
+from torchrl_statebelief.pomdp import TabularPOMDP, domains
 
 
 def random_pomdp(
@@ -28,7 +28,7 @@ def random_pomdp(
 
     def rows(*shape: int) -> np.ndarray:
         values = rng.random(shape) * (rng.random(shape) > sparsity)
-        values[..., 0] += (values.sum(-1) == 0)  # keep every row a distribution
+        values[..., 0] += values.sum(-1) == 0  # keep every row a distribution
         return values / values.sum(-1, keepdims=True)
 
     transition = rows(num_actions, num_states, num_states)
@@ -119,7 +119,10 @@ def _within(counts: torch.Tensor, probabilities: torch.Tensor, total: int) -> No
     """Empirical frequencies within 5 standard deviations of the model's probabilities."""
     frequencies = counts.double() / total
     sigma = (probabilities * (1 - probabilities) / total).sqrt()
-    assert bool(((frequencies - probabilities).abs() <= 5 * sigma + 1e-12).all()), (frequencies, probabilities)
+    assert bool(((frequencies - probabilities).abs() <= 5 * sigma + 1e-12).all()), (
+        frequencies,
+        probabilities,
+    )
     assert bool((counts[probabilities == 0] == 0).all()), "sampled an event of probability 0"
 
 
@@ -146,7 +149,11 @@ def test_sampling_follows_the_model():
     for s in range(4):
         rows = before == s
         if rows.sum() > 1000:
-            _within(torch.bincount(out[keys.STATE][rows], minlength=4), pomdp.transition[action, s], int(rows.sum()))
+            _within(
+                torch.bincount(out[keys.STATE][rows], minlength=4),
+                pomdp.transition[action, s],
+                int(rows.sum()),
+            )
             assert (out[keys.REWARD][rows] == float(pomdp.reward[s, action])).all()
     for s in range(4):
         rows = out[keys.STATE] == s

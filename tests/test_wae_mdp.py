@@ -1,4 +1,4 @@
-"""WAE-MDP components and WAEMDPLoss: gradient penalty, gradient routing, keys, n_critic, a short learning check."""
+"""WAE-MDP components and WAEMDPLoss: gradient penalty and routing, keys, n_critic, a short learning run."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from torchrl.envs import InitTracker, TransformedEnv
 from torchrl_statebelief.envs import TabularPOMDPEnv
 from torchrl_statebelief.modules import WAEMDP, LipschitzCritic
 from torchrl_statebelief.objectives import WAEMDPLoss, gradient_penalty
-from torchrl_statebelief.planning import TabularPOMDP
+from torchrl_statebelief.pomdp import TabularPOMDP
+
 
 @pytest.fixture
 def one_thread():
@@ -33,7 +34,11 @@ def _batch(n=12, state_dim=3, observation_dim=4, num_actions=2, *, init=True) ->
         "state": torch.randn(n, state_dim),
         "observation": torch.randn(n, observation_dim),
         "action": torch.randint(num_actions, (n,)),
-        "next": {"state": torch.randn(n, state_dim), "observation": torch.randn(n, observation_dim), "reward": torch.randn(n, 1)},
+        "next": {
+            "state": torch.randn(n, state_dim),
+            "observation": torch.randn(n, observation_dim),
+            "reward": torch.randn(n, 1),
+        },
     }
     if init:
         flags = torch.zeros(n, 1, dtype=torch.bool)
@@ -98,8 +103,10 @@ def test_transition_logit_clip_bounds_the_transitions_logits_only():
     clipped_logits = clipped.transition_distribution(z, action).logits(bits)
     assert raw_logits.min() > 20.0
     assert torch.allclose(clipped_logits, 2.0 * torch.tanh(raw_logits / 2.0))
-    assert torch.equal(raw.prior_distribution(torch.Size([3])).logits(bits),
-                       clipped.prior_distribution(torch.Size([3])).logits(bits))     # the prior stays raw
+    assert torch.equal(
+        raw.prior_distribution(torch.Size([3])).logits(bits),
+        clipped.prior_distribution(torch.Size([3])).logits(bits),
+    )  # the prior stays raw
 
 
 def test_tabular_indices_are_one_hot_encoded():
@@ -139,8 +146,16 @@ def test_loss_outputs_and_gradient_routing():
     # the minimiser's terms reach every WAE-MDP component and no critic
     WAEMDPLoss.minimizer_objective(out).backward(retain_graph=True)
     assert all(p.grad is None for p in critics)
-    for name in ("encoder", "transition", "prior", "reward_model", "state_decoder", "observation_decoder",
-                 "observation_variance", "latent_policy"):
+    for name in (
+        "encoder",
+        "transition",
+        "prior",
+        "reward_model",
+        "state_decoder",
+        "observation_decoder",
+        "observation_variance",
+        "latent_policy",
+    ):
         grads = [p.grad for p in getattr(wae, name).parameters()]
         assert any(g is not None and g.abs().sum() > 0 for g in grads), name
     for p in model:
@@ -155,7 +170,7 @@ def test_transition_likelihood_term_is_the_hard_codes_nll_of_every_pair():
     torch.manual_seed(0)
     wae = _wae(encoder_relaxation="straight_through")
     td = _batch()
-    assert "loss_transition_nll" not in WAEMDPLoss(wae, critic_hidden=(16,))(td).keys()     # off by default
+    assert "loss_transition_nll" not in WAEMDPLoss(wae, critic_hidden=(16,))(td).keys()  # off by default
     loss = WAEMDPLoss(wae, critic_hidden=(16,), transition_likelihood_coef=0.5)
     out = loss(td)
     assert set(loss.out_keys) == set(out.keys())
@@ -165,13 +180,17 @@ def test_transition_likelihood_term_is_the_hard_codes_nll_of_every_pair():
     first = td["is_init"].squeeze(-1)
     latents = torch.cat([z, wae.reset_latent(torch.Size([int(first.sum())]))])
     # the reset transition's action is the zero vector, not action 0
-    actions = torch.cat([torch.nn.functional.one_hot(td["action"], 2).float(), torch.zeros(int(first.sum()), 2)])
+    actions = torch.cat(
+        [torch.nn.functional.one_hot(td["action"], 2).float(), torch.zeros(int(first.sum()), 2)]
+    )
     targets = torch.cat([z_next[:, :-1], z[first][:, :-1]])
     expected = -wae.transition_distribution(latents, actions).log_prob_hard(targets).mean()
     assert torch.allclose(out["loss_transition_nll"], 0.5 * expected, atol=1e-5)
     # it is a minimiser term: P̄ and the encoder (through P̄'s context) get its gradient, no critic does
-    assert torch.allclose(WAEMDPLoss.minimizer_objective(out),
-                          sum(out[k] for k in (*WAEMDPLoss.MINIMIZER_KEYS, "loss_transition_nll")))
+    assert torch.allclose(
+        WAEMDPLoss.minimizer_objective(out),
+        sum(out[k] for k in (*WAEMDPLoss.MINIMIZER_KEYS, "loss_transition_nll")),
+    )
     out["loss_transition_nll"].backward()
     assert wae.transition.output_layer.weight.grad.abs().sum() > 0
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wae.encoder.parameters())
@@ -192,10 +211,15 @@ def test_logistic_encoder_draws_relaxed_bernoulli_bits():
     # P(sigmoid((x + L) / λ) > 1/2) = P(L > -x) = sigmoid(x)
     above = (z[:, :-1] > 0.5).float().mean(0)
     assert torch.allclose(above, torch.sigmoid(torch.tensor([0.0, 8.0, -8.0, 1.0])), atol=0.015)
-    assert not torch.equal(wae.encode(state, observation, hard=False), wae.encode(state, observation, hard=False))
+    assert not torch.equal(
+        wae.encode(state, observation, hard=False), wae.encode(state, observation, hard=False)
+    )
     assert torch.equal(wae.encode(state, observation, hard=True)[0, :-1], torch.tensor([0.0, 1.0, 0.0, 1.0]))
     deterministic = _wae()
-    assert torch.equal(deterministic.encode(state, observation, hard=False), deterministic.encode(state, observation, hard=False))
+    assert torch.equal(
+        deterministic.encode(state, observation, hard=False),
+        deterministic.encode(state, observation, hard=False),
+    )
     with pytest.raises(ValueError, match="encoder_relaxation"):
         _wae(encoder_relaxation="gumbel")
 
@@ -250,8 +274,10 @@ def test_steady_state_critic_sees_the_data_transition_and_the_latent_models_own(
     events, actions = wae.event_dim, wae.num_actions
     z = wae.encode(td["state"], td["observation"], hard=False)
     assert torch.allclose(encoded[:, :events], z[:, :-1])
-    assert torch.equal(encoded[:, events:events + actions], torch.nn.functional.one_hot(td["action"], actions).float())
-    relaxed_one_hot = generated[:, events:events + actions]  # a ~ latent policy: a point of the simplex
+    assert torch.equal(
+        encoded[:, events : events + actions], torch.nn.functional.one_hot(td["action"], actions).float()
+    )
+    relaxed_one_hot = generated[:, events : events + actions]  # a ~ latent policy: a point of the simplex
     assert torch.allclose(relaxed_one_hot.sum(-1), torch.ones(len(td))) and (relaxed_one_hot >= 0).all()
     for x in (encoded, generated):  # the next latent states are relaxed samples in (0, 1)
         assert ((x[:, -events:] > 0) & (x[:, -events:] < 1)).all()
@@ -333,8 +359,11 @@ def test_n_critic_schedule():
 @pytest.mark.parametrize("relaxation", ["sigmoid", "logistic", "straight_through"])
 @pytest.mark.parametrize("over_transitions", [True, False])
 def test_critic_loss_equals_the_full_forwards_critic_terms(relaxation, over_transitions):
-    loss = WAEMDPLoss(_wae(encoder_relaxation=relaxation), critic_hidden=(8,),
-                      steady_state_over_transitions=over_transitions)
+    loss = WAEMDPLoss(
+        _wae(encoder_relaxation=relaxation),
+        critic_hidden=(8,),
+        steady_state_over_transitions=over_transitions,
+    )
     td = _batch()
     with torch.random.fork_rng():
         full = loss(td)
@@ -344,13 +373,20 @@ def test_critic_loss_equals_the_full_forwards_critic_terms(relaxation, over_tran
         p.grad = None
     only = loss.critic_loss(td)
     only["loss_critic"].backward()
-    assert set(only.keys()) == {"loss_critic", "wasserstein_steady_state", "wasserstein_transition",
-                                "wasserstein_observation", "gradient_penalty", "observation_std", "latent_bits_used"}
+    assert set(only.keys()) == {
+        "loss_critic",
+        "wasserstein_steady_state",
+        "wasserstein_transition",
+        "wasserstein_observation",
+        "gradient_penalty",
+        "observation_std",
+        "latent_bits_used",
+    }
     for key in only.keys():
         torch.testing.assert_close(only[key], full[key], rtol=1e-6, atol=1e-6)
-    for p, expected in zip(loss.maximizer_parameters(), full_grads):
+    for p, expected in zip(loss.maximizer_parameters(), full_grads, strict=True):
         torch.testing.assert_close(p.grad, expected, rtol=1e-6, atol=1e-6)
-    assert all(p.grad is None for p in loss.minimizer_parameters())   # no graph through the model
+    assert all(p.grad is None for p in loss.minimizer_parameters())  # no graph through the model
     assert not any(k in only.keys() for k in WAEMDPLoss.MINIMIZER_KEYS)
 
 
@@ -359,7 +395,11 @@ def test_keys_are_configurable_and_missing_keys_are_named():
     td = _batch()
     with pytest.raises(KeyError, match="is_init"):
         loss(td.exclude("is_init"))
-    assert torch.isfinite(WAEMDPLoss(_wae(), critic_hidden=(8,), initial_transitions=False)(td.exclude("is_init"))["loss_transition"])
+    assert torch.isfinite(
+        WAEMDPLoss(_wae(), critic_hidden=(8,), initial_transitions=False)(td.exclude("is_init"))[
+            "loss_transition"
+        ]
+    )
     renamed = td.rename_key_("observation", "obs").rename_key_(("next", "observation"), ("next", "obs"))
     with pytest.raises(KeyError) as info:
         loss(renamed)
@@ -390,11 +430,15 @@ def _toy_env(num_envs: int) -> TransformedEnv:
     reward = torch.zeros(4, 2)
     reward[3] = 1.0
     pomdp = TabularPOMDP(transition, observation, reward, 0.9, torch.full((4,), 0.25))
-    env = TabularPOMDPEnv(pomdp, num_envs=num_envs, state_format="one_hot", observation_format="one_hot", max_steps=10, seed=0)
+    env = TabularPOMDPEnv(
+        pomdp, num_envs=num_envs, state_format="one_hot", observation_format="one_hot", max_steps=10, seed=0
+    )
     return TransformedEnv(env, InitTracker())
 
 
-@pytest.mark.parametrize("iterations", [pytest.param(300, id="fast"), pytest.param(1500, marks=pytest.mark.slow, id="slow")])
+@pytest.mark.parametrize(
+    "iterations", [pytest.param(300, id="fast"), pytest.param(1500, marks=pytest.mark.slow, id="slow")]
+)
 def test_wae_mdp_learns_reconstruction_and_reward(iterations, one_thread):
     torch.manual_seed(0)
     env = _toy_env(64)

@@ -18,11 +18,11 @@ from torch import Tensor, nn
 from torch.distributions import Independent, Normal
 
 from torchrl_statebelief.modules import AutoregressiveRelaxedBernoulli, BeliefUpdater
-from torchrl_statebelief.modules.wae_mdp import as_one_hot
+from torchrl_statebelief.modules.common import EMPTY_SHAPE, as_one_hot
 
 
 def all_bits(d: int) -> Tensor:
-    """Every binary vector of length ``d``, ``[2^d, d]``, in ``itertools.product`` order (first bit slowest)."""
+    """Every binary vector of length ``d``, ``[2^d, d]``, in ``itertools.product`` order (bit 0 slowest)."""
     return torch.tensor(list(itertools.product([0.0, 1.0], repeat=d)))
 
 
@@ -73,7 +73,9 @@ class FixedLatentModel(nn.Module):
         self.event_dim, self.latent_dim, self.num_actions, self.observation_dim = d, d + 1, num_actions, d
         self.sigma = sigma
         torch.manual_seed(seed)
-        self.made = AutoregressiveRelaxedBernoulli(d, d + 1 + num_actions, hidden=hidden, temperature=temperature)
+        self.made = AutoregressiveRelaxedBernoulli(
+            d, d + 1 + num_actions, hidden=hidden, temperature=temperature
+        )
         self._fit(transition, initial, fit_steps)
         for p in self.made.parameters():
             p.requires_grad_(False)
@@ -85,7 +87,7 @@ class FixedLatentModel(nn.Module):
     def with_reset_bit(self, bits: Tensor, reset: float = 0.0) -> Tensor:
         return torch.cat([bits, torch.full_like(bits[..., :1], float(reset))], -1)
 
-    def reset_latent(self, batch_shape=torch.Size(), *, device=None, dtype=None) -> Tensor:
+    def reset_latent(self, batch_shape=EMPTY_SHAPE, *, device=None, dtype=None) -> Tensor:
         z = torch.zeros(*batch_shape, self.latent_dim, dtype=dtype or torch.float32)
         z[..., -1] = 1.0
         return z
@@ -139,14 +141,19 @@ class FixedLatentModel(nn.Module):
 
     @torch.no_grad()
     def sample_episodes(self, num_envs: int, steps: int, generator: torch.Generator | None = None):
-        """Hard latent trajectories, observations ``[B, T+1, d]``, actions ``[B, T]``, exact beliefs ``[B, T+1, 2^d]``."""
+        """Trajectories: observations ``[B, T+1, d]``, actions ``[B, T]``, beliefs ``[B, T+1, 2^d]``.
+
+        The beliefs are exact.
+        """
         transition, initial = self.hard_tables()
         bits = all_bits(self.event_dim)
         state = torch.multinomial(initial.expand(num_envs, -1), 1, generator=generator).squeeze(-1)
         observations, actions, beliefs = [], [], []
 
         def observe(s: Tensor) -> Tensor:
-            return 2.0 * bits[s] - 1.0 + self.sigma * torch.randn(num_envs, self.event_dim, generator=generator)
+            return (
+                2.0 * bits[s] - 1.0 + self.sigma * torch.randn(num_envs, self.event_dim, generator=generator)
+            )
 
         o = observe(state)
         belief = initial * self.likelihood(o)
@@ -199,7 +206,9 @@ def rollout_tensordict(updater: BeliefUpdater, observations: Tensor, actions: Te
 def belief_tv(updater: BeliefUpdater, betas: Tensor, exact: Tensor) -> Tensor:
     """Total variation between the zero-temperature ``b̄(β)`` (enumerated) and the exact beliefs, per row."""
     bits = all_bits(updater.event_dim)
-    learned = updater.belief(betas).log_prob_hard(bits.reshape(len(bits), *([1] * (betas.ndim - 1)), -1)).exp()
+    learned = (
+        updater.belief(betas).log_prob_hard(bits.reshape(len(bits), *([1] * (betas.ndim - 1)), -1)).exp()
+    )
     learned = learned.movedim(0, -1)
     return 0.5 * (learned - exact).abs().sum(-1)
 
@@ -229,8 +238,13 @@ def train_belief_on_latent_model(
     torch.manual_seed(seed)
     d = model.event_dim
     updater = BeliefUpdater(
-        model.observation_dim, model.num_actions, d, sub_belief_dim=sub_belief_dim, hidden=hidden,
-        made_hidden=made_hidden, temperature=belief_temperature,
+        model.observation_dim,
+        model.num_actions,
+        d,
+        sub_belief_dim=sub_belief_dim,
+        hidden=hidden,
+        made_hidden=made_hidden,
+        temperature=belief_temperature,
     )
     loss = BeliefLoss(updater, model, reward_coef=0.0, transition_coef=0.0, num_previous_samples=16)
     optimizer = torch.optim.Adam(updater.parameters(), lr=lr)
@@ -255,5 +269,11 @@ def train_belief_on_latent_model(
         optimizer.step()
         kl = out["belief_kl"].item()
     by_step = tv()
-    return {"tv": by_step.mean().item(), "tv_by_step": by_step.tolist(), "tv_untrained": untrained,
-            "tv_prior": tv_prior, "belief_kl": kl, "updater": updater}
+    return {
+        "tv": by_step.mean().item(),
+        "tv_by_step": by_step.tolist(),
+        "tv_untrained": untrained,
+        "tv_prior": tv_prior,
+        "belief_kl": kl,
+        "updater": updater,
+    }

@@ -37,6 +37,8 @@ TERMINATED = "terminated"
 TRUNCATED = "truncated"
 IS_INIT = "is_init"
 """Written by TorchRL's ``InitTracker``; recurrent modules reset their hidden state on it."""
+PADDING_MASK = ("collector", "mask")
+"""Validity mask of padded episode batches: ``True`` on real steps, ``False`` on padding (TorchRL's name)."""
 
 AGENTS = "agents"
 """The group of per-agent entries in multi-agent envs."""

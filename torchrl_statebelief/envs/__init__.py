@@ -2,7 +2,7 @@
 
 Examples:
     >>> from torchrl_statebelief.envs import TabularPOMDPEnv
-    >>> from torchrl_statebelief.planning import domains
+    >>> from torchrl_statebelief.pomdp import domains
     >>> env = TabularPOMDPEnv(domains.tag(), num_envs=2, seed=0)
     >>> env.reset()["state"].shape
     torch.Size([2])

@@ -67,8 +67,8 @@ def make_mpe2_spread(
 ) -> PettingZooWrapper:
     """MPE's Simple Spread (``mpe2``) as a TorchRL env with the global ``"state"``.
 
-    The newest scenario version ``mpe2`` ships is used: ``simple_spread_v4`` (``mpe2`` ≥ 1.2; success on the final
-    cycle ends the episode as a termination, not a truncation), else ``simple_spread_v3``.
+    The newest scenario version ``mpe2`` ships is used: ``simple_spread_v4`` (``mpe2`` ≥ 1.2; success on the
+    final cycle ends the episode as a termination, not a truncation), else ``simple_spread_v3``.
 
     Keyword Args:
         n_agents: ``N``, the number of agents and landmarks. Defaults to 3.
@@ -128,7 +128,7 @@ def make_mpe2_spread(
 
 
 def _newest_module(package: ModuleType, names: tuple[str, ...]) -> ModuleType:
-    """The first of ``package``'s submodules ``names`` that it has (a missing dependency inside one still raises)."""
+    """The first of ``package``'s submodules ``names`` it has (a missing dependency inside one raises)."""
     for name in names:
         if hasattr(package, name):
             return getattr(package, name)
@@ -137,8 +137,10 @@ def _newest_module(package: ModuleType, names: tuple[str, ...]) -> ModuleType:
         except ModuleNotFoundError as error:
             if error.name not in (package.__name__, f"{package.__name__}.{name}"):
                 raise
-    raise ImportError(f"{package.__name__} {getattr(package, '__version__', '')} has none of {list(names)}; "
-                      f"install a release that does: {MPE_INSTALL_HINT}.")
+    raise ImportError(
+        f"{package.__name__} {getattr(package, '__version__', '')} has none of {list(names)}; "
+        f"install a release that does: {MPE_INSTALL_HINT}."
+    )
 
 
 def _sc2_path() -> Path:

@@ -172,7 +172,9 @@ class CheckersEnv(GeneratorEnvBase):
                 keys.OBSERVATION: Bounded(
                     0.0, 1.0, shape=(*batch, n, self.OBSERVATION_SIZE), dtype=torch.float32, device=device
                 ),
-                "action_mask": Categorical(2, shape=(*batch, n, self.NUM_ACTIONS), dtype=torch.bool, device=device),
+                "action_mask": Categorical(
+                    2, shape=(*batch, n, self.NUM_ACTIONS), dtype=torch.bool, device=device
+                ),
             },
             shape=(*batch, n),
             device=device,
@@ -180,7 +182,9 @@ class CheckersEnv(GeneratorEnvBase):
         self.observation_spec = Composite(
             {
                 keys.AGENTS: agents,
-                keys.STATE: Bounded(0.0, 1.0, shape=(*batch, self.STATE_SIZE), dtype=torch.float32, device=device),
+                keys.STATE: Bounded(
+                    0.0, 1.0, shape=(*batch, self.STATE_SIZE), dtype=torch.float32, device=device
+                ),
             },
             shape=batch,
             device=device,
@@ -217,7 +221,9 @@ class CheckersEnv(GeneratorEnvBase):
         cells = padded[envs, rows[..., :, None], cols[..., None, :]]  # [B, 2, 3, 3, 3]: apple, lemon, wall
         offset = self._pos.flip(1) - self._pos  # where the other agent stands, relative to me: [B, 2, 2]
         delta = window - 1
-        other = (offset[..., 0, None, None] == delta[:, None]) & (offset[..., 1, None, None] == delta[None, :])
+        other = (offset[..., 0, None, None] == delta[:, None]) & (
+            offset[..., 1, None, None] == delta[None, :]
+        )
         cells = torch.cat([cells[..., :2], other.unsqueeze(-1).to(torch.float32), cells[..., 2:]], dim=-1)
         return torch.cat([cells.flatten(2), self._normalised_positions()], dim=-1)
 
@@ -317,4 +323,7 @@ class CheckersEnv(GeneratorEnvBase):
         return out
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(num_envs={self.batch_size[0]}, max_steps={self.max_steps}, device={self.device})"
+        return (
+            f"{type(self).__name__}(num_envs={self.batch_size[0]}, max_steps={self.max_steps}, "
+            f"device={self.device})"
+        )

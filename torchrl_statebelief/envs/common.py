@@ -38,7 +38,7 @@ class GeneratorEnvBase(EnvBase):
             self._generator.manual_seed(int(seed))
 
     def _seed_generator(self, seed: int | None) -> None:
-        """``set_seed(seed)``; ``None`` seeds from torch's global generator (reproducible under ``torch.manual_seed``)."""
+        """``set_seed(seed)``; ``None`` seeds from torch's global generator (so ``manual_seed`` fixes it)."""
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
@@ -56,16 +56,25 @@ def done_spec(batch: torch.Size, device: torch.device) -> Composite:
 
 def team_reward_spec(batch: torch.Size, device: torch.device) -> Composite:
     """The shared reward at the root, float32 ``[*B, 1]``."""
-    return Composite({keys.REWARD: Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)},
-                     shape=batch, device=device)
+    return Composite(
+        {keys.REWARD: Unbounded(shape=(*batch, 1), dtype=torch.float32, device=device)},
+        shape=batch,
+        device=device,
+    )
 
 
-def agent_action_spec(num_actions: int, num_agents: int, batch: torch.Size, device: torch.device) -> Composite:
+def agent_action_spec(
+    num_actions: int, num_agents: int, batch: torch.Size, device: torch.device
+) -> Composite:
     """``("agents", "action")``: ``Categorical(num_actions)``, int64 ``[*B, num_agents]``."""
     return Composite(
         {
             keys.AGENTS: Composite(
-                {keys.ACTION: Categorical(num_actions, shape=(*batch, num_agents), dtype=torch.int64, device=device)},
+                {
+                    keys.ACTION: Categorical(
+                        num_actions, shape=(*batch, num_agents), dtype=torch.int64, device=device
+                    )
+                },
                 shape=(*batch, num_agents),
                 device=device,
             )

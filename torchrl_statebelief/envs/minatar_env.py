@@ -1,7 +1,6 @@
 """POMinAtar: a partially observable MinAtar SpaceInvaders with the full MinAtar state (extra ``minatar``).
 
-The thesis's POMinAtar SpaceInvaders (§5.5, FACTS.md "POPGym and MinAtar") hides what a single
-MinAtar frame gives away:
+The thesis's POMinAtar SpaceInvaders ([Thesis §5.5]) hides what a single [MinAtar] frame gives away:
 
 * the two alien-direction channels (``alien_left``, ``alien_right``) are dropped, so the direction
   of the swarm must be remembered;
@@ -17,7 +16,7 @@ alien_right, friendly_bullet, enemy_bullet) flattened to 600 floats. Flattening 
 rows 0–3 × columns 2–7 of the screen (the block where a wave spawns) is shown with probability
 ``alien_keep_prob`` = 0.8 and each enemy bullet with probability ``enemy_bullet_keep_prob`` = 2/3,
 independently; alien cells outside that block, the cannon and friendly bullets are always shown.
-This is FACTS.md's description read literally (the authors' code was not available to check
+This is the thesis's description ([Thesis §5.5]) read literally (the authors' code was not available to check
 whether the block moves with the swarm); ``alien_noise_rows`` / ``alien_noise_columns`` change it.
 The masks are drawn from the env's own generator (seeded with the env), not from MinAtar's.
 
@@ -65,7 +64,7 @@ def space_invaders_observation(
     alien_mask: np.ndarray | None = None,
     enemy_bullet_mask: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The POMinAtar frame ``(cannon, alien, bullet)`` ``[10, 10, 3]`` of a full MinAtar state ``[10, 10, 6]``.
+    """The POMinAtar frame ``(cannon, alien, bullet)`` ``[10, 10, 3]`` of a MinAtar state ``[10, 10, 6]``.
 
     Args:
         state: a SpaceInvaders state (bool or float), channels as :data:`SPACE_INVADERS_CHANNELS`.
@@ -126,18 +125,28 @@ class POMinAtarEnv(PrivilegedGymEnv):
         device: torch.device | str = "cpu",
     ) -> None:
         import_minatar()
-        for name, p in [("alien_keep_prob", alien_keep_prob), ("enemy_bullet_keep_prob", enemy_bullet_keep_prob),
-                        ("sticky_action_prob", sticky_action_prob)]:
+        for name, p in [
+            ("alien_keep_prob", alien_keep_prob),
+            ("enemy_bullet_keep_prob", enemy_bullet_keep_prob),
+            ("sticky_action_prob", sticky_action_prob),
+        ]:
             if not 0.0 <= float(p) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {p!r}.")
-        for name, (lo, hi) in [("alien_noise_rows", alien_noise_rows), ("alien_noise_columns", alien_noise_columns)]:
+        for name, (lo, hi) in [
+            ("alien_noise_rows", alien_noise_rows),
+            ("alien_noise_columns", alien_noise_columns),
+        ]:
             if not 0 <= int(lo) <= int(hi) < _GRID:
-                raise ValueError(f"{name} must be (first, last) with 0 <= first <= last < {_GRID}, got {(lo, hi)!r}.")
+                raise ValueError(
+                    f"{name} must be (first, last) with 0 <= first <= last < {_GRID}, got {(lo, hi)!r}."
+                )
         self.noisy = bool(noisy)
         self.alien_keep_prob = float(alien_keep_prob)
         self.enemy_bullet_keep_prob = float(enemy_bullet_keep_prob)
         block = np.zeros((_GRID, _GRID), bool)
-        block[alien_noise_rows[0] : alien_noise_rows[1] + 1, alien_noise_columns[0] : alien_noise_columns[1] + 1] = True
+        block[
+            alien_noise_rows[0] : alien_noise_rows[1] + 1, alien_noise_columns[0] : alien_noise_columns[1] + 1
+        ] = True
         self._noise_block = block
         self.sticky_action_prob = float(sticky_action_prob)
         self.difficulty_ramping = bool(difficulty_ramping)
@@ -173,7 +182,7 @@ class POMinAtarEnv(PrivilegedGymEnv):
         )
 
     def masks(self) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
-        """One draw of ``(alien_mask, enemy_bullet_mask)`` ``[10, 10]`` bool (``(None, None)`` without noise)."""
+        """A draw of ``(alien_mask, enemy_bullet_mask)`` ``[10, 10]``; ``(None, None)`` if not noisy."""
         if not self.noisy:
             return None, None
         alien = ~self._noise_block | (self._noise_rng.random((_GRID, _GRID)) < self.alien_keep_prob)
@@ -187,4 +196,7 @@ class POMinAtarEnv(PrivilegedGymEnv):
         return frame.reshape(-1), state.astype(np.float32).reshape(-1)
 
     def __repr__(self) -> str:
-        return f"POMinAtarEnv(num_envs={self.num_envs}, noisy={self.noisy}, max_episode_steps={self.max_episode_steps})"
+        return (
+            f"POMinAtarEnv(num_envs={self.num_envs}, noisy={self.noisy}, "
+            f"max_episode_steps={self.max_episode_steps})"
+        )

@@ -47,10 +47,11 @@ __all__ = ["POPGymEnv", "available_popgym_envs", "import_popgym", "register_popg
 def import_popgym() -> Any:
     """``import popgym.envs``, or an ImportError that says how to install it."""
     try:
-        import popgym.envs  # noqa: F401
+        import popgym.envs
     except ImportError as error:
         raise ImportError(
-            'POPGymEnv needs the popgym package: pip install "torchrl_statebelief[popgym]" (or pip install popgym).'
+            'POPGymEnv needs the popgym package: pip install "torchrl_statebelief[popgym]" '
+            "(or pip install popgym)."
         ) from error
     import popgym
 
@@ -159,7 +160,9 @@ class POPGymEnv(PrivilegedGymEnv):
         factory = _factory(name)
         probe = factory()
         if not isinstance(probe.action_space, spaces.Discrete):
-            raise ValueError(f"POPGym env {name!r} has action space {probe.action_space}; only Discrete is supported.")
+            raise ValueError(
+                f"POPGym env {name!r} has action space {probe.action_space}; only Discrete is supported."
+            )
         self.name = name
         self._factory_fn = factory
         self._observation_space = probe.observation_space
@@ -179,8 +182,12 @@ class POPGymEnv(PrivilegedGymEnv):
         return self._factory_fn()
 
     def _features(self, env: Any, observation: Any) -> tuple[np.ndarray, np.ndarray]:
-        return space_features(self._observation_space, observation), space_features(self._state_space, env.get_state())
+        return space_features(self._observation_space, observation), space_features(
+            self._state_space, env.get_state()
+        )
 
     def __repr__(self) -> str:
-        return f"POPGymEnv({self.name!r}, num_envs={self.num_envs}, observation_dim={self.observation_dim}, " \
-               f"state_dim={self.state_dim}, num_actions={self.num_actions})"
+        return (
+            f"POPGymEnv({self.name!r}, num_envs={self.num_envs}, observation_dim={self.observation_dim}, "
+            f"state_dim={self.state_dim}, num_actions={self.num_actions})"
+        )

@@ -11,9 +11,10 @@ take 15–50 µs a step; TorchRL's per-env wrappers cost more than that in tenso
 ``SerialEnv`` adds it once per sub-env and ``ParallelEnv`` adds process hops, which on one busy
 core cost more than the envs themselves. One loop that fills numpy arrays and makes one
 tensordict per batched step keeps the adapter's overhead well below the cost of WBU's updates.
-``GymEnv`` would also rename a dict entry ``"state"`` to ``"observation"`` (FACTS.md); here the two
-keys are built explicitly. Subclasses say how to build one copy and how to read its observation
-and state; everything else (specs, partial resets, seeding, time limit) lives here.
+``GymEnv`` would also rename a dict entry ``"state"`` to ``"observation"``
+([TorchRL: torchrl/envs/gym_like.py]); here the two keys are built explicitly. Subclasses say how to
+build one copy and how to read its observation and state; everything else (specs, partial resets,
+seeding, time limit) lives here.
 
 Seeding: :meth:`~torchrl.envs.EnvBase.set_seed` (or ``seed=``) gives copy ``i`` the seed
 ``seed + i`` at its next reset; later resets continue each copy's own generator.
@@ -149,11 +150,17 @@ class PrivilegedGymEnv(EnvBase):
         seed: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
-        for name, value in [("num_actions", num_actions), ("observation_dim", observation_dim),
-                            ("state_dim", state_dim), ("num_envs", num_envs)]:
+        for name, value in [
+            ("num_actions", num_actions),
+            ("observation_dim", observation_dim),
+            ("state_dim", state_dim),
+            ("num_envs", num_envs),
+        ]:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}.")
-        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or int(max_episode_steps) < 1):
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool) or int(max_episode_steps) < 1
+        ):
             raise ValueError(f"max_episode_steps must be a positive int or None, got {max_episode_steps!r}.")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.num_actions = num_actions
@@ -169,7 +176,9 @@ class PrivilegedGymEnv(EnvBase):
         batch = self.batch_size
         self.observation_spec = Composite(
             {
-                keys.OBSERVATION: Unbounded(shape=(*batch, observation_dim), dtype=torch.float32, device=self.device),
+                keys.OBSERVATION: Unbounded(
+                    shape=(*batch, observation_dim), dtype=torch.float32, device=self.device
+                ),
                 keys.STATE: Unbounded(shape=(*batch, state_dim), dtype=torch.float32, device=self.device),
             },
             shape=batch,
@@ -224,19 +233,27 @@ class PrivilegedGymEnv(EnvBase):
             self._elapsed[i] = 0
             self._record(i, observation)
         false = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        return self._tensordict(**{keys.DONE: false, keys.TERMINATED: false.clone(), keys.TRUNCATED: false.clone()})
+        return self._tensordict(
+            **{keys.DONE: false, keys.TERMINATED: false.clone(), keys.TRUNCATED: false.clone()}
+        )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(keys.ACTION).reshape(self.num_envs).to(torch.int64).cpu().numpy()
         mask = tensordict.get("_step", None)
-        rows = range(self.num_envs) if mask is None else mask.reshape(self.num_envs).nonzero().squeeze(-1).tolist()
+        rows = (
+            range(self.num_envs)
+            if mask is None
+            else mask.reshape(self.num_envs).nonzero().squeeze(-1).tolist()
+        )
         reward = np.zeros(self.num_envs, np.float32)
         terminated = np.zeros(self.num_envs, bool)
         truncated = np.zeros(self.num_envs, bool)
         for i in rows:
             a = int(action[i])
             if not 0 <= a < self.num_actions:
-                raise ValueError(f"{type(self).__name__}: action {a} of env {i} is outside [0, {self.num_actions}).")
+                raise ValueError(
+                    f"{type(self).__name__}: action {a} of env {i} is outside [0, {self.num_actions})."
+                )
             observation, r, term, trunc, _ = self._envs[i].step(a)
             self._elapsed[i] += 1
             if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:

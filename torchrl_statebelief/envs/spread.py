@@ -149,7 +149,9 @@ class POSpreadEnv(GeneratorEnvBase):
         self.world_half_width = math.sqrt(n / 3)
         self.observation_size = 4 + 3 * self.n_landmarks + 3 * (n - 1)
         self.state_size = 4 * n + 2 * self.n_landmarks
-        others = torch.tensor([[j for j in range(n) if j != i] for i in range(n)], dtype=torch.int64, device=device)
+        others = torch.tensor(
+            [[j for j in range(n) if j != i] for i in range(n)], dtype=torch.int64, device=device
+        )
         self.register_buffer("_others", others)
         self.register_buffer("_moves", torch.tensor(self.MOVES, dtype=torch.float32, device=device))
         self.register_buffer("_pos", torch.zeros(num_envs, n, 2, device=device))
@@ -176,7 +178,9 @@ class POSpreadEnv(GeneratorEnvBase):
                 keys.OBSERVATION: Unbounded(
                     shape=(*batch, n, self.observation_size), dtype=torch.float32, device=device
                 ),
-                "action_mask": Categorical(2, shape=(*batch, n, self.NUM_ACTIONS), dtype=torch.bool, device=device),
+                "action_mask": Categorical(
+                    2, shape=(*batch, n, self.NUM_ACTIONS), dtype=torch.bool, device=device
+                ),
             },
             shape=(*batch, n),
             device=device,
@@ -238,7 +242,9 @@ class POSpreadEnv(GeneratorEnvBase):
         agents = TensorDict(
             {
                 keys.OBSERVATION: self._observation(),
-                "action_mask": torch.ones(num_envs, n, self.NUM_ACTIONS, dtype=torch.bool, device=self.device),
+                "action_mask": torch.ones(
+                    num_envs, n, self.NUM_ACTIONS, dtype=torch.bool, device=self.device
+                ),
             },
             batch_size=(num_envs, n),
             device=self.device,
@@ -270,13 +276,17 @@ class POSpreadEnv(GeneratorEnvBase):
             if kwargs.get("set_state") and tensordict is not None:
                 state = tensordict.get(keys.STATE, None)
             if state is None:
-                uniform = torch.rand(count, n + self.n_landmarks, 2, generator=self._generator, device=self.device)
+                uniform = torch.rand(
+                    count, n + self.n_landmarks, 2, generator=self._generator, device=self.device
+                )
                 positions = (2 * uniform - 1) * w
                 self._pos[rows] = positions[:, :n]
                 self._vel[rows] = 0.0
                 self._landmarks[rows] = positions[:, n:]
             else:
-                state = state.to(device=self.device, dtype=torch.float32).reshape(num_envs, self.state_size)[rows]
+                state = state.to(device=self.device, dtype=torch.float32).reshape(num_envs, self.state_size)[
+                    rows
+                ]
                 self._pos[rows] = state[:, : 2 * n].reshape(count, n, 2)
                 self._vel[rows] = state[:, 2 * n : 4 * n].reshape(count, n, 2)
                 self._landmarks[rows] = state[:, 4 * n :].reshape(count, self.n_landmarks, 2)

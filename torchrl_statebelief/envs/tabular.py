@@ -1,7 +1,7 @@
 """A batched TorchRL environment that samples a tabular POMDP and exposes its privileged state.
 
 :class:`TabularPOMDPEnv` turns any model with the interface of
-:class:`~torchrl_statebelief.planning.TabularPOMDP` (``transition[a, s, s']``,
+:class:`~torchrl_statebelief.pomdp.TabularPOMDP` (``transition[a, s, s']``,
 ``observation[a, s', o]``, ``reward[s, a]``, ``initial_belief[s]``, ``terminal[s]``) into an
 :class:`~torchrl.envs.EnvBase` with ``batch_size=[num_envs]``. Every step is vectorised over
 the batch in torch: the next states are drawn with :func:`torch.multinomial` from the rows
@@ -23,7 +23,7 @@ protocol of the published POMDP benchmarks, where the agent starts from ``b0`` w
 observation. ``num_observations`` never changes.
 
 The env depends only on the model's tensors (duck typing): it imports nothing from
-``torchrl_statebelief.planning``.
+:mod:`torchrl_statebelief.pomdp` at run time.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.envs.common import GeneratorEnvBase, done_spec
 
 if TYPE_CHECKING:
-    from torchrl_statebelief.planning import TabularPOMDP
+    from torchrl_statebelief.pomdp import TabularPOMDP
 
 __all__ = ["TabularPOMDPEnv"]
 
@@ -49,7 +49,7 @@ class TabularPOMDPEnv(GeneratorEnvBase):
     """Samples a tabular POMDP, ``num_envs`` episodes at a time, with the privileged ``"state"``.
 
     Args:
-        pomdp: the model, e.g. a :class:`~torchrl_statebelief.planning.TabularPOMDP`
+        pomdp: the model, e.g. a :class:`~torchrl_statebelief.pomdp.TabularPOMDP`
             (anything with ``transition``, ``observation``, ``reward``, ``initial_belief``,
             ``terminal`` tensors and ``num_states`` / ``num_actions`` / ``num_observations``).
 
@@ -79,7 +79,7 @@ class TabularPOMDPEnv(GeneratorEnvBase):
     Examples:
         >>> import torch
         >>> from torchrl.envs.utils import check_env_specs
-        >>> from torchrl_statebelief.planning import TabularPOMDP
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> T = torch.tensor([[[0.0, 1.0], [1.0, 0.0]]])          # one action: swap the state
         >>> O = torch.eye(2)[None]                                  # the observation is the state
         >>> pomdp = TabularPOMDP(T, O, [[1.0], [-1.0]], 0.9, [1.0, 0.0])
@@ -110,7 +110,9 @@ class TabularPOMDPEnv(GeneratorEnvBase):
             raise ValueError(f"observation_format must be one of {_FORMATS}, got {observation_format!r}.")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}.")
-        if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
+        if max_steps is not None and (
+            isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1
+        ):
             raise ValueError(f"max_steps must be None or a positive integer, got {max_steps!r}.")
         num_observations = int(pomdp.num_observations)
         if reset_observation != "sample":
@@ -138,7 +140,9 @@ class TabularPOMDPEnv(GeneratorEnvBase):
         self.register_buffer("_observation", torch.as_tensor(pomdp.observation, **as64).clone())
         self.register_buffer("_reward", torch.as_tensor(pomdp.reward, **as64).to(torch.float32))
         self.register_buffer("_initial_belief", torch.as_tensor(pomdp.initial_belief, **as64).clone())
-        self.register_buffer("_terminal", torch.as_tensor(pomdp.terminal, dtype=torch.bool, device=device).clone())
+        self.register_buffer(
+            "_terminal", torch.as_tensor(pomdp.terminal, dtype=torch.bool, device=device).clone()
+        )
         self.register_buffer("_state", torch.zeros(num_envs, dtype=torch.int64, device=device))
         self.register_buffer("_last_observation", torch.zeros(num_envs, dtype=torch.int64, device=device))
         self.register_buffer("_elapsed", torch.zeros(num_envs, dtype=torch.int64, device=device))
@@ -172,10 +176,14 @@ class TabularPOMDPEnv(GeneratorEnvBase):
             return index.clone()
         return torch.nn.functional.one_hot(index, n).to(torch.float32)
 
-    def _observation_td(self, done: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor) -> TensorDict:
+    def _observation_td(
+        self, done: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor
+    ) -> TensorDict:
         return TensorDict(
             {
-                keys.OBSERVATION: self._format(self._last_observation, self.num_observations, self.observation_format),
+                keys.OBSERVATION: self._format(
+                    self._last_observation, self.num_observations, self.observation_format
+                ),
                 keys.STATE: self._format(self._state, self.num_states, self.state_format),
                 keys.DONE: done,
                 keys.TERMINATED: terminated,

@@ -44,11 +44,9 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.keys import PADDING_MASK
 
 __all__ = ["PADDING_MASK", "EpisodeAssembler", "EpisodeLayout", "EpisodeReplayBuffer", "episode_statistics"]
-
-PADDING_MASK = ("collector", "mask")
-"""Where sampled batches carry the validity mask ``[batch, T]`` (``True`` = a real step)."""
 
 _OBS, _ACT, _TRANS, _LEN = "obs", "act", "trans", "length"
 

@@ -4,7 +4,7 @@ The sub-belief is updated by a feed-forward network, never through time (§5.4.2
 
     β_{t+1} = Φ^sub(sg(β_t), a_t, o_{t+1}) = tanh(MLP([o_{t+1}, one-hot a_t, sg(β_t)]))   (Eq. 5.10)
 
-with the authors' sizes (FACTS.md: MLP [128] → 128 → tanh). The stop-gradient is inside
+with the authors' sizes ([WBU code]: MLP [128] → 128 → tanh). The stop-gradient is inside
 :meth:`BeliefUpdater.forward`: no gradient ever flows back into ``β_t``. The belief is
 ``b̄_t = M(β_t)`` (Eq. 5.9), an :class:`~torchrl_statebelief.modules.AutoregressiveRelaxedBernoulli`
 over the latent bits conditioned on ``β_t``.
@@ -32,11 +32,11 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchrl_statebelief.modules.common import EMPTY_SHAPE, as_features, as_one_hot, mlp
 from torchrl_statebelief.modules.relaxed_bernoulli import (
     AutoregressiveRelaxedBernoulli,
     AutoregressiveRelaxedBernoulliDistribution,
 )
-from torchrl_statebelief.modules.wae_mdp import as_features, as_one_hot, mlp
 
 __all__ = ["BeliefUpdater"]
 
@@ -96,9 +96,15 @@ class BeliefUpdater(nn.Module):
         self.num_actions = num_actions
         self.event_dim = event_dim
         self.sub_belief_dim = sub_belief_dim
-        self.update_net = mlp(observation_dim + num_actions + sub_belief_dim, hidden, sub_belief_dim, activation=activation)
+        self.update_net = mlp(
+            observation_dim + num_actions + sub_belief_dim, hidden, sub_belief_dim, activation=activation
+        )
         self.belief_head = AutoregressiveRelaxedBernoulli(
-            event_dim, sub_belief_dim, hidden=made_hidden, temperature=temperature, activation=activation,
+            event_dim,
+            sub_belief_dim,
+            hidden=made_hidden,
+            temperature=temperature,
+            activation=activation,
             logit_clip=logit_clip,
         )
 
@@ -108,11 +114,17 @@ class BeliefUpdater(nn.Module):
         return self.belief_head.temperature
 
     def initial_sub_belief(
-        self, batch_shape: torch.Size = torch.Size(), *, device: torch.device | None = None, dtype: torch.dtype | None = None
+        self,
+        batch_shape: torch.Size = EMPTY_SHAPE,
+        *,
+        device: torch.device | None = None,
+        dtype: torch.dtype | None = None,
     ) -> Tensor:
         """``β_I = 0`` ``[*batch_shape, sub_belief_dim]`` (the belief ``δ_{z_I}``)."""
         ref = self.belief_head.event_layer.weight
-        return torch.zeros(*batch_shape, self.sub_belief_dim, device=device or ref.device, dtype=dtype or ref.dtype)
+        return torch.zeros(
+            *batch_shape, self.sub_belief_dim, device=device or ref.device, dtype=dtype or ref.dtype
+        )
 
     def forward(self, sub_belief: Tensor, action: Tensor, next_observation: Tensor) -> Tensor:
         """``β_{t+1} = tanh(MLP([o_{t+1}, one-hot a_t, sg(β_t)]))``.
@@ -151,6 +163,8 @@ class BeliefUpdater(nn.Module):
         action = beta.new_zeros(*batch_shape, self.num_actions)
         return self(beta, action, observation)
 
-    def belief(self, sub_belief: Tensor, *, detach_parameters: bool = False) -> AutoregressiveRelaxedBernoulliDistribution:
+    def belief(
+        self, sub_belief: Tensor, *, detach_parameters: bool = False
+    ) -> AutoregressiveRelaxedBernoulliDistribution:
         """``b̄ = M(β)``: the belief over the learned latent bits (Eq. 5.9)."""
         return self.belief_head(sub_belief, detach_parameters=detach_parameters)

@@ -91,12 +91,22 @@ class AgentLinear(nn.Module):
         (torch.Size([5, 3, 2]), torch.Size([3, 2, 4]))
     """
 
-    def __init__(self, in_features: int, out_features: int, n_agents: int, *, share_params: bool = True,
-                 device: torch.device | str | None = None) -> None:
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        n_agents: int,
+        *,
+        share_params: bool = True,
+        device: torch.device | str | None = None,
+    ) -> None:
         super().__init__()
         self.share_params, self.n_agents = bool(share_params), n_agents
         self.in_features, self.out_features = in_features, out_features
-        layers = [nn.Linear(in_features, out_features, device=device) for _ in range(1 if share_params else n_agents)]
+        layers = [
+            nn.Linear(in_features, out_features, device=device)
+            for _ in range(1 if share_params else n_agents)
+        ]
         if self.share_params:  # the parameters of an nn.Linear, under the same names
             self.weight = nn.Parameter(layers[0].weight.detach().clone())
             self.bias = nn.Parameter(layers[0].bias.detach().clone())
@@ -164,8 +174,13 @@ class AgentInputEncoder(TensorDictModuleBase):
         self.in_keys = in_keys
         self.out_keys = [_key(out_key)]
         in_features = self.observation_size + self.n_actions + self.n_agents + (self.state_size or 0)
-        self.linear = AgentLinear(in_features, _positive("hidden_size", hidden_size), self.n_agents,
-                                  share_params=share_params, device=device)
+        self.linear = AgentLinear(
+            in_features,
+            _positive("hidden_size", hidden_size),
+            self.n_agents,
+            share_params=share_params,
+            device=device,
+        )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         obs = _get(tensordict, self.observation_key, type(self).__name__)
@@ -184,7 +199,9 @@ class AgentInputEncoder(TensorDictModuleBase):
             # per-agent bias, and the state's product is computed once per step, not per agent
             weight, o, a, n = self.linear.weight, self.observation_size, self.n_actions, self.n_agents
             per_agent_bias = weight[:, o + a : o + a + n].t() + self.linear.bias
-            features = nn.functional.linear(torch.cat([obs, prev], dim=-1), weight[:, : o + a], per_agent_bias)
+            features = nn.functional.linear(
+                torch.cat([obs, prev], dim=-1), weight[:, : o + a], per_agent_bias
+            )
             if state is not None:
                 features = features + nn.functional.linear(state, weight[:, o + a + n :]).unsqueeze(-2)
         else:
@@ -197,8 +214,16 @@ class AgentInputEncoder(TensorDictModuleBase):
 
 
 class _AgentHead(TensorDictModuleBase):
-    def __init__(self, hidden_size: int, n_actions: int, n_agents: int, in_key: NestedKey, out_key: NestedKey,
-                 share_params: bool, device) -> None:
+    def __init__(
+        self,
+        hidden_size: int,
+        n_actions: int,
+        n_agents: int,
+        in_key: NestedKey,
+        out_key: NestedKey,
+        share_params: bool,
+        device,
+    ) -> None:
         super().__init__()
         self.in_keys, self.out_keys = [_key(in_key)], [_key(out_key)]
         self.linear = AgentLinear(hidden_size, n_actions, n_agents, share_params=share_params, device=device)
@@ -304,8 +329,8 @@ class LocalAdvantageNetwork(TensorDictSequential):
     def make_tensordict_primer(self, *, reset_key: NestedKey | None = None):
         """A :class:`~torchrl.envs.TensorDictPrimer` for the carried hidden state and previous action.
 
-        Append it (after an :class:`~torchrl.envs.InitTracker`) to the env the policy collects from. An env with
-        several reset entries (TorchRL's ``PettingZooWrapper``) needs ``reset_key="_reset"``.
+        Append it (after an :class:`~torchrl.envs.InitTracker`) to the env the policy collects from. An env
+        with several reset entries (TorchRL's ``PettingZooWrapper``) needs ``reset_key="_reset"``.
 
         Examples:
             >>> net = LocalAdvantageNetwork(6, 4, n_agents=3)
@@ -397,7 +422,8 @@ class CentralizedValue(TensorDictModuleBase):
         history, obs, prev, state = (_get(tensordict, key, name) for key in self.in_keys)
         if history.shape[-2] != self.n_agents:
             raise ValueError(
-                f"{name}: {self.in_keys[0]!r} must have n_agents={self.n_agents} agents; got {tuple(history.shape)}."
+                f"{name}: {self.in_keys[0]!r} must have n_agents={self.n_agents} agents; "
+                f"got {tuple(history.shape)}."
             )
         # φ([τ_i, o_i, a_i, id_i]) without materialising the concatenation: the id one-hot selects a
         # per-agent bias, and the gradient w.r.t. the inputs is computed for τ_i only
@@ -406,7 +432,8 @@ class CentralizedValue(TensorDictModuleBase):
         per_agent_bias = weight[:, h + o + a :].t() + bias  # [n_agents, hidden]
         local = torch.cat([obs.to(history.dtype), prev.to(history.dtype)], dim=-1)
         embedded = nn.functional.linear(local, weight[:, h : h + o + a], per_agent_bias)
-        # in place: linear's backward does not read its output, and this saves a copy of the largest activation
+        # in place: linear's backward does not read its output, and this saves a copy of the largest
+        # activation
         embedded.view(-1, embedded.shape[-1]).addmm_(history.reshape(-1, h), weight[:, :h].t())
         joint = torch.relu(embedded).sum(dim=-2)
         tensordict.set(self.out_keys[0], self.head(torch.cat([joint, state.to(joint.dtype)], dim=-1)))
@@ -506,7 +533,11 @@ def make_greedy_policy(
     from torchrl.modules import EGreedyModule, QValueModule
 
     value_key, action_key = _key(value_key), _key(action_key)
-    chosen_key = (*value_key[:-1], "chosen_" + value_key[-1]) if isinstance(value_key, tuple) else "chosen_" + value_key
+    chosen_key = (
+        (*value_key[:-1], "chosen_" + value_key[-1])
+        if isinstance(value_key, tuple)
+        else "chosen_" + value_key
+    )
     greedy = QValueModule(
         action_value_key=value_key,
         action_mask_key=action_mask_key,
@@ -538,4 +569,3 @@ def count_parameters(module: nn.Module) -> int:
         8
     """
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
-

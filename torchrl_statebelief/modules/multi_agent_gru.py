@@ -76,7 +76,9 @@ def set_with_groups(tensordict: TensorDictBase, key: NestedKey, value: torch.Ten
     parent.set(key[-1], value)
 
 
-def agent_primer(entries: dict[NestedKey, tuple[int, ...]], n_agents: int, *, reset_key: NestedKey | None = None):
+def agent_primer(
+    entries: dict[NestedKey, tuple[int, ...]], n_agents: int, *, reset_key: NestedKey | None = None
+):
     """A :class:`~torchrl.envs.TensorDictPrimer` for per-agent entries ``{key: (n_agents, *features)}``.
 
     ``reset_key`` names the env's reset entry where it has several (TorchRL's ``PettingZooWrapper`` has a root
@@ -190,7 +192,8 @@ class MultiAgentGRU(TensorDictModuleBase):
         hidden_out = out_keys[1] if isinstance(out_keys[1], tuple) else (out_keys[1],)
         if hidden_out != (keys.NEXT, *hidden_in):
             raise ValueError(
-                f"out_keys[1] must be the hidden key under 'next' ({(keys.NEXT, *hidden_in)}); got {out_keys[1]}."
+                f"out_keys[1] must be the hidden key under 'next' ({(keys.NEXT, *hidden_in)}); "
+                f"got {out_keys[1]}."
             )
         self.in_keys = in_keys
         self.out_keys = out_keys
@@ -218,7 +221,9 @@ class MultiAgentGRU(TensorDictModuleBase):
             >>> MultiAgentGRU(4, 8, n_agents=3).make_tensordict_primer().primers["agents", "hidden"].shape
             torch.Size([3, 8])
         """
-        return agent_primer({self.in_keys[1]: (self.n_agents, self.hidden_size)}, self.n_agents, reset_key=reset_key)
+        return agent_primer(
+            {self.in_keys[1]: (self.n_agents, self.hidden_size)}, self.n_agents, reset_key=reset_key
+        )
 
     def _run(self, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
         """GRU over ``x [M, T, N, F]`` from ``h0 [M, N, H]``; returns ``[M, T, N, H]``."""
@@ -229,7 +234,9 @@ class MultiAgentGRU(TensorDictModuleBase):
             flat = x.transpose(0, 1).reshape(T, M * N, F)
             out, _ = self.grus[0](flat, h0.reshape(1, M * N, self.hidden_size))
             return out.view(T, M, N, self.hidden_size).transpose(0, 1)
-        outs = [self.grus[i](x[:, :, i].transpose(0, 1), h0[:, i].unsqueeze(0).contiguous())[0] for i in range(N)]
+        outs = [
+            self.grus[i](x[:, :, i].transpose(0, 1), h0[:, i].unsqueeze(0).contiguous())[0] for i in range(N)
+        ]
         return torch.stack(outs, dim=2).transpose(0, 1)
 
     def _check_agents(self, x: torch.Tensor, key: NestedKey) -> None:
@@ -272,7 +279,9 @@ class MultiAgentGRU(TensorDictModuleBase):
         is_init: torch.Tensor | None,
     ) -> torch.Tensor:
         if tensordict.batch_dims < 1:
-            raise ValueError("MultiAgentGRU in recurrent mode needs a tensordict with a time dimension (its last).")
+            raise ValueError(
+                "MultiAgentGRU in recurrent mode needs a tensordict with a time dimension (its last)."
+            )
         N, H = self.n_agents, self.hidden_size
         lead = x.shape[: tensordict.batch_dims - 1]
         T = x.shape[tensordict.batch_dims - 1]

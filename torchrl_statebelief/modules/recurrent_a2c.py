@@ -1,8 +1,8 @@
 """A2C heads on a feature key, and the GRU history encoder of the R-A2C baseline (thesis §2.3.3, §5.5).
 
-Both algorithms of ``trainers/wbu_popgym.py`` run TorchRL's ``A2CLoss`` with the same two heads,
-built by :func:`make_actor_critic`: separate policy and value MLPs (FACTS.md: [128]) that read one
-feature key.
+Both algorithms of :mod:`torchrl_statebelief.recipes.wbu` (``trainers/wbu_popgym.py``) run TorchRL's
+``A2CLoss`` with the same two heads, built by :func:`make_actor_critic`: separate policy and value MLPs
+([WBU code]: [128]) that read one feature key.
 
 * WBU: the key is ``"sub_belief"``, written without gradient by
   :class:`~torchrl_statebelief.transforms.belief_transform.BeliefTransform`.
@@ -27,7 +27,7 @@ Examples:
     >>> td = encoder.unroll(td)
     >>> td["rnn_embedding"].shape, td["rnn_embedding"].requires_grad
     (torch.Size([2, 5, 8]), True)
-    >>> torch.allclose(td["next", "rnn_embedding"][:, :-1], td["rnn_embedding"][:, 1:])   # no episode ends here
+    >>> torch.allclose(td["next", "rnn_embedding"][:, :-1], td["rnn_embedding"][:, 1:])  # no episode ends
     True
 """
 
@@ -46,10 +46,9 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.keys import RECURRENT_STATE, RNN_EMBEDDING
-from torchrl_statebelief.modules.wae_mdp import mlp
+from torchrl_statebelief.modules.common import mlp
 
 __all__ = ["RecurrentEncoder", "make_actor_critic"]
-
 
 
 def make_actor_critic(
@@ -144,8 +143,8 @@ class RecurrentEncoder(nn.Module):
     Keyword Args:
         hidden_size: GRU width. Defaults to 128.
         observation_key: what it reads. Defaults to ``"observation"``.
-        input_projection: ``None`` (the default) feeds the observation to the GRU as it is; a width ``P`` first
-            maps it through ``Linear(D, P) → LayerNorm(P)`` (no affine) ``→ Linear(P, P) → LeakyReLU``,
+        input_projection: ``None`` (the default) feeds the observation to the GRU as it is; a width ``P``
+            first maps it through ``Linear(D, P) → LayerNorm(P)`` (no affine) ``→ Linear(P, P) → LeakyReLU``,
             orthogonally initialised: POPGym's baseline GRU model (its ``feature_map`` and preprocessor,
             ``popgym/baselines/ray_models/base_model.py``), which the authors' R-A2C ran.
 
@@ -167,7 +166,9 @@ class RecurrentEncoder(nn.Module):
     ) -> None:
         super().__init__()
         sizes = [("observation_dim", observation_dim), ("hidden_size", hidden_size)]
-        for name, value in sizes + ([] if input_projection is None else [("input_projection", input_projection)]):
+        for name, value in sizes + (
+            [] if input_projection is None else [("input_projection", input_projection)]
+        ):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}.")
         self.observation_dim = observation_dim
@@ -186,7 +187,7 @@ class RecurrentEncoder(nn.Module):
         self.cell = nn.GRUCell(observation_dim if input_projection is None else input_projection, hidden_size)
 
     def step(self, observation: Tensor, previous: Tensor, is_init: Tensor | None = None) -> Tensor:
-        """``h_t`` from ``o_t`` ``[*B, D]`` and ``h_{t-1}`` ``[*B, H]`` (zeroed where ``is_init`` ``[*B]``)."""
+        """``h_t`` from ``o_t`` ``[*B, D]`` and ``h_{t-1}`` ``[*B, H]``, zeroed where ``is_init`` ``[*B]``."""
         if observation.shape[-1] != self.observation_dim:
             raise ValueError(
                 f"RecurrentEncoder: {self.observation_key!r} must have {self.observation_dim} features, "
@@ -204,7 +205,7 @@ class RecurrentEncoder(nn.Module):
         return _EncoderStep(self)
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
-        """Declares ``"recurrent_state"`` (zeros at reset) on the env, as TorchRL's ``GRUModule`` primer does."""
+        """Declares ``"recurrent_state"`` (zeros at reset) on the env, as TorchRL's ``GRUModule`` primer."""
         return TensorDictPrimer(
             {RECURRENT_STATE: Unbounded(shape=(self.hidden_size,))}, reset_key="_reset", expand_specs=True
         )

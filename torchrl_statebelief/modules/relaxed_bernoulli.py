@@ -2,7 +2,7 @@
 
 WBU uses one kind of distribution over latent bits for the latent transition
 ``P̄(z' | z, a)``, the latent prior (stationary / initial distribution) and the belief
-``b̄(z | β)`` (thesis §5.4.1, FACTS.md "WBU"): a *relaxed Bernoulli* (binary concrete,
+``b̄(z | β)`` ([Thesis §5.4.1]; [WBU code]): a *relaxed Bernoulli* (binary concrete,
 Maddison et al. 2017) per bit, whose logit depends on a context and on the previous bits
 through a masked autoregressive MLP (MADE, Germain et al. 2015).
 
@@ -44,6 +44,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.distributions import Distribution, constraints
 
+from torchrl_statebelief.modules.common import EMPTY_SHAPE
+
 __all__ = [
     "AutoregressiveRelaxedBernoulli",
     "AutoregressiveRelaxedBernoulliDistribution",
@@ -67,7 +69,8 @@ def binary_concrete_log_prob(value: Tensor, logits: Tensor, temperature: float) 
     Examples:
         >>> import torch
         >>> y, l, lam = torch.tensor(0.3, dtype=torch.float64), torch.tensor(0.7, dtype=torch.float64), 0.5
-        >>> by_hand = lam * l.exp() * y ** (-lam - 1) * (1 - y) ** (-lam - 1) / (l.exp() * y ** -lam + (1 - y) ** -lam) ** 2
+        >>> numerator = lam * l.exp() * y ** (-lam - 1) * (1 - y) ** (-lam - 1)
+        >>> by_hand = numerator / (l.exp() * y ** -lam + (1 - y) ** -lam) ** 2
         >>> bool(torch.isclose(binary_concrete_log_prob(y, l, lam).exp(), by_hand))
         True
     """
@@ -89,7 +92,13 @@ def binary_concrete_log_prob_from_logit(logit_value: Tensor, logits: Tensor, tem
         True
     """
     noise = temperature * logit_value - logits
-    return math.log(temperature) - noise - 2.0 * F.softplus(-noise) + F.softplus(-logit_value) + F.softplus(logit_value)
+    return (
+        math.log(temperature)
+        - noise
+        - 2.0 * F.softplus(-noise)
+        + F.softplus(-logit_value)
+        + F.softplus(logit_value)
+    )
 
 
 def logistic_noise(shape: torch.Size, like: Tensor) -> Tensor:
@@ -208,9 +217,11 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
         self.hidden_layers = nn.ModuleList(layers)
         output_mask = (input_degrees[:, None] > degrees[-1][None, :]).float()
         self.output_layer = MaskedLinear(hidden[-1], d, output_mask)
-        # sampling computes the units of degree i at pass i only (see _sample_bits): each layer's units sorted by
-        # degree, and how many have degree <= i
-        for layer, degree in enumerate(degrees):  # buffers, not state: they follow .to() and stay out of checkpoints
+        # sampling computes the units of degree i at pass i only (see _sample_bits): each layer's units sorted
+        # by degree, and how many have degree <= i
+        for layer, degree in enumerate(
+            degrees
+        ):  # buffers, not state: they follow .to() and stay out of checkpoints
             self.register_buffer(f"_unit_order_{layer}", torch.argsort(degree, stable=True), persistent=False)
         self._degree_ends = [torch.bincount(degree, minlength=d).cumsum(0).tolist() for degree in degrees]
 
@@ -228,7 +239,9 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
             out = [(w.detach(), None if b is None else b.detach()) for w, b in out]
         return out
 
-    def forward(self, context: Tensor, *, detach_parameters: bool = False) -> AutoregressiveRelaxedBernoulliDistribution:
+    def forward(
+        self, context: Tensor, *, detach_parameters: bool = False
+    ) -> AutoregressiveRelaxedBernoulliDistribution:
         """The distribution conditioned on ``context`` ``[*B, context_dim]``.
 
         Args:
@@ -256,9 +269,15 @@ class AutoregressiveRelaxedBernoulli(nn.Module):
             bias = self.first_bias.detach() if detach_parameters else self.first_bias
             context_term = bias.expand(*context.shape[:-1], bias.shape[0])
         return AutoregressiveRelaxedBernoulliDistribution(
-            context_term, self._tensors(detach_parameters), self.activation, self.temperature, self.event_dim,
+            context_term,
+            self._tensors(detach_parameters),
+            self.activation,
+            self.temperature,
+            self.event_dim,
             logit_clip=self.logit_clip,
-            unit_orders=[(getattr(self, f"_unit_order_{layer}"), ends) for layer, ends in enumerate(self._degree_ends)],
+            unit_orders=[
+                (getattr(self, f"_unit_order_{layer}"), ends) for layer, ends in enumerate(self._degree_ends)
+            ],
         )
 
 
@@ -308,7 +327,9 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
 
     def _check(self, value: Tensor, name: str) -> None:
         if value.ndim < 1 or value.shape[-1] != self._d:
-            raise ValueError(f"{name} must end with the event size {self._d}, got shape {tuple(value.shape)}.")
+            raise ValueError(
+                f"{name} must end with the event size {self._d}, got shape {tuple(value.shape)}."
+            )
 
     def logits(self, value: Tensor) -> Tensor:
         """Bit ``i``'s logit given bits ``< i`` of ``value`` ``[*S, *B, d]`` (one network pass).
@@ -348,11 +369,11 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
     def _sample_bits(self, sample_shape: torch.Size, hard: bool) -> tuple[Tensor, Tensor]:
         """Samples ``y`` and, for relaxed samples, their logits ``u = (l + L) / λ``.
 
-        Bit ``i`` needs the hidden units of degree ``<= i``, and a unit of degree ``m`` depends on bits ``< m``
-        only: so pass ``i`` computes just the units of degree ``i`` of every layer (from the units of degree
-        ``<= i`` below, computed at earlier passes) and logit ``i``. The ``d`` passes together cost one network
-        pass, not ``d`` (MADE's masks make the other entries zero; the result equals one :meth:`logits` pass per bit
-        up to float rounding).
+        Bit ``i`` needs the hidden units of degree ``<= i``, and a unit of degree ``m`` depends on bits
+        ``< m`` only: so pass ``i`` computes just the units of degree ``i`` of every layer (from the units of
+        degree ``<= i`` below, computed at earlier passes) and logit ``i``. The ``d`` passes together cost one
+        network pass, not ``d`` (MADE's masks make the other entries zero; the result equals one
+        :meth:`logits` pass per bit up to float rounding).
         """
         shape = torch.Size(sample_shape) + self.batch_shape
         (w_event, _), *rest = self._tensors
@@ -379,8 +400,9 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
             below = torch.cat(chunks[0], -1)
             for layer, (weight, bias) in enumerate(layers, 1):
                 start, stop = (ends[layer][i - 1] if i else 0), ends[layer][i]
-                chunks[layer].append(self._activation(F.linear(below, weight[start:stop, : below.shape[-1]],
-                                                               bias[start:stop])))
+                chunks[layer].append(
+                    self._activation(F.linear(below, weight[start:stop, : below.shape[-1]], bias[start:stop]))
+                )
                 below = torch.cat(chunks[layer], -1)
             logit = F.linear(below, w_out[i : i + 1, : below.shape[-1]], b_out[i : i + 1])
             if self._logit_clip is not None:
@@ -394,16 +416,16 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
             bits.append(bit)
         return torch.cat(bits, -1), (torch.cat(us, -1) if us else None)
 
-    def rsample(self, sample_shape: torch.Size | Sequence[int] = torch.Size()) -> Tensor:
-        """A reparameterised relaxed sample ``[*sample_shape, *B, d]`` (``d`` sequential steps, one network pass in all)."""
+    def rsample(self, sample_shape: torch.Size | Sequence[int] = EMPTY_SHAPE) -> Tensor:
+        """A reparameterised relaxed sample ``[*sample_shape, *B, d]`` (``d`` steps, one network pass)."""
         return self._sample_bits(torch.Size(sample_shape), hard=False)[0]
 
-    def rsample_logit(self, sample_shape: torch.Size | Sequence[int] = torch.Size()) -> Tensor:
-        """A reparameterised sample given by its logit ``u`` (``y = sigmoid(u)``); see :meth:`log_prob_logit`."""
+    def rsample_logit(self, sample_shape: torch.Size | Sequence[int] = EMPTY_SHAPE) -> Tensor:
+        """A reparameterised sample as its logit ``u`` (``y = sigmoid(u)``); see :meth:`log_prob_logit`."""
         return self._sample_bits(torch.Size(sample_shape), hard=False)[1]
 
     def rsample_with_log_prob(
-        self, sample_shape: torch.Size | Sequence[int] = torch.Size(), *, logit: bool = False
+        self, sample_shape: torch.Size | Sequence[int] = EMPTY_SHAPE, *, logit: bool = False
     ) -> tuple[Tensor, Tensor]:
         """A reparameterised sample (``y``, or its logit ``u`` with ``logit=True``) and its exact log-density.
 
@@ -424,12 +446,12 @@ class AutoregressiveRelaxedBernoulliDistribution(Distribution):
         return (u if logit else y), log_q
 
     @torch.no_grad()
-    def sample(self, sample_shape: torch.Size | Sequence[int] = torch.Size()) -> Tensor:
+    def sample(self, sample_shape: torch.Size | Sequence[int] = EMPTY_SHAPE) -> Tensor:
         """A relaxed sample without gradients."""
         return self.rsample(sample_shape)
 
     @torch.no_grad()
-    def sample_hard(self, sample_shape: torch.Size | Sequence[int] = torch.Size()) -> Tensor:
+    def sample_hard(self, sample_shape: torch.Size | Sequence[int] = EMPTY_SHAPE) -> Tensor:
         """Binary bits ``{0., 1.}`` with ``P(b_i = 1 | b_<i) = sigmoid(l_i(b_<i))`` (zero temperature)."""
         return self._sample_bits(torch.Size(sample_shape), hard=True)[0]
 

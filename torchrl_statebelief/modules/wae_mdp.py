@@ -3,7 +3,7 @@
 A latent state is a vector of ``latent_bits`` numbers in ``[0, 1]``: ``latent_bits - 1``
 learned bits and, last, the fixed *reset bit* of the authors' code (1 only for the latent
 reset state ``z_I``, the state every episode starts from; 0 for every encoded state). The
-components (FACTS.md "WBU", Definition 5.1):
+components ([Thesis Definition 5.1]; sizes and the reset bit from [WBU code]):
 
 =======================================  ==================================================================
 component                                what it is
@@ -50,6 +50,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.distributions import Independent, Normal, RelaxedOneHotCategorical
 
+from torchrl_statebelief.modules.common import EMPTY_SHAPE, as_features, as_one_hot, mlp
 from torchrl_statebelief.modules.relaxed_bernoulli import (
     AutoregressiveRelaxedBernoulli,
     AutoregressiveRelaxedBernoulliDistribution,
@@ -60,43 +61,8 @@ __all__ = [
     "LipschitzCritic",
     "StateObservationEncoder",
     "WAEMDP",
-    "as_features",
-    "as_one_hot",
     "call_with_detached_parameters",
-    "mlp",
 ]
-
-
-def mlp(
-    in_features: int,
-    hidden: Sequence[int],
-    out_features: int | None,
-    *,
-    activation: type[nn.Module] = nn.ELU,
-) -> nn.Sequential:
-    """A fully connected network ``in → hidden... → out`` (activation after every hidden layer).
-
-    Args:
-        in_features: input size.
-        hidden: hidden widths (may be empty).
-        out_features: output size; ``None`` ends on the last hidden layer (activated).
-
-    Keyword Args:
-        activation: the activation class. Defaults to :class:`torch.nn.ELU`.
-
-    Examples:
-        >>> net = mlp(3, (8, 8), 2)
-        >>> net(torch.zeros(5, 3)).shape
-        torch.Size([5, 2])
-    """
-    layers: list[nn.Module] = []
-    width = in_features
-    for h in hidden:
-        layers += [nn.Linear(width, int(h)), activation()]
-        width = int(h)
-    if out_features is not None:
-        layers.append(nn.Linear(width, out_features))
-    return nn.Sequential(*layers)
 
 
 def call_with_detached_parameters(module: nn.Module, *args: Tensor) -> Tensor:
@@ -116,64 +82,8 @@ def call_with_detached_parameters(module: nn.Module, *args: Tensor) -> Tensor:
     return torch.func.functional_call(module, params, args)
 
 
-def as_one_hot(action: Tensor, num_actions: int, batch_shape: torch.Size, *, name: str = "action") -> Tensor:
-    """An action as a float one-hot ``[*batch_shape, num_actions]``.
-
-    Accepts an integer index ``[*B]`` or ``[*B, 1]``, or a one-hot / float vector ``[*B, A]``.
-
-    Raises:
-        ValueError: another shape, or an index outside ``[0, num_actions)``.
-
-    Examples:
-        >>> as_one_hot(torch.tensor([2, 0]), 3, torch.Size([2])).tolist()
-        [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]
-    """
-    batch_shape = torch.Size(batch_shape)
-    if not action.is_floating_point() and action.dtype != torch.bool:
-        if action.shape == (*batch_shape, 1):
-            action = action.squeeze(-1)
-        if action.shape != batch_shape:
-            raise ValueError(
-                f"{name}: an integer action must have shape {tuple(batch_shape)} (or with a trailing 1), "
-                f"got {tuple(action.shape)}."
-            )
-        if action.numel() and (int(action.min()) < 0 or int(action.max()) >= num_actions):
-            raise ValueError(f"{name}: indices must lie in [0, {num_actions}), got {action.unique().tolist()}.")
-        return F.one_hot(action.long(), num_actions).float()
-    if action.shape != (*batch_shape, num_actions):
-        raise ValueError(
-            f"{name}: a one-hot action must have shape {(*batch_shape, num_actions)}, got {tuple(action.shape)}."
-        )
-    return action.float()
-
-
-def as_features(value: Tensor, dim: int, batch_shape: torch.Size, *, name: str) -> Tensor:
-    """An input as float features ``[*batch_shape, dim]``; an integer index ``[*B]`` is one-hot encoded.
-
-    Raises:
-        ValueError: a shape that is neither.
-
-    Examples:
-        >>> as_features(torch.tensor([1]), 3, torch.Size([1]), name="observation").tolist()
-        [[0.0, 1.0, 0.0]]
-    """
-    batch_shape = torch.Size(batch_shape)
-    if not value.is_floating_point():
-        if value.shape == batch_shape and value.dtype != torch.bool:
-            if value.numel() and (int(value.min()) < 0 or int(value.max()) >= dim):
-                raise ValueError(f"{name}: indices must lie in [0, {dim}), got {value.unique().tolist()}.")
-            return F.one_hot(value.long(), dim).float()
-        value = value.float()
-    if value.shape != (*batch_shape, dim):
-        raise ValueError(
-            f"{name} must be float features of shape {(*batch_shape, dim)} (or an integer index of shape "
-            f"{tuple(batch_shape)}), got {tuple(value.shape)}."
-        )
-    return value
-
-
 class StateObservationEncoder(nn.Module):
-    """φ(s, o) → logits: one MLP per input, then a fused MLP (FACTS.md: [128, 128] each).
+    """φ(s, o) → logits: one MLP per input, then a fused MLP ([WBU code]: [128, 128] each).
 
     Args:
         state_dim: state feature size.
@@ -264,7 +174,7 @@ class WAEMDP(nn.Module):
         state_dim: state feature size (the number of states for a tabular index).
         observation_dim: observation feature size (the number of observations for an index).
         num_actions: number of discrete actions.
-        latent_bits: latent size *including* the reset bit (FACTS.md: 20 for RepeatPrevious).
+        latent_bits: latent size *including* the reset bit ([WBU code]: 20 for RepeatPrevious).
 
     Keyword Args:
         encoder_hidden: per-input encoder MLP widths. Defaults to ``(128, 128)``.
@@ -277,7 +187,7 @@ class WAEMDP(nn.Module):
         transition_logit_clip: soft bound ``c`` on P̄'s logits, ``l ↦ c · tanh(l / c)`` (as the authors' belief
             MADE, :class:`AutoregressiveRelaxedBernoulli`'s ``logit_clip``). It bounds the logits, not the
             pre-activations, so it does not free a bit that the Wasserstein term can no longer move
-            (``bench/results/wae_transition_oracle_recoded_after_shift_clip7.md``; see ``WAEMDPLoss``'s
+            (docs/wbu.md, "What we tried and what it showed"; see ``WAEMDPLoss``'s
             ``transition_likelihood_coef``). ``None`` (default, the authors' P̄): raw logits.
         latent_policy_temperature: temperature of π̄'s relaxed one-hot samples. Defaults to the
             authors' ``1 / (1.5 (num_actions - 1))`` (1 with a single action).
@@ -287,7 +197,7 @@ class WAEMDP(nn.Module):
             ``sigmoid((x + L) / λ_enc)``, ``L ~ Logistic(0, 1)``; ``"straight_through"``: the hard bits
             ``x > 0`` with the gradient of ``sigmoid(2x / λ_enc)``. With ``"sigmoid"`` the decoders can
             read information from small variations of nearly saturated bits, which the hard codes the
-            belief works with lose (``bench/wae_mdp_fit.py``); the other two leave only decisive bits
+            belief works with lose (docs/wbu.md, "What we tried"); the other two leave only decisive bits
             informative. Defaults to ``"sigmoid"``.
         activation: activation class. Defaults to :class:`torch.nn.ELU`.
 
@@ -411,7 +321,11 @@ class WAEMDP(nn.Module):
         return torch.cat([bits, flag], -1)
 
     def reset_latent(
-        self, batch_shape: torch.Size = torch.Size(), *, device: torch.device | None = None, dtype: torch.dtype | None = None
+        self,
+        batch_shape: torch.Size = EMPTY_SHAPE,
+        *,
+        device: torch.device | None = None,
+        dtype: torch.dtype | None = None,
     ) -> Tensor:
         """The latent reset state ``z_I`` (learned bits 0, reset bit 1), ``[*batch_shape, latent_bits]``."""
         ref = self.transition.event_layer.weight
@@ -420,7 +334,9 @@ class WAEMDP(nn.Module):
         return z
 
     # ------------------------------------------------------------- encoder
-    def encode_logits(self, state: Tensor, observation: Tensor, *, batch_shape: torch.Size | None = None) -> Tensor:
+    def encode_logits(
+        self, state: Tensor, observation: Tensor, *, batch_shape: torch.Size | None = None
+    ) -> Tensor:
         """The encoder's logits ``x`` ``[*B, latent_bits - 1]``.
 
         ``batch_shape`` defaults to the observation's shape less its last dimension when it is
@@ -434,7 +350,12 @@ class WAEMDP(nn.Module):
         return self.encoder(state, observation)
 
     def encode(
-        self, state: Tensor, observation: Tensor, *, hard: bool | None = None, batch_shape: torch.Size | None = None
+        self,
+        state: Tensor,
+        observation: Tensor,
+        *,
+        hard: bool | None = None,
+        batch_shape: torch.Size | None = None,
     ) -> Tensor:
         """φ(s, o): relaxed bits ``sigmoid(2x / λ_enc)`` (or hard ``x > 0``) with reset bit 0.
 
@@ -478,10 +399,12 @@ class WAEMDP(nn.Module):
         """
         latent = self._latent(latent)
         action = self.one_hot(action, latent.shape[:-1])
-        return self.transition(torch.cat([latent, action.to(latent.dtype)], -1), detach_parameters=detach_parameters)
+        return self.transition(
+            torch.cat([latent, action.to(latent.dtype)], -1), detach_parameters=detach_parameters
+        )
 
     def initial_distribution(
-        self, batch_shape: torch.Size = torch.Size(), *, detach_parameters: bool = False
+        self, batch_shape: torch.Size = EMPTY_SHAPE, *, detach_parameters: bool = False
     ) -> AutoregressiveRelaxedBernoulliDistribution:
         """The initial latent distribution ``P̄(· | z_I, a = 0)`` (0 = the all-zero action vector)."""
         z = self.reset_latent(batch_shape)
@@ -489,18 +412,22 @@ class WAEMDP(nn.Module):
         return self.transition(torch.cat([z, action], -1), detach_parameters=detach_parameters)
 
     def prior_distribution(
-        self, batch_shape: torch.Size = torch.Size(), *, detach_parameters: bool = False
+        self, batch_shape: torch.Size = EMPTY_SHAPE, *, detach_parameters: bool = False
     ) -> AutoregressiveRelaxedBernoulliDistribution:
         """The latent stationary distribution ξ̄ of the steady-state regularizer."""
         ref = self.prior.event_layer.weight
         return self.prior(ref.new_zeros(*batch_shape, 0), detach_parameters=detach_parameters)
 
-    def reward(self, latent: Tensor, action: Tensor, next_latent: Tensor, *, detach_parameters: bool = False) -> Tensor:
+    def reward(
+        self, latent: Tensor, action: Tensor, next_latent: Tensor, *, detach_parameters: bool = False
+    ) -> Tensor:
         """R̄(z, a, z') ``[*B]``."""
         latent, next_latent = self._latent(latent), self._latent(next_latent, "next_latent")
         action = self.one_hot(action, latent.shape[:-1]).to(latent.dtype)
         x = torch.cat([latent, action, next_latent], -1)
-        out = call_with_detached_parameters(self.reward_model, x) if detach_parameters else self.reward_model(x)
+        out = (
+            call_with_detached_parameters(self.reward_model, x) if detach_parameters else self.reward_model(x)
+        )
         return out.squeeze(-1)
 
     def decode_state(self, latent: Tensor) -> Tensor:
@@ -541,5 +468,6 @@ class WAEMDP(nn.Module):
         """
         logits = self.latent_policy(self._latent(latent))
         return RelaxedOneHotCategorical(
-            torch.tensor(self.latent_policy_temperature, dtype=logits.dtype, device=logits.device), logits=logits
+            torch.tensor(self.latent_policy_temperature, dtype=logits.dtype, device=logits.device),
+            logits=logits,
         )

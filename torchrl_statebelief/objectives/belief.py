@@ -15,8 +15,8 @@ samples), the Monte-Carlo KL of Eq. 5.13 is
     KL_t = 1/M Σ_m [ log b̄_{t+1}(z'_m) - LME_k log P̄(z'_m | sg z_k, a_t) - log Ō(o_{t+1} | z'_m) ] + N_t,
 
 with ``LME_k x_k = log (1/K Σ_k e^{x_k})`` (Algorithm 6's ``LSE(x_j - log B_NEXT)``), ``log Ō`` taken with
-Ō's variance under a stop-gradient (the authors' observation filter; ``observation_variance_gradient``), and the
-*normalising term* ``N_t = LME_k log Ō(o_{t+1} | z''_k)``, ``z''_k ~ P̄(· | z_k, a_t)`` — the MC
+Ō's variance under a stop-gradient (the authors' observation filter; ``observation_variance_gradient``), and
+the *normalising term* ``N_t = LME_k log Ō(o_{t+1} | z''_k)``, ``z''_k ~ P̄(· | z_k, a_t)`` — the MC
 estimate of ``log E_{b̄_t} E_{P̄} Ō(o_{t+1} | ·)``, the first term of Eq. 5.13. It has no gradient
 with respect to Φ; it is added (detached) so that the value estimates the KL itself (≥ 0 in
 expectation up to the MC bias). Rows flagged ``"is_init"`` add the reset term: the belief
@@ -76,8 +76,9 @@ from torchrl.objectives import LossModule
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.belief import BeliefUpdater
-from torchrl_statebelief.modules.wae_mdp import LipschitzCritic, as_features
-from torchrl_statebelief.objectives.wae_mdp import _critic_terms, gradient_penalty, require
+from torchrl_statebelief.modules.common import as_features
+from torchrl_statebelief.modules.wae_mdp import LipschitzCritic
+from torchrl_statebelief.objectives.wae_mdp import critic_terms, gradient_penalty, require
 
 __all__ = ["BeliefLoss"]
 
@@ -136,7 +137,8 @@ class BeliefLoss(LossModule):
         >>> wae = WAEMDP(2, 3, 2, 4, hidden=(8,), encoder_hidden=(8,), made_hidden=(8,))
         >>> updater = BeliefUpdater(3, 2, wae.event_dim, sub_belief_dim=4, hidden=(8,), made_hidden=(8,))
         >>> loss = BeliefLoss(updater, wae, reward_coef=0.0, transition_coef=0.0, initial_terms=False)
-        >>> td = TensorDict({"sub_belief": torch.zeros(2, 3, 4), "action": torch.zeros(2, 3, dtype=torch.long),
+        >>> td = TensorDict({"sub_belief": torch.zeros(2, 3, 4),
+        ...                  "action": torch.zeros(2, 3, dtype=torch.long),
         ...                  "next": {"observation": torch.randn(2, 3, 3)}}, [2, 3])   # [envs, time]
         >>> out = loss(td)
         >>> out["loss_belief"].backward()
@@ -188,7 +190,10 @@ class BeliefLoss(LossModule):
         normalize_observation_log_prob: bool = False,
     ) -> None:
         super().__init__()
-        for name, value in [("num_belief_samples", num_belief_samples), ("num_previous_samples", num_previous_samples)]:
+        for name, value in [
+            ("num_belief_samples", num_belief_samples),
+            ("num_previous_samples", num_previous_samples),
+        ]:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}.")
         mismatch = [
@@ -197,7 +202,9 @@ class BeliefLoss(LossModule):
             if getattr(updater, attr) != getattr(wae_mdp, attr)
         ]
         if mismatch:
-            raise ValueError(f"BeliefUpdater and the latent model disagree on (name, updater, model): {mismatch}.")
+            raise ValueError(
+                f"BeliefUpdater and the latent model disagree on (name, updater, model): {mismatch}."
+            )
         self.updater = updater
         # held, not registered: ``BeliefLoss.parameters()`` (and its state dict) never include the
         # WAE-MDP, so an optimizer built on this loss cannot step the model with the WAE loss's gradients
@@ -292,7 +299,9 @@ class BeliefLoss(LossModule):
         model = self.wae_mdp
         belief = self.updater.belief(next_sub_belief)
         # samples in logit space: densities stay exact where float32 rounds y to 0 or 1
-        u_next, log_q = belief.rsample_with_log_prob((self.num_belief_samples,), logit=True)  # [M, n, d], [M, n]
+        u_next, log_q = belief.rsample_with_log_prob(
+            (self.num_belief_samples,), logit=True
+        )  # [M, n, d], [M, n]
         z_next_full = model.with_reset_bit(torch.sigmoid(u_next), 0.0)
         log_obs = self._log_observation(z_next_full, observation)
         if dirac:
@@ -303,7 +312,9 @@ class BeliefLoss(LossModule):
             transition = model.transition_distribution(
                 previous, action.expand(k, n, action.shape[-1]), detach_parameters=True
             )  # batch [K, n]
-            log_transition = _log_mean_exp(transition.log_prob_logit(u_next.unsqueeze(1)), dim=1)  # [M, K, n] -> [M, n]
+            log_transition = _log_mean_exp(
+                transition.log_prob_logit(u_next.unsqueeze(1)), dim=1
+            )  # [M, K, n] -> [M, n]
         return (log_q - log_transition - log_obs).mean(0), log_q.mean(0)
 
     @torch.no_grad()
@@ -331,17 +342,7 @@ class BeliefLoss(LossModule):
         if n == 0:
             raise ValueError(f"{name} got an empty batch.")
         batch = td.batch_size
-
-        sub_belief = require(td, k.sub_belief, name).detach()
-        if sub_belief.shape != (n, updater.sub_belief_dim):
-            raise ValueError(
-                f"{name}: {k.sub_belief!r} must have shape [*B, {updater.sub_belief_dim}], got "
-                f"{tuple(tensordict.get(k.sub_belief).shape)}."
-            )
-        action = model.one_hot(require(td, k.action, name), batch).to(sub_belief.dtype)
-        next_observation = as_features(
-            require(td, keys.next_key(k.observation), name), model.observation_dim, batch, name="next observation"
-        ).to(sub_belief.dtype)
+        sub_belief, action, next_observation = self._step_inputs(td, tensordict, name)
 
         # step terms: β_{t+1} with gradient from sg(β_t)
         next_sub_belief = updater(sub_belief, action, next_observation)
@@ -365,19 +366,58 @@ class BeliefLoss(LossModule):
                 first_sub_belief = updater.reset(observation[initial_rows], batch_shape=torch.Size([count]))
                 z_reset = model.reset_latent(torch.Size([count]), dtype=sub_belief.dtype)
                 zero_action = action.new_zeros(count, model.num_actions)
-                kl0, log_q0 = self._kl(first_sub_belief, z_reset, zero_action, observation[initial_rows], dirac=True)
+                kl0, log_q0 = self._kl(
+                    first_sub_belief, z_reset, zero_action, observation[initial_rows], dirac=True
+                )
                 kl, log_q = torch.cat([kl, kl0]), torch.cat([log_q, log_q0])
         if self.normalizing_term:
             normalizer = self._normalizer(previous, action, next_observation, dirac=False)
             if first_sub_belief is not None:
                 normalizer = torch.cat(
-                    [normalizer, self._normalizer(z_reset, zero_action, observation[initial_rows], dirac=True)]
+                    [
+                        normalizer,
+                        self._normalizer(z_reset, zero_action, observation[initial_rows], dirac=True),
+                    ]
                 )
         else:
             normalizer = torch.zeros_like(kl)
+        out = self._belief_terms(kl, log_q, normalizer, next_sub_belief)
+        if self._regularized:
+            current = self._current_sub_belief(
+                td, sub_belief, next_sub_belief, steps, initial_rows, first_sub_belief
+            )
+            out.update(self._regularizer_terms(td, name, current, action, observation, next_observation))
+        return TensorDict(out, batch_size=[])
+
+    def _step_inputs(
+        self, td: TensorDictBase, tensordict: TensorDictBase, name: str
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``(sg(β_t), one-hot a_t, o_{t+1})`` of the flat batch ``td`` (of ``tensordict``), checked."""
+        k, model, updater = self.tensor_keys, self.wae_mdp, self.updater
+        n, batch = td.batch_size[0], td.batch_size
+        sub_belief = require(td, k.sub_belief, name).detach()
+        if sub_belief.shape != (n, updater.sub_belief_dim):
+            raise ValueError(
+                f"{name}: {k.sub_belief!r} must have shape [*B, {updater.sub_belief_dim}], got "
+                f"{tuple(tensordict.get(k.sub_belief).shape)}."
+            )
+        action = model.one_hot(require(td, k.action, name), batch).to(sub_belief.dtype)
+        next_observation = as_features(
+            require(td, keys.next_key(k.observation), name),
+            model.observation_dim,
+            batch,
+            name="next observation",
+        ).to(sub_belief.dtype)
+        return sub_belief, action, next_observation
+
+    def _belief_terms(
+        self, kl: Tensor, log_q: Tensor, normalizer: Tensor, next_sub_belief: Tensor
+    ) -> dict[str, Tensor]:
+        """The belief loss and its diagnostics; the regularizers' entries at zero."""
+        n = next_sub_belief.shape[0]
         kl_total = kl + normalizer.detach()
         zero = kl_total.new_zeros(())
-        out = {
+        return {
             "loss_belief": self.kl_coef * kl_total.mean(),
             "loss_reward_regularizer": zero,
             "loss_transition_regularizer": zero,
@@ -392,40 +432,65 @@ class BeliefLoss(LossModule):
             "sub_belief_spread": next_sub_belief.detach().std(0).mean() if n > 1 else zero,
         }
 
-        if self._regularized:
-            # β_t with a gradient where it can be had
-            current = sub_belief
-            stored_next = td.get(keys.next_key(k.sub_belief), None)
-            if stored_next is not None and n > 1:
-                time_index = torch.arange(n, device=sub_belief.device) % steps
-                linked = torch.zeros(n, dtype=torch.bool, device=sub_belief.device)
-                linked[1:] = (time_index[1:] > 0) & (stored_next[:-1].detach() == sub_belief[1:]).all(-1)
-                if initial_rows is not None:
-                    linked &= ~initial_rows
-                shifted = torch.cat([sub_belief[:1], next_sub_belief[:-1]], 0)
-                current = torch.where(linked[:, None], shifted, current)
-            if first_sub_belief is not None:
-                current = current.index_put((initial_rows.nonzero().squeeze(-1),), first_sub_belief)
-            state = as_features(require(td, k.state, name), model.state_dim, batch, name="state")
-            next_state = as_features(require(td, keys.next_key(k.state), name), model.state_dim, batch, name="next state")
-            with torch.no_grad():
-                encoded = model.encode(state, observation, hard=False, batch_shape=batch)
-                encoded_next = model.encode(next_state, next_observation, hard=False, batch_shape=batch)
-            believed = model.with_reset_bit(updater.belief(current).rsample(), 0.0)
-            believed_next = model.transition_distribution(believed, action, detach_parameters=True).rsample()
-            if self.reward_coef:
-                true_reward = model.reward(encoded, action, encoded_next, detach_parameters=True)
-                believed_reward = model.reward(
-                    believed, action, model.with_reset_bit(believed_next, 0.0), detach_parameters=True
-                )
-                out["loss_reward_regularizer"] = self.reward_coef * (true_reward - believed_reward).abs().mean()
-            if self.transition_critic is not None:
-                context = torch.cat([encoded, action], -1)
-                target = encoded_next[..., :-1]
-                w_min, w = _critic_terms(self.transition_critic, target, believed_next, context)
-                gp = gradient_penalty(self.transition_critic, target, believed_next, context)
-                out["loss_transition_regularizer"] = self.transition_coef * w_min
-                out["loss_critic"] = -w + self.gradient_penalty_coef * gp
-                out["wasserstein_transition"] = w.detach()
-                out["gradient_penalty"] = gp.detach()
-        return TensorDict(out, batch_size=[])
+    def _current_sub_belief(
+        self,
+        td: TensorDictBase,
+        sub_belief: Tensor,
+        next_sub_belief: Tensor,
+        steps: int,
+        initial_rows: Tensor | None,
+        first_sub_belief: Tensor | None,
+    ) -> Tensor:
+        """β_t with a gradient where it can be had: from the previous step's update, or from the reset."""
+        n = sub_belief.shape[0]
+        current = sub_belief
+        stored_next = td.get(keys.next_key(self.tensor_keys.sub_belief), None)
+        if stored_next is not None and n > 1:
+            time_index = torch.arange(n, device=sub_belief.device) % steps
+            linked = torch.zeros(n, dtype=torch.bool, device=sub_belief.device)
+            linked[1:] = (time_index[1:] > 0) & (stored_next[:-1].detach() == sub_belief[1:]).all(-1)
+            if initial_rows is not None:
+                linked &= ~initial_rows
+            shifted = torch.cat([sub_belief[:1], next_sub_belief[:-1]], 0)
+            current = torch.where(linked[:, None], shifted, current)
+        if first_sub_belief is not None:
+            current = current.index_put((initial_rows.nonzero().squeeze(-1),), first_sub_belief)
+        return current
+
+    def _regularizer_terms(
+        self,
+        td: TensorDictBase,
+        name: str,
+        current: Tensor,
+        action: Tensor,
+        observation: Tensor,
+        next_observation: Tensor,
+    ) -> dict[str, Tensor]:
+        """The reward and transition regularizers of the belief ``current`` against the encoded data."""
+        k, model, updater, batch = self.tensor_keys, self.wae_mdp, self.updater, td.batch_size
+        out = {}
+        state = as_features(require(td, k.state, name), model.state_dim, batch, name="state")
+        next_state = as_features(
+            require(td, keys.next_key(k.state), name), model.state_dim, batch, name="next state"
+        )
+        with torch.no_grad():
+            encoded = model.encode(state, observation, hard=False, batch_shape=batch)
+            encoded_next = model.encode(next_state, next_observation, hard=False, batch_shape=batch)
+        believed = model.with_reset_bit(updater.belief(current).rsample(), 0.0)
+        believed_next = model.transition_distribution(believed, action, detach_parameters=True).rsample()
+        if self.reward_coef:
+            true_reward = model.reward(encoded, action, encoded_next, detach_parameters=True)
+            believed_reward = model.reward(
+                believed, action, model.with_reset_bit(believed_next, 0.0), detach_parameters=True
+            )
+            out["loss_reward_regularizer"] = self.reward_coef * (true_reward - believed_reward).abs().mean()
+        if self.transition_critic is not None:
+            context = torch.cat([encoded, action], -1)
+            target = encoded_next[..., :-1]
+            w_min, w = critic_terms(self.transition_critic, target, believed_next, context)
+            gp = gradient_penalty(self.transition_critic, target, believed_next, context)
+            out["loss_transition_regularizer"] = self.transition_coef * w_min
+            out["loss_critic"] = -w + self.gradient_penalty_coef * gp
+            out["wasserstein_transition"] = w.detach()
+            out["gradient_penalty"] = gp.detach()
+        return out

@@ -28,190 +28,29 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.modules.tensordict_module.rnn import set_recurrent_mode
-from torchrl.objectives import LossModule
-from torchrl.objectives.utils import ValueEstimators, distance_loss
+from torchrl.objectives.utils import distance_loss
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.multi_agent_gru import AGENT_HISTORY
+from torchrl_statebelief.objectives._common import (
+    EpisodeTDLoss,
+    check_action_space,
+    check_loss_function,
+    chosen_values,
+    extended_sequence,
+    masked_argmax,
+    masked_mean,
+    next_step,
+    per_step,
+    require,
+    split_time,
+    valid_mask,
+)
 
-__all__ = ["LANLoss", "OptionalKeysLoss", "PADDING_MASK"]
-
-PADDING_MASK = ("collector", "mask")
-"""Default validity-mask key: ``True`` on real steps, ``False`` on padding (TorchRL's collector name)."""
-
-_ACTION_SPACES = {"categorical": "categorical", "one_hot": "one_hot", "one-hot": "one_hot"}
-_LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
-
-
-def _check_action_space(action_space: str) -> str:
-    if action_space not in _ACTION_SPACES:
-        raise ValueError(f"action_space must be 'categorical' or 'one_hot'; got {action_space!r}.")
-    return _ACTION_SPACES[action_space]
-
-
-def _check_loss_function(loss_function: str) -> str:
-    if loss_function not in _LOSS_FUNCTIONS:
-        raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}; got {loss_function!r}.")
-    return loss_function
+__all__ = ["LANLoss"]
 
 
-def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> torch.Tensor:
-    """``tensordict[key]``, or a ``KeyError`` naming the key and who needs it."""
-    value = tensordict.get(key, None)
-    if value is None:
-        raise KeyError(f"{owner}: the input tensordict has no entry {key!r}.")
-    return value
-
-
-def chosen_values(values: torch.Tensor, action: torch.Tensor, action_space: str) -> torch.Tensor:
-    """``values[..., a]`` for per-agent ``values [*, N, A]`` and actions (indices ``[*, N]`` or one-hot)."""
-    if action_space == "one_hot":
-        return (values * action.to(values.dtype)).sum(-1)
-    if action.ndim == values.ndim:  # [*, N, 1] indices
-        action = action.squeeze(-1)
-    return values.gather(-1, action.long().unsqueeze(-1)).squeeze(-1)
-
-
-def masked_argmax(values: torch.Tensor, legal: torch.Tensor | None) -> torch.Tensor:
-    """Argmax over the legal actions (all actions where ``legal`` is ``None``)."""
-    if legal is not None:
-        values = torch.where(legal.to(torch.bool), values, torch.finfo(values.dtype).min)
-    return values.argmax(-1)
-
-
-def per_step(value: torch.Tensor, batch_ndim: int) -> torch.Tensor:
-    """A reward / flag ``[*B, 1]`` (or ``[*B]``) as ``[*B, 1]`` to broadcast against agents ``[*B, N]``."""
-    if value.ndim == batch_ndim:
-        value = value.unsqueeze(-1)
-    return value
-
-
-def valid_mask(tensordict: TensorDictBase, key: NestedKey | None, batch_shape: torch.Size) -> torch.Tensor | None:
-    """The padding mask as a bool ``[*B]`` tensor, or ``None`` when absent (every step valid)."""
-    if key is None:
-        return None
-    mask = tensordict.get(key, None)
-    if mask is None:
-        return None
-    while mask.ndim > len(batch_shape) and mask.shape[-1] == 1:
-        mask = mask.squeeze(-1)
-    if mask.shape != batch_shape:
-        raise ValueError(
-            f"The mask {key!r} has shape {tuple(mask.shape)}; expected the batch shape {tuple(batch_shape)}."
-        )
-    return mask.to(torch.bool)
-
-
-def masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-    """Mean of ``values [*B, ...]`` over the valid batch positions ``mask [*B]`` (and every trailing dim)."""
-    if mask is None:
-        return values.mean()
-    weight = mask.reshape(*mask.shape, *([1] * (values.ndim - mask.ndim))).expand_as(values)
-    return torch.where(weight, values, torch.zeros_like(values)).sum() / weight.sum().clamp_min(1)
-
-
-def next_step(tensordict: TensorDictBase, owner: str) -> TensorDictBase:
-    """A shallow copy of ``tensordict["next"]`` to run networks on without touching the input."""
-    nxt = tensordict.get(keys.NEXT, None)
-    if nxt is None:
-        raise KeyError(f"{owner}: the input tensordict has no 'next' entries (next observations, reward, done).")
-    nxt = nxt.copy()
-    if keys.IS_INIT in nxt.keys():  # a next step is never an episode start
-        nxt.set(keys.IS_INIT, torch.zeros_like(nxt.get(keys.IS_INIT)))
-    return nxt
-
-
-def extended_sequence(tensordict: TensorDictBase, in_keys: list[NestedKey]) -> TensorDictBase | None:
-    """The ``[*B, T + 1]`` sequence ``root_0 … root_{T-1}, next_{T-1}`` of ``in_keys``, when it is exact.
-
-    It is exact when every ``"next"`` step equals the following root step on ``in_keys`` and no
-    episode starts after ``t = 0`` (``"is_init"``), which always holds for episode-replay batches.
-    One recurrent pass over ``T + 1`` steps then gives both the values at ``t`` and at ``t + 1``
-    (PyMARL's layout) instead of a sequence pass plus a step pass. Returns ``None`` otherwise.
-    """
-    if tensordict.batch_dims < 1 or tensordict.shape[-1] < 1:
-        return None
-    nxt = tensordict.get(keys.NEXT, None)
-    if nxt is None:
-        return None
-    root_keys = set(tensordict.keys(True, True))
-    next_keys = set(nxt.keys(True, True))
-    present = []
-    for key in dict.fromkeys(in_keys):
-        if key == keys.IS_INIT:
-            continue
-        in_root, in_next = key in root_keys, key in next_keys
-        if in_root != in_next:
-            return None
-        if in_root:
-            present.append(key)
-    time_dim = tensordict.batch_dims - 1
-    steps = tensordict.shape[-1]
-    views = {key: _shifted_view(tensordict.get(key), nxt.get(key), time_dim) for key in present}
-    if all(view is not None for view in views.values()):  # root and next share memory: no copy, no check
-        extended = tensordict.select(*present).empty(batch_size=[*tensordict.batch_size[:-1], steps + 1])
-        for key, view in views.items():
-            extended.set(key, view)
-        return _with_is_init(extended, tensordict, time_dim)
-    for key in present:  # next_t == root_{t+1} on every input, compared in place
-        later = tensordict.get(key).narrow(time_dim, 1, steps - 1) if steps > 1 else None
-        if later is not None and not torch.equal(later, nxt.get(key).narrow(time_dim, 0, steps - 1)):
-            return None
-    root, following = tensordict.select(*present), nxt.select(*present)
-    return _with_is_init(torch.cat([root, following[..., -1:]], dim=time_dim), tensordict, time_dim)
-
-
-def _with_is_init(extended: TensorDictBase, tensordict: TensorDictBase, time_dim: int) -> TensorDictBase | None:
-    """Adds the root ``"is_init"`` (false at the extra step); ``None`` when an episode starts after t = 0."""
-    is_init = tensordict.get(keys.IS_INIT, None)
-    if is_init is not None:
-        if bool(is_init.reshape(*tensordict.batch_size, -1)[..., 1:, :].any()):
-            return None
-        last = torch.zeros_like(is_init.narrow(time_dim, 0, 1))
-        extended.set(keys.IS_INIT, torch.cat([is_init, last], dim=time_dim))
-    return extended
-
-
-def _shifted_view(root: torch.Tensor, following: torch.Tensor, time_dim: int) -> torch.Tensor | None:
-    """The ``T + 1`` view when ``following`` is ``root`` shifted by one step in the same memory.
-
-    Episode replay samples store each episode once (``T + 1`` observations) and give the root and
-    ``"next"`` entries as two overlapping views of it; then the extended sequence is that memory.
-    """
-    if root.shape != following.shape or root.stride() != following.stride() or root.dtype != following.dtype:
-        return None
-    if root.device != following.device or root.untyped_storage().data_ptr() != following.untyped_storage().data_ptr():
-        return None
-    if following.storage_offset() - root.storage_offset() != root.stride(time_dim):
-        return None
-    shape = list(root.shape)
-    shape[time_dim] += 1
-    return root.as_strided(shape, root.stride(), root.storage_offset())
-
-
-def split_time(value: torch.Tensor, time_dim: int, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(value[:T], value[1:T+1])`` along ``time_dim`` of a ``T + 1`` sequence."""
-    return value.narrow(time_dim, 0, steps), value.narrow(time_dim, 1, steps)
-
-
-class OptionalKeysLoss(LossModule):
-    """A :class:`~torchrl.objectives.LossModule` whose ``action_mask`` and padding ``mask`` keys can be switched off.
-
-    TorchRL's ``set_keys(name=None)`` restores a key's default. For these two keys ``None`` means "not in the data":
-    every action is legal (an env without action masks, such as MPE) or every step is valid (unpadded batches).
-    """
-
-    OPTIONAL_KEYS = ("action_mask", "mask")
-
-    def set_keys(self, **kwargs) -> None:
-        """As :meth:`LossModule.set_keys`; ``action_mask=None`` / ``mask=None`` stop the loss reading that entry."""
-        switched_off = [name for name in self.OPTIONAL_KEYS if name in kwargs and kwargs[name] is None]
-        super().set_keys(**kwargs)
-        for name in switched_off:
-            setattr(self.tensor_keys, name, None)
-
-
-class LANLoss(OptionalKeysLoss):
+class LANLoss(EpisodeTDLoss):
     """The LAN loss: DQN on each agent's proxy ``Q̃_i = V + A_i`` with the Eq. 3.7 target.
 
     Args:
@@ -268,7 +107,8 @@ class LANLoss(OptionalKeysLoss):
         ...                    "state": torch.randn(B, T, S)}
         >>> td = TensorDict({**obs(), ("agents", "action"): torch.randint(A, (B, T, N)),
         ...                  "next": TensorDict({**obs(), "reward": torch.randn(B, T, 1),
-        ...                                      "terminated": torch.zeros(B, T, 1, dtype=torch.bool)}, [B, T])},
+        ...                                      "terminated": torch.zeros(B, T, 1, dtype=torch.bool)},
+        ...                                     [B, T])},
         ...                 batch_size=[B, T])
         >>> out = loss(td)
         >>> sorted(out.keys())
@@ -300,11 +140,10 @@ class LANLoss(OptionalKeysLoss):
         action_mask: NestedKey | None = keys.AGENT_ACTION_MASK
         reward: NestedKey = keys.REWARD
         terminated: NestedKey = keys.TERMINATED
-        mask: NestedKey | None = PADDING_MASK
+        mask: NestedKey | None = keys.PADDING_MASK
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
     out_keys = ["loss_td", "state_value", "advantage", "target_value", "td_error"]
 
     advantage_network: TensorDictModule
@@ -330,47 +169,19 @@ class LANLoss(OptionalKeysLoss):
         for name, network in (("advantage_network", advantage_network), ("value_network", value_network)):
             if not isinstance(network, TensorDictModuleBase):
                 raise TypeError(f"LANLoss: {name} must be a TensorDictModule; got {type(network).__name__}.")
-        self.action_space = _check_action_space(action_space)
-        self.loss_function = _check_loss_function(loss_function)
+        self.action_space = check_action_space(action_space)
+        self.loss_function = check_loss_function(loss_function)
         self.double_q = bool(double_q)
         self.mean_advantage = bool(mean_advantage)
         self.detach_agent_features = bool(detach_agent_features)
         self.delay_value = bool(delay_value)
-        self.convert_to_functional(advantage_network, "advantage_network", create_target_params=self.delay_value)
+        self.convert_to_functional(
+            advantage_network, "advantage_network", create_target_params=self.delay_value
+        )
         self.convert_to_functional(value_network, "value_network", create_target_params=self.delay_value)
         self.gamma = 0.99
 
     # ------------------------------------------------------------------ TorchRL conventions
-    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
-        """Sets the discount: ``loss.make_value_estimator(gamma=0.99)`` (TD(0), the only estimator).
-
-        Args:
-            value_type: ``None`` or ``ValueEstimators.TD0`` (LAN disables TD(λ), thesis §3.6.2).
-
-        Keyword Args:
-            gamma: the discount factor in ``(0, 1]``. Defaults to 0.99.
-
-        Raises:
-            NotImplementedError: another estimator.
-            TypeError: other hyper-parameters.
-        """
-        if value_type is None:
-            value_type = self.default_value_estimator
-        if value_type != ValueEstimators.TD0:
-            raise NotImplementedError(f"{type(self).__name__} supports only the TD(0) target; got {value_type}.")
-        gamma = hyperparams.pop("gamma", 0.99)
-        hyperparams.pop("device", None)
-        if hyperparams:
-            raise TypeError(f"{type(self).__name__}.make_value_estimator: unexpected {sorted(hyperparams)}.")
-        gamma = float(gamma)
-        if not 0.0 < gamma <= 1.0:
-            raise ValueError(f"gamma must be in (0, 1]; got {gamma}.")
-        self.gamma = gamma
-        self.value_type = value_type
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
-
     @property
     def in_keys(self) -> list[NestedKey]:
         k = self.tensor_keys
@@ -395,12 +206,21 @@ class LANLoss(OptionalKeysLoss):
     def _value(self, tensordict: TensorDictBase) -> torch.Tensor:
         value = require(tensordict, self.tensor_keys.state_value, type(self).__name__)
         if value.shape[-1] != 1:
-            raise ValueError(f"LANLoss: {self.tensor_keys.state_value!r} must be [*B, 1]; got {tuple(value.shape)}.")
+            raise ValueError(
+                f"LANLoss: {self.tensor_keys.state_value!r} must be [*B, 1]; got {tuple(value.shape)}."
+            )
         return value
 
-    def _run(self, tensordict: TensorDictBase, params: TensorDictBase, value_params: TensorDictBase,
-             *, detach: bool = False, value_steps: slice | None = None,
-             valid: torch.Tensor | None = None) -> TensorDictBase:
+    def _run(
+        self,
+        tensordict: TensorDictBase,
+        params: TensorDictBase,
+        value_params: TensorDictBase,
+        *,
+        detach: bool = False,
+        value_steps: slice | None = None,
+        valid: torch.Tensor | None = None,
+    ) -> TensorDictBase:
         """Advantage network, then value network (on ``value_steps`` of the time dim only); returns
         the tensordict the value was written to.
 
@@ -445,44 +265,10 @@ class LANLoss(OptionalKeysLoss):
 
         extended = extended_sequence(tensordict, self._network_in_keys())
         if extended is not None:  # one pass over T + 1 steps gives t and t + 1
-            time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
-            online = extended.copy()  # V is needed at t (online) and at t + 1 (target) only
-            value = self._value(self._run(online, self.advantage_network_params, self.value_network_params,
-                                          detach=self.detach_agent_features, value_steps=slice(0, steps),
-                                          valid=mask))
-            advantage, next_online_adv = split_time(self._advantages(online), time_dim, steps)
-            with torch.no_grad():
-                target = extended.copy()
-                next_value = self._value(self._run(target, self.target_advantage_network_params,
-                                                   self.target_value_network_params, value_steps=slice(1, None),
-                                                   valid=mask))
-                next_target_adv = split_time(self._advantages(target), time_dim, steps)[1]
-                legal = None
-                if k.action_mask is not None:
-                    legal = split_time(require(extended, k.action_mask, name), time_dim, steps)[1]
+            values = self._values_from_extended(tensordict, extended, mask)
         else:  # sequence pass, then one step from each t's hidden state to t + 1
-            online = tensordict.copy()
-            self._run(online, self.advantage_network_params, self.value_network_params,
-                      detach=self.detach_agent_features, valid=mask)
-            advantage, value = self._advantages(online), self._value(online)
-            with torch.no_grad():
-                target = tensordict.copy()
-                with self.target_advantage_network_params.to_module(self.advantage_network):
-                    self.advantage_network(target)
-                target_next = next_step(target, name)
-                with set_recurrent_mode(False):
-                    self._run(target_next, self.target_advantage_network_params, self.target_value_network_params,
-                              valid=mask)
-                next_target_adv, next_value = self._advantages(target_next), self._value(target_next)
-                legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
-                next_online_adv = None
-                if self.double_q:
-                    online_next = next_step(online, name)
-                    with set_recurrent_mode(False), self.advantage_network_params.data.to_module(
-                        self.advantage_network
-                    ):
-                        self.advantage_network(online_next)
-                    next_online_adv = self._advantages(online_next)
+            values = self._values_step_by_step(tensordict, mask)
+        advantage, value, next_online_adv, next_target_adv, next_value, legal = values
 
         chosen = chosen_values(advantage, action, self.action_space)  # [*B, N]
         proxy = value + chosen  # Q̃_i = V + A_i(a_i)
@@ -497,8 +283,9 @@ class LANLoss(OptionalKeysLoss):
 
         if target_value.shape != proxy.shape:
             raise ValueError(
-                f"{name}: the target has shape {tuple(target_value.shape)} but the proxy {tuple(proxy.shape)}; "
-                "the reward and terminated entries must be [*B, 1] (team) or [*B, n_agents] (per agent)."
+                f"{name}: the target has shape {tuple(target_value.shape)} but the proxy "
+                f"{tuple(proxy.shape)}; the reward and terminated entries must be [*B, 1] (team) or "
+                "[*B, n_agents] (per agent)."
             )
         loss = distance_loss(proxy, target_value, self.loss_function)
         with torch.no_grad():
@@ -509,3 +296,81 @@ class LANLoss(OptionalKeysLoss):
                 "td_error": masked_mean((target_value - proxy).abs(), mask),
             }
         return TensorDict({"loss_td": masked_mean(loss, mask), **diagnostics}, batch_size=[])
+
+    def _values_from_extended(
+        self, tensordict: TensorDictBase, extended: TensorDictBase, mask: torch.Tensor | None
+    ) -> tuple[torch.Tensor, ...]:
+        """The networks' outputs at ``t`` and ``t + 1`` from one pass over the ``T + 1`` steps ``extended``.
+
+        Returns:
+            ``(A_t, V_t, online A_{t+1}, target A_{t+1}, target V_{t+1}, legal actions at t + 1)``.
+        """
+        name, k = type(self).__name__, self.tensor_keys
+        time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
+        online = extended.copy()  # V is needed at t (online) and at t + 1 (target) only
+        value = self._value(
+            self._run(
+                online,
+                self.advantage_network_params,
+                self.value_network_params,
+                detach=self.detach_agent_features,
+                value_steps=slice(0, steps),
+                valid=mask,
+            )
+        )
+        advantage, next_online_adv = split_time(self._advantages(online), time_dim, steps)
+        with torch.no_grad():
+            target = extended.copy()
+            next_value = self._value(
+                self._run(
+                    target,
+                    self.target_advantage_network_params,
+                    self.target_value_network_params,
+                    value_steps=slice(1, None),
+                    valid=mask,
+                )
+            )
+            next_target_adv = split_time(self._advantages(target), time_dim, steps)[1]
+            legal = None
+            if k.action_mask is not None:
+                legal = split_time(require(extended, k.action_mask, name), time_dim, steps)[1]
+        return advantage, value, next_online_adv, next_target_adv, next_value, legal
+
+    def _values_step_by_step(
+        self, tensordict: TensorDictBase, mask: torch.Tensor | None
+    ) -> tuple[torch.Tensor | None, ...]:
+        """:meth:`_values_from_extended` by a sequence pass, then one step from each hidden state."""
+        name, k = type(self).__name__, self.tensor_keys
+        online = tensordict.copy()
+        self._run(
+            online,
+            self.advantage_network_params,
+            self.value_network_params,
+            detach=self.detach_agent_features,
+            valid=mask,
+        )
+        advantage, value = self._advantages(online), self._value(online)
+        with torch.no_grad():
+            target = tensordict.copy()
+            with self.target_advantage_network_params.to_module(self.advantage_network):
+                self.advantage_network(target)
+            target_next = next_step(target, name)
+            with set_recurrent_mode(False):
+                self._run(
+                    target_next,
+                    self.target_advantage_network_params,
+                    self.target_value_network_params,
+                    valid=mask,
+                )
+            next_target_adv, next_value = self._advantages(target_next), self._value(target_next)
+            legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
+            next_online_adv = None
+            if self.double_q:
+                online_next = next_step(online, name)
+                with (
+                    set_recurrent_mode(False),
+                    self.advantage_network_params.data.to_module(self.advantage_network),
+                ):
+                    self.advantage_network(online_next)
+                next_online_adv = self._advantages(online_next)
+        return advantage, value, next_online_adv, next_target_adv, next_value, legal

@@ -11,7 +11,8 @@
   state): ``y = r + γ (1 − terminated) Q_tot,target(s', Q_i,target(τ'_i, a*_i))`` with ``a*_i`` the online
   legal argmax, the squared error averaged over valid steps.
 
-TorchRL's own ``QMixerLoss`` has neither double-Q nor a padding mask (see FACTS.md), hence this loss.
+TorchRL's own ``QMixerLoss`` has neither double-Q nor a padding mask
+([TorchRL: torchrl/objectives/multiagent/qmixer.py]), hence this loss.
 """
 
 from __future__ import annotations
@@ -23,14 +24,13 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torchrl.modules.tensordict_module.rnn import set_recurrent_mode
-from torchrl.objectives.utils import ValueEstimators, distance_loss
+from torchrl.objectives.utils import distance_loss
 
 from torchrl_statebelief import keys
-from torchrl_statebelief.objectives.lan import (
-    PADDING_MASK,
-    OptionalKeysLoss,
-    _check_action_space,
-    _check_loss_function,
+from torchrl_statebelief.objectives._common import (
+    EpisodeTDLoss,
+    check_action_space,
+    check_loss_function,
     chosen_values,
     extended_sequence,
     masked_argmax,
@@ -90,11 +90,13 @@ def make_mixer(
         return TensorDictModule(VDNMixer(n_agents, device), in_keys=[local_value_key], out_keys=[out_key])
     if state_size is None:
         raise ValueError("make_mixer('qmix', ...) needs state_size.")
-    mixer = QMixer(state_shape=(state_size,), mixing_embed_dim=mixing_embed_dim, n_agents=n_agents, device=device)
+    mixer = QMixer(
+        state_shape=(state_size,), mixing_embed_dim=mixing_embed_dim, n_agents=n_agents, device=device
+    )
     return TensorDictModule(mixer, in_keys=[local_value_key, state_key], out_keys=[out_key])
 
 
-class ValueDecompositionLoss(OptionalKeysLoss):
+class ValueDecompositionLoss(EpisodeTDLoss):
     """Double-Q TD loss for IQL (no mixer), VDN and QMIX on episode sequences with a padding mask.
 
     Args:
@@ -112,7 +114,8 @@ class ValueDecompositionLoss(OptionalKeysLoss):
         delay_value: keep target networks for ``HardUpdate`` / ``SoftUpdate`` (default ``True``).
 
     Keys (``set_keys``): ``action_value``, ``local_value``, ``global_value``, ``action``,
-    ``action_mask``, ``reward``, ``terminated``, ``mask`` — as in :class:`LANLoss`.
+    ``action_mask``, ``reward``, ``terminated``, ``mask`` — as in
+    :class:`~torchrl_statebelief.objectives.lan.LANLoss`.
 
     Returns:
         ``loss_td`` plus the detached diagnostics ``chosen_action_value`` (mean Q_i, or Q_tot with a
@@ -134,7 +137,8 @@ class ValueDecompositionLoss(OptionalKeysLoss):
         ...                    "state": torch.randn(B, T, S)}
         >>> td = TensorDict({**obs(), ("agents", "action"): torch.randint(A, (B, T, N)),
         ...                  "next": TensorDict({**obs(), "reward": torch.randn(B, T, 1),
-        ...                                      "terminated": torch.zeros(B, T, 1, dtype=torch.bool)}, [B, T])},
+        ...                                      "terminated": torch.zeros(B, T, 1, dtype=torch.bool)},
+        ...                                     [B, T])},
         ...                 batch_size=[B, T])
         >>> loss(td)["loss_td"].shape
         torch.Size([])
@@ -158,11 +162,10 @@ class ValueDecompositionLoss(OptionalKeysLoss):
         action_mask: NestedKey | None = keys.AGENT_ACTION_MASK
         reward: NestedKey = keys.REWARD
         terminated: NestedKey = keys.TERMINATED
-        mask: NestedKey | None = PADDING_MASK
+        mask: NestedKey | None = keys.PADDING_MASK
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
-    default_value_estimator = ValueEstimators.TD0
     out_keys = ["loss_td", "chosen_action_value", "target_value", "td_error"]
 
     local_value_network: TensorDictModule
@@ -187,24 +190,17 @@ class ValueDecompositionLoss(OptionalKeysLoss):
             raise TypeError("ValueDecompositionLoss: local_value_network must be a TensorDictModule.")
         if mixer_network is not None and not isinstance(mixer_network, TensorDictModuleBase):
             raise TypeError("ValueDecompositionLoss: mixer_network must be a TensorDictModule or None (IQL).")
-        self.action_space = _check_action_space(action_space)
-        self.loss_function = _check_loss_function(loss_function)
+        self.action_space = check_action_space(action_space)
+        self.loss_function = check_loss_function(loss_function)
         self.double_q = bool(double_q)
         self.delay_value = bool(delay_value)
         self.has_mixer = mixer_network is not None
-        self.convert_to_functional(local_value_network, "local_value_network", create_target_params=self.delay_value)
+        self.convert_to_functional(
+            local_value_network, "local_value_network", create_target_params=self.delay_value
+        )
         if self.has_mixer:
             self.convert_to_functional(mixer_network, "mixer_network", create_target_params=self.delay_value)
         self.gamma = 0.99
-
-    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
-        """Sets the discount: ``loss.make_value_estimator(gamma=0.99)`` (TD(0) only)."""
-        from torchrl_statebelief.objectives.lan import LANLoss
-
-        LANLoss.make_value_estimator(self, value_type, **hyperparams)
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -279,7 +275,9 @@ class ValueDecompositionLoss(OptionalKeysLoss):
             if self.has_mixer:
                 next_value = self._mix(target_next, next_value, self.target_mixer_network_params)
             not_done = 1.0 - per_step(terminated, batch_ndim).to(next_value.dtype)
-            target_value = per_step(reward, batch_ndim).to(next_value.dtype) + self.gamma * not_done * next_value
+            target_value = (
+                per_step(reward, batch_ndim).to(next_value.dtype) + self.gamma * not_done * next_value
+            )
 
         if target_value.shape != prediction.shape:
             raise ValueError(

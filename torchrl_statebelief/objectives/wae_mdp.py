@@ -11,24 +11,25 @@ key                        term (batch mean)
                            not squares: the WAE cost)
 ``loss_reward``            ``|r - R̄(z, a, z')|`` (``L_R`` of §5.3.2)
 ``loss_steady_state``      ``α_ss · [F_ξ(z, a, ẑ') - F_ξ(z̄, ā, z̄')]`` with ``ẑ' ~ P̄(· | z, a)`` and the latent
-                           model's own transition ``z̄ ~ ξ̄`` (the latent prior), ``ā ~ π̄(· | z̄)`` (the latent
-                           policy), ``z̄' ~ P̄(· | z̄, ā)``: the dual estimate of the steady-state Wasserstein
-                           over latent transitions (Delgrange et al. 2023; the authors' ``distillation``).
-                           ``steady_state_over_transitions=False``: ``F_ξ(z) - F_ξ(z̄)`` over states only
+                           model's own transition ``z̄ ~ ξ̄`` (the latent prior), ``ā ~ π̄(· | z̄)`` (the
+                           latent policy), ``z̄' ~ P̄(· | z̄, ā)``: the dual estimate of the steady-state
+                           Wasserstein over latent transitions (Delgrange et al. 2023; the authors'
+                           ``distillation``). ``steady_state_over_transitions=False``: ``F_ξ(z) - F_ξ(z̄)``
+                           over states only
 ``loss_transition``        ``α_P · [F_P(z' | c) - F_P(ẑ' | c)]``, ``ẑ' ~ P̄(· | z, a)``: the local Wasserstein
                            ``L_P``, the critic conditioned on ``c = (s, o, a, z)`` (the authors') or on
-                           ``c = (z, a)`` (``transition_critic_context="latent"``); with ``is_init`` rows, also
-                           the reset transition ``z_I --0--> φ(s_0, o_0)`` (learns ``P̄(· | z_I, 0)``; its
+                           ``c = (z, a)`` (``transition_critic_context="latent"``); with ``is_init`` rows,
+                           also the reset transition ``z_I --0--> φ(s_0, o_0)`` (learns ``P̄(· | z_I, 0)``; its
                            state and observation context is zeros, the reset bit tells it apart)
 ``loss_observation``       ``w_O · [F_Ω(o') - F_Ω(õ')]``, ``õ' ~ N(sg Ō_μ(z'), Ō_σ²(sg z'))``: trains the
                            variance network Ō_σ only (Algorithm 7, ``L_O``)
 ``loss_transition_nll``    only with ``transition_likelihood_coef`` ``β > 0`` (ours, not the thesis'):
                            ``β · -log P̄(⌊z'⌉ | z, a)``, the log-probability of the rounded next encoding (the
                            hard code for the sigmoid and straight-through encoders, a Bernoulli draw of it for
-                           the logistic one; same pairs as ``L_P``, reset transitions included). The same optimum as ``L_P`` (P̄ equal to the encoded
-                           dynamics), another gradient: the Wasserstein term passes back ``∂y/∂l ≈ σ'(l)``
-                           through P̄'s relaxed samples, nothing once a logit is confidently wrong, the
-                           likelihood ``σ(l) - b``, most then
+                           the logistic one; same pairs as ``L_P``, reset transitions included). The same
+                           optimum as ``L_P`` (P̄ equal to the encoded dynamics), another gradient: the
+                           Wasserstein term passes back ``∂y/∂l ≈ σ'(l)`` through P̄'s relaxed samples,
+                           nothing once a logit is confidently wrong, the likelihood ``σ(l) - b``, most then
 =========================  =================================================================================
 
 and the *maximiser* (the three critics) gets ``loss_critic = -(W_ss + W_P + W_O) + λ_GP (GP_ξ + GP_P)
@@ -55,8 +56,9 @@ Examples:
     ...                  "next": {"state": torch.randn(n, 3), "observation": torch.randn(n, 4),
     ...                           "reward": torch.randn(n, 1)}}, [n])
     >>> out = loss(td)
-    >>> sorted(k for k in out.keys() if k.startswith("loss_"))
-    ['loss_critic', 'loss_observation', 'loss_reconstruction', 'loss_reward', 'loss_steady_state', 'loss_transition']
+    >>> sorted(k for k in out.keys() if k.startswith("loss_"))  # doctest: +NORMALIZE_WHITESPACE
+    ['loss_critic', 'loss_observation', 'loss_reconstruction', 'loss_reward', 'loss_steady_state',
+     'loss_transition']
     >>> sum(out[k] for k in out.keys() if k.startswith("loss_")).backward()
     >>> [loss.minimizer_step(i) for i in range(4)]
     [False, True, False, True]
@@ -67,6 +69,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -75,9 +78,13 @@ from torch import Tensor, nn
 from torchrl.objectives import LossModule
 
 from torchrl_statebelief import keys
-from torchrl_statebelief.modules.wae_mdp import WAEMDP, LipschitzCritic, as_features, call_with_detached_parameters
+from torchrl_statebelief.modules.common import as_features
+from torchrl_statebelief.modules.wae_mdp import WAEMDP, LipschitzCritic, call_with_detached_parameters
 
-__all__ = ["WAEMDPLoss", "gradient_penalty", "require"]
+if TYPE_CHECKING:
+    from torchrl_statebelief.modules.relaxed_bernoulli import AutoregressiveRelaxedBernoulliDistribution
+
+__all__ = ["WAEMDPLoss", "critic_terms", "gradient_penalty", "require"]
 
 
 def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> Tensor:
@@ -125,7 +132,9 @@ def gradient_penalty(
         True
     """
     if real.shape != fake.shape:
-        raise ValueError(f"real and fake must have the same shape, got {tuple(real.shape)} and {tuple(fake.shape)}.")
+        raise ValueError(
+            f"real and fake must have the same shape, got {tuple(real.shape)} and {tuple(fake.shape)}."
+        )
     with torch.enable_grad():
         eps = torch.rand(*real.shape[:-1], 1, dtype=real.dtype, device=real.device)
         x = (eps * real.detach() + (1.0 - eps) * fake.detach()).requires_grad_(True)
@@ -134,17 +143,31 @@ def gradient_penalty(
     return ((grad.norm(dim=-1) - 1.0) ** 2).mean()
 
 
-def _critic_terms(
+def critic_terms(
     critic: LipschitzCritic, real: Tensor, fake: Tensor, context: Tensor | None, *, minimizer: bool = True
 ) -> tuple[Tensor | None, Tensor]:
-    """(the minimiser's estimate, with the critic frozen, or ``None`` without ``minimizer``; the critic's
-    estimate, on detached inputs)."""
+    """The two estimates of a Wasserstein term ``E F(real) - E F(fake)`` with the Lipschitz critic ``F``.
+
+    Args:
+        critic: ``F``, called as ``critic(x)`` or ``critic(x, context)``.
+        real: samples of one distribution.
+        fake: samples of the other.
+        context: the critic's context, or ``None``.
+
+    Keyword Args:
+        minimizer: compute the minimiser's estimate too. Defaults to ``True``.
+
+    Returns:
+        ``(for_minimiser, for_critic)``: the minimiser's estimate, with the critic's parameters frozen
+        (gradients reach the inputs only; ``None`` without ``minimizer``); the critic's, on detached inputs.
+    """
     args_real = (real,) if context is None else (real, context)
     args_fake = (fake,) if context is None else (fake, context)
     for_minimiser = None
     if minimizer:
         for_minimiser = (
-            call_with_detached_parameters(critic, *args_real) - call_with_detached_parameters(critic, *args_fake)
+            call_with_detached_parameters(critic, *args_real)
+            - call_with_detached_parameters(critic, *args_fake)
         ).mean()
     detached = [t.detach() for t in args_real], [t.detach() for t in args_fake]
     for_critic = (critic(*detached[0]) - critic(*detached[1])).mean()
@@ -189,8 +212,8 @@ class WAEMDPLoss(LossModule):
             ``"state"``.
         transition_likelihood_coef: ``β`` of ``loss_transition_nll`` (module docstring): P̄ also fits the
             hard next codes by maximum likelihood. A P̄ trained by the Wasserstein term alone keeps a bit
-            it has learned confidently after the encoder re-codes it (``bench/wae_transition_oracle.py
-            --pretrain-codes shift --codes recoded``). Defaults to 0 (the thesis' objective; no key).
+            it has learned confidently after the encoder re-codes it (docs/wbu.md, "What we tried and what
+            it showed"). Defaults to 0 (the thesis' objective; no key).
 
     Keys (``set_keys``): ``state``, ``observation``, ``action``, ``reward`` (read under
     ``"next"``), ``is_init``. ``state`` and ``observation`` are read at the root and under ``"next"``.
@@ -202,8 +225,10 @@ class WAEMDPLoss(LossModule):
         >>> wae = WAEMDP(2, 3, 2, 4, hidden=(8,), encoder_hidden=(8,), made_hidden=(8,))
         >>> loss = WAEMDPLoss(wae, critic_hidden=(8,), initial_transitions=False)
         >>> loss.set_keys(observation="obs")
-        >>> td = TensorDict({"state": torch.randn(4, 2), "obs": torch.randn(4, 3), "action": torch.tensor([0, 1, 1, 0]),
-        ...                  "next": {"state": torch.randn(4, 2), "obs": torch.randn(4, 3), "reward": torch.zeros(4, 1)}}, [4])
+        >>> td = TensorDict({"state": torch.randn(4, 2), "obs": torch.randn(4, 3),
+        ...                  "action": torch.tensor([0, 1, 1, 0]),
+        ...                  "next": {"state": torch.randn(4, 2), "obs": torch.randn(4, 3),
+        ...                           "reward": torch.zeros(4, 1)}}, [4])
         >>> out = loss(td)
         >>> opt_min = torch.optim.Adam(loss.minimizer_parameters())
         >>> opt_max = torch.optim.Adam(loss.maximizer_parameters())
@@ -233,7 +258,13 @@ class WAEMDPLoss(LossModule):
     default_keys = _AcceptedKeys
     default_value_estimator = None
 
-    MINIMIZER_KEYS = ("loss_reconstruction", "loss_reward", "loss_steady_state", "loss_transition", "loss_observation")
+    MINIMIZER_KEYS = (
+        "loss_reconstruction",
+        "loss_reward",
+        "loss_steady_state",
+        "loss_transition",
+        "loss_observation",
+    )
     OPTIONAL_MINIMIZER_KEYS = ("loss_transition_nll",)
     """Minimiser terms a forward writes only when switched on (``transition_likelihood_coef > 0``)."""
     MAXIMIZER_KEYS = ("loss_critic",)
@@ -284,7 +315,9 @@ class WAEMDPLoss(LossModule):
         context_dim = latent + actions
         if transition_critic_context == "state":
             context_dim += wae_mdp.state_dim + wae_mdp.observation_dim
-        self.steady_state_critic = LipschitzCritic(steady_dim, hidden=critic_hidden, activation=critic_activation)
+        self.steady_state_critic = LipschitzCritic(
+            steady_dim, hidden=critic_hidden, activation=critic_activation
+        )
         self.transition_critic = LipschitzCritic(
             events, context_dim=context_dim, hidden=critic_hidden, activation=critic_activation
         )
@@ -299,7 +332,14 @@ class WAEMDPLoss(LossModule):
     @property
     def in_keys(self) -> list[NestedKey]:
         k = self.tensor_keys
-        out = [k.state, k.observation, k.action, keys.next_key(k.reward), keys.next_key(k.state), keys.next_key(k.observation)]
+        out = [
+            k.state,
+            k.observation,
+            k.action,
+            keys.next_key(k.reward),
+            keys.next_key(k.state),
+            keys.next_key(k.observation),
+        ]
         if self.initial_transitions:
             out.append(k.is_init)
         return out
@@ -331,7 +371,7 @@ class WAEMDPLoss(LossModule):
         return [p for critic in critics for p in critic.parameters()]
 
     def minimizer_step(self, iteration: int) -> bool:
-        """Whether the minimiser steps at ``iteration`` (0-based): every ``n_critic``-th, after the critics."""
+        """Whether the minimiser steps at ``iteration`` (0-based): every ``n_critic``-th."""
         return (int(iteration) + 1) % self.n_critic == 0
 
     @classmethod
@@ -377,22 +417,13 @@ class WAEMDPLoss(LossModule):
 
     def _terms(self, tensordict: TensorDictBase, *, minimizer: bool) -> TensorDictBase:
         name = type(self).__name__
-        k = self.tensor_keys
         td = tensordict.reshape(-1)
         batch = td.batch_size
         n = batch[0]
         if n == 0:
             raise ValueError(f"{name} got an empty batch.")
         wae = self.wae_mdp
-
-        state = as_features(require(td, k.state, name), wae.state_dim, batch, name="state")
-        observation = as_features(require(td, k.observation, name), wae.observation_dim, batch, name="observation")
-        action = wae.one_hot(require(td, k.action, name), batch)
-        reward = require(td, keys.next_key(k.reward), name).reshape(n).to(state.dtype)
-        next_state = as_features(require(td, keys.next_key(k.state), name), wae.state_dim, batch, name="next state")
-        next_observation = as_features(
-            require(td, keys.next_key(k.observation), name), wae.observation_dim, batch, name="next observation"
-        )
+        state, observation, action, reward, next_state, next_observation = self._inputs(td, name)
 
         # the critics read the model's samples detached: without the minimiser, draw them without a graph
         model_grad = contextlib.nullcontext if minimizer else torch.no_grad
@@ -401,21 +432,122 @@ class WAEMDPLoss(LossModule):
             z_next = wae.encode(next_state, next_observation, hard=False, batch_shape=batch)
         out = {}
         if minimizer:
-            # reconstruction (Euclidean norms) and reward
-            rec_state = (state - wae.decode_state(z)).norm(dim=-1) + (next_state - wae.decode_state(z_next)).norm(dim=-1)
-            rec_obs = (observation - wae.observation_mean(z)).norm(dim=-1) + (
-                next_observation - wae.observation_mean(z_next)
-            ).norm(dim=-1)
-            reward_error = (reward - wae.reward(z, action, z_next)).abs()
-            out.update({
-                "loss_reconstruction": self.reconstruction_coef * (rec_state + rec_obs).mean(),
-                "loss_reward": self.reward_coef * reward_error.mean(),
-                "reconstruction_state": rec_state.mean().detach(),
-                "reconstruction_observation": rec_obs.mean().detach(),
-                "reward_error": reward_error.mean().detach(),
-            })
+            out.update(
+                self._reconstruction_terms(
+                    state, observation, action, reward, next_state, next_observation, z, z_next
+                )
+            )
+        transition, targets, predicted, w_transition_min, w_transition, gp_transition = (
+            self._transition_terms(
+                td, name, state, observation, action, z, z_next, model_grad, minimizer=minimizer
+            )
+        )
+        w_steady_min, w_steady, gp_steady = self._steady_state_terms(
+            batch, z, action, predicted, model_grad, minimizer=minimizer
+        )
+        w_obs_min, w_obs, gp_obs, std = self._observation_terms(
+            z_next, next_observation, model_grad, minimizer=minimizer
+        )
 
-        # local transition Wasserstein, conditioned on (s, o, a, z) or (z, a); plus the reset transitions
+        gp_latent = gp_steady + gp_transition
+        loss_critic = (
+            -(w_steady + w_transition + w_obs)
+            + self.gradient_penalty_coef * gp_latent
+            + self.observation_gradient_penalty_coef * gp_obs
+        )
+        if minimizer and self.transition_likelihood_coef > 0:
+            nll = -transition.log_prob_hard((targets > 0.5).to(targets.dtype)).mean()
+            out["loss_transition_nll"] = self.transition_likelihood_coef * nll
+        if minimizer:
+            out.update(
+                {
+                    "loss_steady_state": self.steady_state_coef * w_steady_min,
+                    "loss_transition": self.transition_coef * w_transition_min,
+                    "loss_observation": self.observation_coef * w_obs_min,
+                }
+            )
+        out.update(
+            {
+                "loss_critic": loss_critic,
+                "wasserstein_steady_state": w_steady.detach(),
+                "wasserstein_transition": w_transition.detach(),
+                "wasserstein_observation": w_obs.detach(),
+                "gradient_penalty": (gp_latent + gp_obs).detach(),
+                "observation_std": std.mean().detach(),
+                "latent_bits_used": _bits_used(z[..., :-1].detach()),
+            }
+        )
+        return TensorDict(out, batch_size=[])
+
+    def _inputs(self, td: TensorDictBase, name: str) -> tuple[Tensor, ...]:
+        """``(s, o, one-hot a, r, s', o')`` of a flat batch, as float features."""
+        k, wae, batch = self.tensor_keys, self.wae_mdp, td.batch_size
+        n = batch[0]
+        state = as_features(require(td, k.state, name), wae.state_dim, batch, name="state")
+        observation = as_features(
+            require(td, k.observation, name), wae.observation_dim, batch, name="observation"
+        )
+        action = wae.one_hot(require(td, k.action, name), batch)
+        reward = require(td, keys.next_key(k.reward), name).reshape(n).to(state.dtype)
+        next_state = as_features(
+            require(td, keys.next_key(k.state), name), wae.state_dim, batch, name="next state"
+        )
+        next_observation = as_features(
+            require(td, keys.next_key(k.observation), name),
+            wae.observation_dim,
+            batch,
+            name="next observation",
+        )
+        return state, observation, action, reward, next_state, next_observation
+
+    def _reconstruction_terms(
+        self,
+        state: Tensor,
+        observation: Tensor,
+        action: Tensor,
+        reward: Tensor,
+        next_state: Tensor,
+        next_observation: Tensor,
+        z: Tensor,
+        z_next: Tensor,
+    ) -> dict[str, Tensor]:
+        """Reconstruction (Euclidean norms) and reward terms, with their diagnostics."""
+        wae = self.wae_mdp
+        rec_state = (state - wae.decode_state(z)).norm(dim=-1) + (next_state - wae.decode_state(z_next)).norm(
+            dim=-1
+        )
+        rec_obs = (observation - wae.observation_mean(z)).norm(dim=-1) + (
+            next_observation - wae.observation_mean(z_next)
+        ).norm(dim=-1)
+        reward_error = (reward - wae.reward(z, action, z_next)).abs()
+        return {
+            "loss_reconstruction": self.reconstruction_coef * (rec_state + rec_obs).mean(),
+            "loss_reward": self.reward_coef * reward_error.mean(),
+            "reconstruction_state": rec_state.mean().detach(),
+            "reconstruction_observation": rec_obs.mean().detach(),
+            "reward_error": reward_error.mean().detach(),
+        }
+
+    def _transition_terms(
+        self,
+        td: TensorDictBase,
+        name: str,
+        state: Tensor,
+        observation: Tensor,
+        action: Tensor,
+        z: Tensor,
+        z_next: Tensor,
+        model_grad: Callable[[], contextlib.AbstractContextManager],
+        *,
+        minimizer: bool,
+    ) -> tuple[AutoregressiveRelaxedBernoulliDistribution, Tensor, Tensor, Tensor | None, Tensor, Tensor]:
+        """The local transition Wasserstein with the critic on (s, o, a, z) or (z, a), reset transitions too.
+
+        Returns:
+            ``(P̄ of the pairs, their targets z', the predicted ẑ', the minimiser's and the critic's
+            estimates, the gradient penalty)``.
+        """
+        k, wae, n = self.tensor_keys, self.wae_mdp, td.batch_size[0]
         latents, actions, targets = z, action, z_next[..., :-1]
         inputs = [state, observation]
         if self.initial_transitions:
@@ -432,12 +564,24 @@ class WAEMDPLoss(LossModule):
         context = torch.cat([latents, actions], -1)
         if self.transition_critic_context == "state":
             context = torch.cat([*inputs, context], -1)
-        w_transition_min, w_transition = _critic_terms(
+        w_transition_min, w_transition = critic_terms(
             self.transition_critic, targets, predicted, context, minimizer=minimizer
         )
         gp_transition = gradient_penalty(self.transition_critic, targets, predicted, context)
+        return transition, targets, predicted, w_transition_min, w_transition, gp_transition
 
-        # steady state: the encoded data against the latent model's own stationary behaviour
+    def _steady_state_terms(
+        self,
+        batch: torch.Size,
+        z: Tensor,
+        action: Tensor,
+        predicted: Tensor,
+        model_grad: Callable[[], contextlib.AbstractContextManager],
+        *,
+        minimizer: bool,
+    ) -> tuple[Tensor | None, Tensor, Tensor]:
+        """The encoded data against the latent model's stationary behaviour: ``(min, critic, penalty)``."""
+        wae, n = self.wae_mdp, batch[0]
         with model_grad():
             prior_sample = wae.prior_distribution(batch).rsample()
             if self.steady_state_over_transitions:
@@ -448,42 +592,29 @@ class WAEMDPLoss(LossModule):
                 generated = torch.cat([prior_sample, prior_action, prior_next], -1)
             else:
                 encoded, generated = z[..., :-1], prior_sample
-        w_steady_min, w_steady = _critic_terms(self.steady_state_critic, encoded, generated, None, minimizer=minimizer)
+        w_steady_min, w_steady = critic_terms(
+            self.steady_state_critic, encoded, generated, None, minimizer=minimizer
+        )
         gp_steady = gradient_penalty(self.steady_state_critic, encoded, generated)
+        return w_steady_min, w_steady, gp_steady
 
-        # observation regularizer: trains the variance network only
+    def _observation_terms(
+        self,
+        z_next: Tensor,
+        next_observation: Tensor,
+        model_grad: Callable[[], contextlib.AbstractContextManager],
+        *,
+        minimizer: bool,
+    ) -> tuple[Tensor | None, Tensor, Tensor, Tensor]:
+        """The observation regularizer (trains the variance network only): ``(min, critic, penalty, std)``."""
+        wae = self.wae_mdp
         z_obs = z_next.detach()
         with model_grad():
             mean = wae.observation_mean(z_obs).detach()
             std = wae.observation_var(z_obs).sqrt()
         sampled_obs = mean + std * torch.randn_like(mean)
-        w_obs_min, w_obs = _critic_terms(
+        w_obs_min, w_obs = critic_terms(
             self.observation_critic, next_observation, sampled_obs, None, minimizer=minimizer
         )
         gp_obs = gradient_penalty(self.observation_critic, next_observation, sampled_obs)
-
-        gp_latent = gp_steady + gp_transition
-        loss_critic = (
-            -(w_steady + w_transition + w_obs)
-            + self.gradient_penalty_coef * gp_latent
-            + self.observation_gradient_penalty_coef * gp_obs
-        )
-        if minimizer and self.transition_likelihood_coef > 0:
-            nll = -transition.log_prob_hard((targets > 0.5).to(targets.dtype)).mean()
-            out["loss_transition_nll"] = self.transition_likelihood_coef * nll
-        if minimizer:
-            out.update({
-                "loss_steady_state": self.steady_state_coef * w_steady_min,
-                "loss_transition": self.transition_coef * w_transition_min,
-                "loss_observation": self.observation_coef * w_obs_min,
-            })
-        out.update({
-            "loss_critic": loss_critic,
-            "wasserstein_steady_state": w_steady.detach(),
-            "wasserstein_transition": w_transition.detach(),
-            "wasserstein_observation": w_obs.detach(),
-            "gradient_penalty": (gp_latent + gp_obs).detach(),
-            "observation_std": std.mean().detach(),
-            "latent_bits_used": _bits_used(z[..., :-1].detach()),
-        })
-        return TensorDict(out, batch_size=[])
+        return w_obs_min, w_obs, gp_obs, std

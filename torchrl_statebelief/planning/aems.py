@@ -5,7 +5,7 @@ before the request decision) has the actions "decline" — one child, the same b
 phase 1, observation o* — and "request" — one phase-1 child per state ``s`` of the support,
 the corner belief of ``s``, observed with probability ``b(s)``; a **phase-1** node has the base
 actions, and an A × Ω fan of phase-0 children computed by the same
-:meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support` as AEMS-SR. Nothing is shared: each
+:meth:`~torchrl_statebelief.pomdp.TabularPOMDP.expand_support` as AEMS-SR. Nothing is shared: each
 request adds a new subtree per state of the support, which is the blow-up AEMS-SR avoids
 (thesis Fig. 4.1a). Like the thesis's re-implementation, it works on the base model with
 phases instead of the doubled state space, so its belief updates cost what AEMS-SR's do; the
@@ -13,7 +13,7 @@ successors of corner beliefs are memoised per state by the same
 :class:`~torchrl_statebelief.planning.search.SuccessorCache` as AEMS-SR's.
 
 Values are POMDP-SR values, which with the reward convention of
-:class:`~torchrl_statebelief.planning.StateRequestPOMDP` (``-c`` per request, ``R/√γ`` per base
+:class:`~torchrl_statebelief.pomdp.StateRequestPOMDP` (``-c`` per request, ``R/√γ`` per base
 action, discount √γ) are the equivalent POMDP's phase-0 values, and ``√γ`` times its phase-1
 values; AEMS's error weights ``√γ^d P(h) ê`` are therefore the same numbers. The fringe node of
 largest ``γ^t P(h | b0, π̂) (U - L)`` (AEMS2, π̂ greedy in the upper bound) is found from
@@ -31,10 +31,9 @@ import time
 import numpy as np
 
 from torchrl_statebelief.planning.bounds import AlphaVectors
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
 from torchrl_statebelief.planning.search import (
-    Planner,
     BoundTables,
+    Planner,
     SearchResult,
     StateActions,
     SuccessorCache,
@@ -44,6 +43,7 @@ from torchrl_statebelief.planning.search import (
     revealable_states,
     tie_break_argmax,
 )
+from torchrl_statebelief.pomdp.model import TabularPOMDP
 
 __all__ = ["AEMS"]
 
@@ -69,12 +69,20 @@ class _Tree:
         self.q_upper: dict[int, list[float]] = {}
         self.q_lower: dict[int, list[float]] = {}
 
-    def add(self, supports: list[np.ndarray], probs: list[np.ndarray], upper: list[float], lower: list[float],
-            parent: int, phase: int, states: list[int] | None = None) -> list[int]:
+    def add(
+        self,
+        supports: list[np.ndarray],
+        probs: list[np.ndarray],
+        upper: list[float],
+        lower: list[float],
+        parent: int,
+        phase: int,
+        states: list[int] | None = None,
+    ) -> list[int]:
         first, count = len(self.upper), len(supports)
         self.upper.extend(upper)
         self.lower.extend(lower)
-        self.best.extend([u - l for u, l in zip(upper, lower)])
+        self.best.extend([high - low for high, low in zip(upper, lower, strict=True)])
         self.best_node.extend(range(first, first + count))
         self.parent.extend([parent] * count)
         self.phase.extend([phase] * count)
@@ -104,7 +112,8 @@ class AEMS(Planner):
 
     Examples:
         >>> import numpy as np
-        >>> from torchrl_statebelief.planning import TabularPOMDP, blind, fib_sr
+        >>> from torchrl_statebelief.planning import blind, fib_sr
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
         >>> planner = AEMS(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1), time_budget=1.0)
@@ -165,7 +174,9 @@ class AEMS(Planner):
             self._refine_bounds()
         return self._decide(expansions, start, float(offline_lower), float(offline_upper))
 
-    def _decide(self, expansions: int, start: float, offline_lower: float, offline_upper: float) -> SearchResult:
+    def _decide(
+        self, expansions: int, start: float, offline_lower: float, offline_upper: float
+    ) -> SearchResult:
         tree, tables = self.tree, self.tables
         known: dict[int, int] = {}
         if tree.expanded[0]:
@@ -175,8 +186,9 @@ class AEMS(Planner):
             action = tie_break_argmax(np.array(tree.q_lower[declined]), np.array(tree.q_upper[declined]))
             for corner in tree.children[0][_REQUEST][0]:
                 if tree.expanded[corner]:
-                    known[tree.state[corner]] = tie_break_argmax(np.array(tree.q_lower[corner]),
-                                                                 np.array(tree.q_upper[corner]))
+                    known[tree.state[corner]] = tie_break_argmax(
+                        np.array(tree.q_lower[corner]), np.array(tree.q_upper[corner])
+                    )
         else:
             request, action = tables.offline_decision(tree.support[0], tree.probs[0])
         return SearchResult(
@@ -203,7 +215,9 @@ class AEMS(Planner):
                 lower[state] = max(lower.get(state, -np.inf), tree.lower[node])
         if upper:
             states = np.fromiter(upper, dtype=np.int64, count=len(upper))
-            self.tables.refine(states, np.stack([upper[s] for s in upper]), np.array([lower[s] for s in upper]))
+            self.tables.refine(
+                states, np.stack([upper[s] for s in upper]), np.array([lower[s] for s in upper])
+            )
 
     def _expand(self, node: int, deadline: float) -> None:
         """Expands a phase-0 node with its phase-1 layer: the thesis's unit (Fig. 4.1a's red box).
@@ -218,9 +232,15 @@ class AEMS(Planner):
         upper, lower = tables.phase1_bounds(support, probs)
         declined = tree.add([support], [probs], [float(upper)], [float(lower)], node, 1)
         states, weights = revealable_states(support, probs, self._terminal)
-        corners = tree.add([states[i:i + 1] for i in range(len(states))], [np.ones(1)] * len(states),
-                           tables.corner_upper[states].tolist(), tables.corner_lower[states].tolist(), node, 1,
-                           states.tolist())
+        corners = tree.add(
+            [states[i : i + 1] for i in range(len(states))],
+            [np.ones(1)] * len(states),
+            tables.corner_upper[states].tolist(),
+            tables.corner_lower[states].tolist(),
+            node,
+            1,
+            states.tolist(),
+        )
         tree.children[node] = [(declined, [1.0]), (corners, weights.tolist())]
         tree.reward[node] = [0.0, -self.cost]
         tree.expanded[node] = True
@@ -235,10 +255,18 @@ class AEMS(Planner):
         successors = self._successors(tree.support[node], tree.probs[node])
         upper, lower = tables.belief_bounds(successors.reachable, successors.posteriors)
         weights, splits = successors.weights.tolist(), successors.splits.tolist()
-        ids = tree.add([successors.reachable] * len(weights), list(successors.posteriors), upper.tolist(),
-                       lower.tolist(), node, 0)
-        tree.children[node] = [(ids[splits[a]:splits[a + 1]], weights[splits[a]:splits[a + 1]])
-                               for a in range(self.pomdp.num_actions)]
+        ids = tree.add(
+            [successors.reachable] * len(weights),
+            list(successors.posteriors),
+            upper.tolist(),
+            lower.tolist(),
+            node,
+            0,
+        )
+        tree.children[node] = [
+            (ids[splits[a] : splits[a + 1]], weights[splits[a] : splits[a + 1]])
+            for a in range(self.pomdp.num_actions)
+        ]
         tree.reward[node] = successors.reward.tolist()
         tree.expanded[node] = True
 
@@ -247,9 +275,9 @@ class AEMS(Planner):
         tree = self.tree
         upper_of, lower_of, best_of, best_node_of = tree.upper, tree.lower, tree.best, tree.best_node
         q_upper, q_lower = [], []
-        for (ids, weights), reward in zip(tree.children[node], tree.reward[node]):
+        for (ids, weights), reward in zip(tree.children[node], tree.reward[node], strict=True):
             upper = lower = reward
-            for child, weight in zip(ids, weights):
+            for child, weight in zip(ids, weights, strict=True):
                 upper += weight * upper_of[child]
                 lower += weight * lower_of[child]
             q_upper.append(upper)
@@ -261,13 +289,18 @@ class AEMS(Planner):
         greedy = q_upper.index(best_upper)
         best, best_node = 0.0, -1
         ids, weights = tree.children[node][greedy]
-        for child, weight in zip(ids, weights):
+        for child, weight in zip(ids, weights, strict=True):
             score = weight * best_of[child]
             if score > best:
                 best, best_node = score, best_node_of[child]
         threshold = self.update_threshold
-        changed = (abs(upper - upper_of[node]) > threshold or abs(lower - lower_of[node]) > threshold
-                   or best != best_of[node] or best_node != best_node_of[node] or node not in tree.q_upper)
+        changed = (
+            abs(upper - upper_of[node]) > threshold
+            or abs(lower - lower_of[node]) > threshold
+            or best != best_of[node]
+            or best_node != best_node_of[node]
+            or node not in tree.q_upper
+        )
         upper_of[node], lower_of[node] = upper, lower
         best_of[node], best_node_of[node] = best, best_node
         tree.q_upper[node], tree.q_lower[node] = q_upper, q_lower
@@ -280,6 +313,7 @@ class AEMS(Planner):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(cost={self.cost}, upper={self.tables.upper_name!r}, lower={self.tables.lower_name!r}, "
+            f"{type(self).__name__}(cost={self.cost}, upper={self.tables.upper_name!r}, "
+            f"lower={self.tables.lower_name!r}, "
             f"time_budget={self.time_budget}, epsilon={self.epsilon}, improve_bounds={self.improve_bounds})"
         )

@@ -3,7 +3,7 @@
 Thesis §4.5 (Algorithms 3-5). The search space is a graph with two kinds of nodes:
 
 * **belief nodes** — beliefs before the request decision (phase 0). Expanding one computes,
-  as the model's :meth:`~torchrl_statebelief.planning.TabularPOMDP.expand_support` does, every
+  as the model's :meth:`~torchrl_statebelief.pomdp.TabularPOMDP.expand_support` does, every
   action's and observation's posterior (the "no request" branch, A × Ω children) and links
   the "request" branch to the corner beliefs of its support;
 * **corner nodes** — one per state ``s``, the belief ``b(s) = 1`` after a request (phase 1),
@@ -46,7 +46,9 @@ the expanded corner nodes are written into the planner's bound tables
 and the next ones, start from tighter bounds.
 
 **Implementation.** The graph, its beliefs included, lives in arrays handled by compiled kernels
-(:mod:`~torchrl_statebelief.planning._aems_sr_kernels`, numba): the selection, the expansions
+(numba, one module per concept: :mod:`~torchrl_statebelief.planning._graph`,
+:mod:`~torchrl_statebelief.planning._expansion`, :mod:`~torchrl_statebelief.planning._backup`,
+:mod:`~torchrl_statebelief.planning._corner_system`): the selection, the expansions
 (with the compiled model of :class:`~torchrl_statebelief.planning.search.SuccessorCache` and the
 bound tables' alpha vectors), the backups and the work queue; one kernel call makes one step of
 the search, and the kept inverse of Eq. 4.17 is compiled too. Python keeps the clock and the
@@ -64,10 +66,9 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from torchrl_statebelief.planning.bounds import AlphaVectors
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
 from torchrl_statebelief.planning.search import (
-    Planner,
     BoundTables,
+    Planner,
     SearchResult,
     StateActions,
     SuccessorCache,
@@ -75,26 +76,44 @@ from torchrl_statebelief.planning.search import (
     check_planner_options,
     tie_break_argmax,
 )
+from torchrl_statebelief.pomdp.model import TabularPOMDP
 
 if TYPE_CHECKING:
-    from torchrl_statebelief.planning._aems_sr_kernels import Graph
+    from torchrl_statebelief.planning._graph import Graph
 
 __all__ = ["AEMSSR"]
 
-_KERNELS: ModuleType | None = None
+
+class _Kernels(NamedTuple):
+    """The compiled kernels of the search, one module per concept."""
+
+    graph: ModuleType
+    """:mod:`~torchrl_statebelief.planning._graph`: the graph's storage and read-out."""
+    expansion: ModuleType
+    """:mod:`~torchrl_statebelief.planning._expansion`: selection, expansion, one search step."""
+    backup: ModuleType
+    """:mod:`~torchrl_statebelief.planning._backup`: backups and the ancestor work queue."""
+    corners: ModuleType
+    """:mod:`~torchrl_statebelief.planning._corner_system`: the corner system Ψ of Eq. 4.17."""
 
 
-def _kernels() -> ModuleType:
+_KERNELS: _Kernels | None = None
+
+
+def _kernels() -> _Kernels:
     """The compiled kernels, imported (numba with them) and warmed on first use, not at package import."""
     global _KERNELS
     if _KERNELS is None:
-        _KERNELS = importlib.import_module("torchrl_statebelief.planning._aems_sr_kernels")
-        _KERNELS.warm_up()
+        names = ("_graph", "_expansion", "_backup", "_corner_system")
+        _KERNELS = _Kernels(
+            *(importlib.import_module(f"torchrl_statebelief.planning.{name}") for name in names)
+        )
+        _KERNELS.expansion.warm_up()
     return _KERNELS
 
 
 class _Graph(NamedTuple):
-    """Views of the arrays of a search graph (:mod:`~torchrl_statebelief.planning._aems_sr_kernels`), by node.
+    """Views of the arrays of a search graph (:mod:`~torchrl_statebelief.planning._graph`), by node.
 
     The per-expanded-node rows (``action_start``, ``q_upper``, ``q_lower``) are indexed by
     ``slot[node]``; action ``a``'s edges are ``action_start[slot, a]:action_start[slot, a + 1]``
@@ -146,7 +165,8 @@ class AEMSSR(Planner):
 
     Examples:
         >>> import numpy as np
-        >>> from torchrl_statebelief.planning import TabularPOMDP, blind, fib_sr
+        >>> from torchrl_statebelief.planning import blind, fib_sr
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> # two states that swap at random; one observation; each state pays a different action
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
@@ -160,9 +180,9 @@ class AEMSSR(Planner):
 
     incremental_psi_from = 48
     """Corner systems of this many reachable expanded corners and more are kept as an inverse (O(n²) per
-    solve, see ``_aems_sr_kernels.solve_corner_psi``); smaller ones are factorised afresh (NumPy)."""
+    solve, see ``_corner_system.solve_corner_psi``); smaller ones are factorised afresh (NumPy)."""
     psi_residual_tolerance = 1e-11
-    """The kept inverse is recomputed when a solution's residual exceeds this, relative to its largest entry."""
+    """The kept inverse is recomputed when a solution's residual exceeds this times its largest entry."""
 
     def __init__(
         self,
@@ -195,7 +215,9 @@ class AEMSSR(Planner):
         _kernels()  # compiled (or loaded from numba's cache) here, before any search's clock starts
         self._state: Graph | None = None  # the kernels' graph of the last search
         self._root: tuple[np.ndarray, np.ndarray] | None = None  # the last search's belief: (support, probs)
-        self._capacity = np.zeros(7, np.int64)  # the arrays' sizes the searches so far needed, reserved for the next
+        self._capacity = np.zeros(
+            7, np.int64
+        )  # the arrays' sizes the searches so far needed, reserved for the next
         self._history = np.zeros((0, 2))
         self.graph: _Graph | None = None  # views of the last search's graph
         self.root = 0
@@ -207,30 +229,43 @@ class AEMSSR(Planner):
         probs = belief[support]
         offline_upper, offline_lower = self._offline.belief_bounds(support, probs)
         self._root = support, probs
-        self._state = state = kernels.new_graph(self._successors.model, tables.upper_stack, tables.lower_stack,
-                                                self.cost, self.update_threshold, tables.corner_upper,
-                                                tables.corner_lower, support, probs, self._capacity)
+        self._state = state = kernels.graph.new_graph(
+            self._successors.model,
+            tables.upper_stack,
+            tables.lower_stack,
+            self.cost,
+            self.update_threshold,
+            tables.corner_upper,
+            tables.corner_lower,
+            support,
+            probs,
+            self._capacity,
+        )
         limit, epsilon = self.max_expansions, self.epsilon
         expansions = 0
         deadline = start + self.time_budget
         while time.perf_counter() < deadline and (limit is None or expansions < limit):
-            step = kernels.expand_next(state, epsilon)
-            if step == kernels.NEED_SOLVE:
+            step = kernels.expansion.expand_next(state, epsilon)
+            if step == kernels.expansion.NEED_SOLVE:
                 self._solve_corner_psi()
-                step = kernels.expand_next(state, epsilon)
-            if step == kernels.NO_FRINGE:
+                step = kernels.expansion.expand_next(state, epsilon)
+            if step == kernels.expansion.NO_FRINGE:
                 break
             if step:
                 self._finish_updates(deadline)
             expansions += 1
-        self._history = kernels.history(state)
-        self._capacity = np.maximum(self._capacity, kernels.capacity(state))
-        self.graph = _Graph(*kernels.arrays(state))
-        if self.improve_bounds:  # before the decision: its time counts, and unexpanded corners' actions use it
+        self._history = kernels.graph.history(state)
+        self._capacity = np.maximum(self._capacity, kernels.graph.capacity(state))
+        self.graph = _Graph(*kernels.graph.arrays(state))
+        if (
+            self.improve_bounds
+        ):  # before the decision: its time counts, and unexpanded corners' actions use it
             self._refine_bounds()
         return self._decide(expansions, start, float(offline_lower), float(offline_upper))
 
-    def _decide(self, expansions: int, start: float, offline_lower: float, offline_upper: float) -> SearchResult:
+    def _decide(
+        self, expansions: int, start: float, offline_lower: float, offline_upper: float
+    ) -> SearchResult:
         graph, root, tables, actions = self.graph, self.root, self.tables, self.num_actions
         if graph.expanded[root]:
             slot = graph.slot[root]
@@ -241,8 +276,13 @@ class AEMSSR(Planner):
             request, action = tables.offline_decision(*self._root)
         states = np.flatnonzero(graph.state_expanded)
         slots = graph.slot[graph.corner_of_state[states]]
-        known = dict(zip(states.tolist(), tie_break_argmax(graph.q_lower[slots, :actions],
-                                                           graph.q_upper[slots, :actions]).tolist()))
+        known = dict(
+            zip(
+                states.tolist(),
+                tie_break_argmax(graph.q_lower[slots, :actions], graph.q_upper[slots, :actions]).tolist(),
+                strict=True,
+            )
+        )
         return SearchResult(
             request_state=request,
             action=action,
@@ -260,11 +300,13 @@ class AEMSSR(Planner):
         states = np.flatnonzero(graph.state_expanded)
         if len(states):
             corners = graph.corner_of_state[states]
-            self.tables.refine(states, graph.q_upper[graph.slot[corners], : self.num_actions], graph.lower[corners])
+            self.tables.refine(
+                states, graph.q_upper[graph.slot[corners], : self.num_actions], graph.lower[corners]
+            )
 
     # ---------------------------------------------------------------- update
     def _finish_updates(self, deadline: float) -> None:
-        """Goes on with the ancestor updates of the last expansion (Eq. 4.4-4.5) until they end, or the deadline.
+        """Goes on with the ancestor updates of the last expansion (Eq. 4.4-4.5) until they end or time is up.
 
         The kernels check back every 64 backups; at the deadline the remaining updates are
         dropped: every value is still a valid bound, only less tight.
@@ -273,18 +315,19 @@ class AEMSSR(Planner):
         pending = True
         while pending:
             if time.perf_counter() > deadline:
-                kernels.drop_updates(state)
+                kernels.backup.drop_updates(state)
                 return
-            pending = kernels.update_ancestors(state, -1)
+            pending = kernels.backup.update_ancestors(state, -1)
 
     # ------------------------------------------------------------- selection
     def _solve_corner_psi(self) -> None:
         """Solves Eq. 4.17 over the expanded corners reachable under π̂, where their flows changed."""
         kernels = _kernels()
         state = self._state
-        if kernels.prepare_corner_psi(state) and not kernels.solve_corner_psi(
-                state, self.incremental_psi_from, self.psi_residual_tolerance):
-            kernels.set_corner_psi(state, np.linalg.solve(*kernels.corner_system(state)))
+        if kernels.corners.prepare_corner_psi(state) and not kernels.corners.solve_corner_psi(
+            state, self.incremental_psi_from, self.psi_residual_tolerance
+        ):
+            kernels.corners.set_corner_psi(state, np.linalg.solve(*kernels.corners.corner_system(state)))
 
     def _corner_psi(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Eq. 4.17 over the expanded corners reachable under π̂.
@@ -293,15 +336,15 @@ class AEMSSR(Planner):
             ``(expanded corner nodes, their Ψ, unexpanded corner states, their Ψ)``.
         """
         self._solve_corner_psi()
-        return _kernels().corner_solution(self._state)
+        return _kernels().graph.corner_solution(self._state)
 
     def _node_to_expand(self) -> int:
         """Algorithm 4: the fringe node of largest ``Ψ(b0, b)(U(b) - L(b))``, or -1 if every gap is closed."""
         kernels = _kernels()
-        node = kernels.node_to_expand(self._state, -np.inf)
-        if node == kernels.NEED_SOLVE:
+        node = kernels.expansion.node_to_expand(self._state, -np.inf)
+        if node == kernels.expansion.NEED_SOLVE:
             self._solve_corner_psi()
-            node = kernels.node_to_expand(self._state, -np.inf)
+            node = kernels.expansion.node_to_expand(self._state, -np.inf)
         return node
 
     # ------------------------------------------------------------ inspection
@@ -311,13 +354,13 @@ class AEMSSR(Planner):
         return [(low, high) for low, high in self._history.tolist()]
 
     def greedy_edges(self, node: int) -> list[tuple[int, float]]:
-        """The edges of ``node`` under π̂ as ``(child, weight)``: ``γ P(o | b, a)``, or ``b(s)`` for a request."""
+        """The edges of ``node`` under π̂ as ``(child, weight)``: ``γ P(o | b, a)``, ``b(s)`` for a request."""
         graph = self.graph
         if not graph.expanded[node]:
             return []
         slot, greedy = graph.slot[node], graph.greedy[node]
         edges = slice(graph.action_start[slot, greedy], graph.action_start[slot, greedy + 1])
-        return list(zip(graph.edge_node[edges].tolist(), graph.edge_weight[edges].tolist()))
+        return list(zip(graph.edge_node[edges].tolist(), graph.edge_weight[edges].tolist(), strict=True))
 
     def fringe_psi(self) -> dict[int, float]:
         """``Ψ(b0, b)`` for every fringe node reachable under π̂, from scratch (Eq. 4.14-4.17).
@@ -351,7 +394,9 @@ class AEMSSR(Planner):
                 continue
             local[corner] = walk(corner)
             pending.extend(local[corner][1])
-        corner_nodes = sorted({c for _, corners in local.values() for c in corners} | (set(local) - {self.root}))
+        corner_nodes = sorted(
+            {c for _, corners in local.values() for c in corners} | (set(local) - {self.root})
+        )
         index = {node: i for i, node in enumerate(corner_nodes)}
         transfer = np.zeros((len(corner_nodes), len(corner_nodes)))
         source = np.zeros(len(corner_nodes))
@@ -361,7 +406,9 @@ class AEMSSR(Planner):
                     source[index[corner]] += weight
                 else:
                     transfer[index[corner], index[origin]] += weight
-        psi_corner = np.linalg.solve(np.eye(len(corner_nodes)) - transfer, source) if corner_nodes else np.zeros(0)
+        psi_corner = (
+            np.linalg.solve(np.eye(len(corner_nodes)) - transfer, source) if corner_nodes else np.zeros(0)
+        )
         psi: dict[int, float] = {}
         for origin, (fringe, _) in local.items():
             scale = 1.0 if origin == self.root else psi_corner[index[origin]]
@@ -378,7 +425,7 @@ class AEMSSR(Planner):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(cost={self.cost}, upper={self.tables.upper_name!r}, lower={self.tables.lower_name!r}, "
+            f"{type(self).__name__}(cost={self.cost}, upper={self.tables.upper_name!r}, "
+            f"lower={self.tables.lower_name!r}, "
             f"time_budget={self.time_budget}, epsilon={self.epsilon}, improve_bounds={self.improve_bounds})"
         )
-

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
+from torchrl_statebelief.pomdp.model import TabularPOMDP
 
 __all__ = ["REQUEST_VECTOR", "AlphaVectors", "blind", "fib", "fib_sr", "qmdp", "qmdp_sr"]
 
@@ -135,7 +135,9 @@ def _informed_matrix(pomdp: TabularPOMDP) -> torch.Tensor:
     return _to_csr(torch.sparse_coo_tensor(indices, torch.from_numpy(values), size, check_invariants=False))
 
 
-def _iterate(step, alphas: torch.Tensor, *, tol: float, max_iterations: int) -> tuple[torch.Tensor, int, float]:
+def _iterate(
+    step, alphas: torch.Tensor, *, tol: float, max_iterations: int
+) -> tuple[torch.Tensor, int, float]:
     residual = float("inf")
     iterations = 0
     while iterations < max_iterations and residual > tol:
@@ -146,20 +148,29 @@ def _iterate(step, alphas: torch.Tensor, *, tol: float, max_iterations: int) -> 
     return alphas, iterations, residual
 
 
-def _result(alphas: torch.Tensor, actions: np.ndarray, kind: str, name: str, iterations: int, residual: float,
-            tol: float) -> AlphaVectors:
+def _result(
+    alphas: torch.Tensor,
+    actions: np.ndarray,
+    kind: str,
+    name: str,
+    iterations: int,
+    residual: float,
+    tol: float,
+) -> AlphaVectors:
     array = alphas.numpy()
     array.setflags(write=False)
     return AlphaVectors(array, actions, kind, name, iterations, residual, residual <= tol)
 
 
-def blind(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS) -> AlphaVectors:
+def blind(
+    pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS
+) -> AlphaVectors:
     """Blind-policy lower bound (Hauskrecht 1997): α_a is the value of always taking ``a``.
 
     ``α_a(s) = R(s, a) + γ Σ_s' P(s' | s, a) α_a(s')``.
 
     Examples:
-        >>> from torchrl_statebelief.planning.domains import tag
+        >>> from torchrl_statebelief.pomdp.domains import tag
         >>> round(blind(tag()).value(tag().initial_belief.numpy()), 4)
         -20.0
     """
@@ -193,7 +204,9 @@ def _qmdp_alphas(pomdp: TabularPOMDP, tol: float, max_iterations: int) -> tuple[
     return _iterate(step, start, tol=tol, max_iterations=max_iterations)
 
 
-def qmdp(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS) -> AlphaVectors:
+def qmdp(
+    pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS
+) -> AlphaVectors:
     """QMDP upper bound (Eq. 4.18): α_a = Q_MDP(·, a) of the underlying MDP.
 
     For a POMDP-SR it is valid only after the request decision (``phase=1``); use
@@ -204,7 +217,9 @@ def qmdp(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int 
     return _result(alphas, np.arange(pomdp.num_actions), "upper", "qmdp", iterations, residual, tol)
 
 
-def qmdp_sr(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS) -> AlphaVectors:
+def qmdp_sr(
+    pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS
+) -> AlphaVectors:
     """QMDP in the form that bounds a POMDP-SR at both phases (Lemma 4.3).
 
     Adds the request vector ``V_MDP = max_a α_a`` to the QMDP vectors: before the request
@@ -213,7 +228,7 @@ def qmdp_sr(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: i
 
     Examples:
         >>> import numpy as np
-        >>> from torchrl_statebelief.planning.pomdp import TabularPOMDP
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> two_state = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                          np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.9, [0.5, 0.5])
         >>> plain, sr_valid = qmdp(two_state), qmdp_sr(two_state)
@@ -228,7 +243,12 @@ def qmdp_sr(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: i
 
 
 def _fib_alphas(pomdp: TabularPOMDP, cost: float | None, tol: float, max_iterations: int):
-    num_actions, num_states, num_obs, gamma = pomdp.num_actions, pomdp.num_states, pomdp.num_observations, pomdp.discount
+    num_actions, num_states, num_obs, gamma = (
+        pomdp.num_actions,
+        pomdp.num_states,
+        pomdp.num_observations,
+        pomdp.discount,
+    )
     matrix = _informed_matrix(pomdp)
     reward = pomdp.reward.T.contiguous()
     live = (~pomdp.terminal).to(torch.float64)
@@ -252,7 +272,9 @@ def _fib_alphas(pomdp: TabularPOMDP, cost: float | None, tol: float, max_iterati
     return _iterate(step, start, tol=tol, max_iterations=max_iterations)
 
 
-def fib(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS) -> AlphaVectors:
+def fib(
+    pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS
+) -> AlphaVectors:
     """Fast Informed Bound (Hauskrecht 2000, Eq. 4.19); tighter than QMDP, **not** valid for POMDP-SRs.
 
     ``α_a(s) = R(s, a) + γ Σ_o max_k Σ_s' P(s' | s, a) O(o | s', a) α_k(s')``.
@@ -263,7 +285,11 @@ def fib(pomdp: TabularPOMDP, *, tol: float = _DEFAULT_TOL, max_iterations: int =
 
 
 def fib_sr(
-    pomdp: TabularPOMDP, cost: float, *, tol: float = _DEFAULT_TOL, max_iterations: int = _DEFAULT_MAX_ITERATIONS
+    pomdp: TabularPOMDP,
+    cost: float,
+    *,
+    tol: float = _DEFAULT_TOL,
+    max_iterations: int = _DEFAULT_MAX_ITERATIONS,
 ) -> AlphaVectors:
     """FIB-SR upper bound of the POMDP-SR ⟨pomdp, cost⟩ (thesis §4.6.3).
 

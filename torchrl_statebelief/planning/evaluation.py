@@ -21,15 +21,25 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchrl_statebelief.planning import domains
 from torchrl_statebelief.planning.aems import AEMS
 from torchrl_statebelief.planning.aems_sr import AEMSSR
 from torchrl_statebelief.planning.bounds import AlphaVectors, blind, fib_sr, qmdp_sr
 from torchrl_statebelief.planning.pomcp import POMCP
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
+from torchrl_statebelief.pomdp import domains
+from torchrl_statebelief.pomdp.model import TabularPOMDP
 
-__all__ = ["DOMAINS", "PLANNERS", "EpisodeStats", "Evaluation", "make_bounds", "make_domain", "make_planner",
-           "run_episode", "run_episodes", "summarize"]
+__all__ = [
+    "DOMAINS",
+    "PLANNERS",
+    "EpisodeStats",
+    "Evaluation",
+    "make_bounds",
+    "make_domain",
+    "make_planner",
+    "run_episode",
+    "run_episodes",
+    "summarize",
+]
 
 PLANNERS = ("aems_sr", "aems", "pomcp")
 DOMAINS = ("robot_delivery", "tag")
@@ -71,43 +81,74 @@ def make_domain(name: str, *, n_corridors: int = 3) -> tuple[TabularPOMDP, float
     raise ValueError(f"domain must be one of {DOMAINS}, got {name!r}.")
 
 
-def make_bounds(pomdp: TabularPOMDP, cost: float, *, upper: str = "fib_sr") -> tuple[AlphaVectors, AlphaVectors]:
+def make_bounds(
+    pomdp: TabularPOMDP, cost: float, *, upper: str = "fib_sr"
+) -> tuple[AlphaVectors, AlphaVectors]:
     """``(blind lower bound, FIB-SR or QMDP-SR upper bound)`` of the POMDP-SR ⟨pomdp, cost⟩."""
     if upper not in UPPER_BOUNDS:
         raise ValueError(f"upper must be one of {UPPER_BOUNDS}, got {upper!r}.")
     return blind(pomdp), fib_sr(pomdp, cost) if upper == "fib_sr" else qmdp_sr(pomdp)
 
 
-def make_planner(name: str, pomdp: TabularPOMDP, cost: float, *, bounds: tuple[AlphaVectors, AlphaVectors] | None,
-                 time_budget: float, improve_bounds: bool = False, epsilon: float = 1e-3,
-                 seed: int | None = None, pomcp_horizon: int = 100,
-                 max_expansions: int | None = None) -> AEMSSR | AEMS | POMCP:
+def make_planner(
+    name: str,
+    pomdp: TabularPOMDP,
+    cost: float,
+    *,
+    bounds: tuple[AlphaVectors, AlphaVectors] | None,
+    time_budget: float,
+    improve_bounds: bool = False,
+    epsilon: float = 1e-3,
+    seed: int | None = None,
+    pomcp_horizon: int = 100,
+    max_expansions: int | None = None,
+) -> AEMSSR | AEMS | POMCP:
     """One of :data:`PLANNERS` with the evaluation's options (``bounds`` unused by POMCP)."""
     if name == "pomcp":
-        return POMCP(pomdp, cost, time_budget=time_budget, horizon=pomcp_horizon, seed=seed,
-                     max_expansions=max_expansions)
+        return POMCP(
+            pomdp,
+            cost,
+            time_budget=time_budget,
+            horizon=pomcp_horizon,
+            seed=seed,
+            max_expansions=max_expansions,
+        )
     if name not in PLANNERS:
         raise ValueError(f"planner must be one of {PLANNERS}, got {name!r}.")
     if bounds is None:
         raise ValueError(f"{name} needs (lower, upper) bounds.")
     cls = AEMSSR if name == "aems_sr" else AEMS
     lower, upper = bounds
-    return cls(pomdp, cost, lower=lower, upper=upper, time_budget=time_budget, epsilon=epsilon,
-               improve_bounds=improve_bounds, max_expansions=max_expansions)
+    return cls(
+        pomdp,
+        cost,
+        lower=lower,
+        upper=upper,
+        time_budget=time_budget,
+        epsilon=epsilon,
+        improve_bounds=improve_bounds,
+        max_expansions=max_expansions,
+    )
 
 
 def _sample(rng: np.random.Generator, probabilities: np.ndarray) -> int:
-    return int(min(np.searchsorted(np.cumsum(probabilities), rng.random() * probabilities.sum()),
-                   len(probabilities) - 1))
+    return int(
+        min(
+            np.searchsorted(np.cumsum(probabilities), rng.random() * probabilities.sum()),
+            len(probabilities) - 1,
+        )
+    )
 
 
-def run_episode(pomdp: TabularPOMDP, cost: float, planner: Any, *, seed: int, episode: int,
-                max_steps: int) -> EpisodeStats:
+def run_episode(
+    pomdp: TabularPOMDP, cost: float, planner: Any, *, seed: int, episode: int, max_steps: int
+) -> EpisodeStats:
     """Runs one episode of Algorithm 3's loop; the env's randomness depends on ``(seed, episode)`` only.
 
     Examples:
         >>> import numpy as np
-        >>> from torchrl_statebelief.planning import TabularPOMDP, AEMSSR, blind, fib_sr
+        >>> from torchrl_statebelief.planning import AEMSSR, blind, fib_sr
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
         >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1), time_budget=0.05)
@@ -154,7 +195,7 @@ def run_episode(pomdp: TabularPOMDP, cost: float, planner: Any, *, seed: int, ep
 
 
 def summarize(episodes: list[EpisodeStats]) -> dict[str, float]:
-    """Mean and standard error of the return, mean expansions per step and error reduction, p99 decision time."""
+    """Mean, standard error of the return, mean expansions per step, error reduction, p99 decision time."""
     returns = np.array([e.discounted_return for e in episodes])
     reductions = np.array([e.error_reduction for e in episodes])
     times = np.concatenate([e.decision_times for e in episodes])
@@ -164,9 +205,14 @@ def summarize(episodes: list[EpisodeStats]) -> dict[str, float]:
         "return_mean": float(returns.mean()),
         "return_se": float(returns.std(ddof=1) / math.sqrt(count)) if count > 1 else float("nan"),
         "expansions_per_step": float(np.mean([e.expansions for e in episodes])),
-        "error_reduction_mean": float(np.nanmean(reductions)) if np.isfinite(reductions).any() else float("nan"),
-        "error_reduction_se": (float(np.nanstd(reductions, ddof=1) / math.sqrt(np.isfinite(reductions).sum()))
-                               if np.isfinite(reductions).sum() > 1 else float("nan")),
+        "error_reduction_mean": float(np.nanmean(reductions))
+        if np.isfinite(reductions).any()
+        else float("nan"),
+        "error_reduction_se": (
+            float(np.nanstd(reductions, ddof=1) / math.sqrt(np.isfinite(reductions).sum()))
+            if np.isfinite(reductions).sum() > 1
+            else float("nan")
+        ),
         "steps_mean": float(np.mean([e.steps for e in episodes])),
         "requests_mean": float(np.mean([e.requests for e in episodes])),
         "terminated_fraction": float(np.mean([e.terminated for e in episodes])),
@@ -211,14 +257,24 @@ class Evaluation:
         """Runs episode ``index`` with a fresh planner, or this process's kept one (``keep_refinements``)."""
         planner = self.__dict__.get("_kept_planner") if self.keep_refinements else None
         if planner is None:
-            planner = make_planner(self.planner, self.pomdp, self.cost, bounds=self.bounds,
-                                   time_budget=self.time_budget, improve_bounds=self.improve_bounds,
-                                   epsilon=self.epsilon, seed=self.seed * 100_003 + index,
-                                   pomcp_horizon=self.pomcp_horizon)
-            if self.keep_refinements:  # not a field: a per-process cache (each forked worker fills its own copy)
+            planner = make_planner(
+                self.planner,
+                self.pomdp,
+                self.cost,
+                bounds=self.bounds,
+                time_budget=self.time_budget,
+                improve_bounds=self.improve_bounds,
+                epsilon=self.epsilon,
+                seed=self.seed * 100_003 + index,
+                pomcp_horizon=self.pomcp_horizon,
+            )
+            if (
+                self.keep_refinements
+            ):  # not a field: a per-process cache (each forked worker fills its own copy)
                 object.__setattr__(self, "_kept_planner", planner)
-        return run_episode(self.pomdp, self.cost, planner, seed=self.seed, episode=index, max_steps=self.max_steps)
-
+        return run_episode(
+            self.pomdp, self.cost, planner, seed=self.seed, episode=index, max_steps=self.max_steps
+        )
 
 
 _WORKER_EVALUATIONS: dict[str, Evaluation] = {}
@@ -235,9 +291,13 @@ def _worker_episode(job: tuple[str, int]) -> tuple[tuple[str, int], EpisodeStats
     return job, _WORKER_EVALUATIONS[name].episode(index)
 
 
-def run_episodes(evaluations: Mapping[str, Evaluation], jobs: Sequence[tuple[str, int]], *, workers: int = 1,
-                 on_episode: Callable[[tuple[str, int], EpisodeStats], None] | None = None,
-                 ) -> dict[tuple[str, int], EpisodeStats]:
+def run_episodes(
+    evaluations: Mapping[str, Evaluation],
+    jobs: Sequence[tuple[str, int]],
+    *,
+    workers: int = 1,
+    on_episode: Callable[[tuple[str, int], EpisodeStats], None] | None = None,
+) -> dict[tuple[str, int], EpisodeStats]:
     """Runs the ``(evaluation name, episode index)`` jobs, in ``workers`` forked processes when above 1.
 
     The evaluations reach the workers once, by ``fork`` (the models are not pickled per job).

@@ -44,11 +44,13 @@ class PlannerPolicy(TensorDictModuleBase):
         >>> import torch
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_statebelief.envs import TabularPOMDPEnv
-        >>> from torchrl_statebelief.planning import AEMSSR, TabularPOMDP, blind, fib_sr
+        >>> from torchrl_statebelief.planning import AEMSSR, blind, fib_sr
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> from torchrl_statebelief.transforms import ExactBelief, StateRequest
         >>> pomdp = TabularPOMDP(torch.full((2, 2, 2), 0.5), torch.ones(2, 2, 1),
         ...                      [[1.0, -1.0], [-1.0, 1.0]], 0.5, [0.5, 0.5])
-        >>> env = TransformedEnv(TabularPOMDPEnv(pomdp, num_envs=2, reset_observation=0, seed=0), StateRequest(0.1))
+        >>> base = TabularPOMDPEnv(pomdp, num_envs=2, reset_observation=0, seed=0)
+        >>> env = TransformedEnv(base, StateRequest(0.1))
         >>> env = TransformedEnv(env, ExactBelief(pomdp), auto_unwrap=False)
         >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1), time_budget=0.05)
         >>> rollout = env.rollout(6, PlannerPolicy(planner))
@@ -79,7 +81,8 @@ class PlannerPolicy(TensorDictModuleBase):
         belief = tensordict.get(keys.STATE_BELIEF, None)
         if belief is None:
             raise KeyError(
-                f"PlannerPolicy reads {keys.STATE_BELIEF!r}: put ExactBelief(pomdp) around the StateRequest env."
+                f"PlannerPolicy reads {keys.STATE_BELIEF!r}: "
+                "put ExactBelief(pomdp) around the StateRequest env."
             )
         phase = tensordict.get(keys.PHASE, None)
         if phase is None:
@@ -88,7 +91,7 @@ class PlannerPolicy(TensorDictModuleBase):
         phase = phase.reshape(count, -1)[:, 0].tolist()
         revealed_flag = tensordict.get(keys.STATE_REVEALED).reshape(count, -1)[:, 0].tolist()
         revealed = tensordict.get(keys.REVEALED_STATE)
-        if revealed.shape[len(batch):] not in (torch.Size([]), torch.Size([1])):  # a one-hot state
+        if revealed.shape[len(batch) :] not in (torch.Size([]), torch.Size([1])):  # a one-hot state
             revealed = revealed.reshape(count, -1).argmax(-1)
         revealed = revealed.reshape(count).tolist()
         actions, requests = [0] * count, [0] * count
@@ -107,5 +110,7 @@ class PlannerPolicy(TensorDictModuleBase):
                 actions[env] = result.action
         device = tensordict.device if tensordict.device is not None else torch.device("cpu")
         tensordict.set(keys.ACTION, torch.tensor(actions, dtype=torch.int64, device=device).reshape(batch))
-        tensordict.set(keys.REQUEST_STATE, torch.tensor(requests, dtype=torch.int64, device=device).reshape(batch))
+        tensordict.set(
+            keys.REQUEST_STATE, torch.tensor(requests, dtype=torch.int64, device=device).reshape(batch)
+        )
         return tensordict

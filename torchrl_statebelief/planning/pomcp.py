@@ -6,7 +6,7 @@ UCB1 among the **legal actions of the phase** — {decline, request} in phase 0,
 in phase 1, so no illegal-action penalty is ever needed (the thesis extends AI-Toolbox's POMCP
 the same way) — samples the generative model, adds one node per simulation and finishes with
 a uniformly random rollout. Steps are discounted by √γ; a request pays ``-c``, a base action
-``R(s, a)/√γ`` (the convention of :class:`~torchrl_statebelief.planning.StateRequestPOMDP`),
+``R(s, a)/√γ`` (the convention of :class:`~torchrl_statebelief.pomdp.StateRequestPOMDP`),
 so the root's values are POMDP-SR values. Observations: after a request, the revealed state;
 after declining, the placeholder o*; after a base action, the base observation.
 
@@ -25,13 +25,13 @@ import time
 
 import numpy as np
 
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
 from torchrl_statebelief.planning.search import (
     Planner,
     SearchResult,
     check_cost,
     check_planner_options,
 )
+from torchrl_statebelief.pomdp.model import TabularPOMDP
 
 __all__ = ["POMCP"]
 
@@ -99,7 +99,7 @@ class POMCP(Planner):
 
     Examples:
         >>> import numpy as np
-        >>> from torchrl_statebelief.planning import TabularPOMDP
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
         >>> planner = POMCP(pomdp, 0.1, time_budget=10.0, max_expansions=3000, horizon=20, seed=0)
@@ -122,7 +122,9 @@ class POMCP(Planner):
     ) -> None:
         check_planner_options(time_budget, 0.0, max_expansions)
         if int(num_particles) < 1 or int(horizon) < 1:
-            raise ValueError(f"num_particles and horizon must be positive, got {num_particles} and {horizon}.")
+            raise ValueError(
+                f"num_particles and horizon must be positive, got {num_particles} and {horizon}."
+            )
         self.pomdp = pomdp
         self.cost = check_cost(cost)
         self.time_budget = float(time_budget)
@@ -156,8 +158,10 @@ class POMCP(Planner):
         request = root.counts[_REQUEST] > 0 and root.best_action() == _REQUEST
         declined = root.children[_DECLINE].get(_PLACEHOLDER)
         action = declined.best_action() if declined is not None else 0
-        revealed = {state: node.best_action() for state, node in root.children[_REQUEST].items() if node.visits}
-        value = max((v for v, n in zip(root.values, root.counts) if n), default=float("nan"))
+        revealed = {
+            state: node.best_action() for state, node in root.children[_REQUEST].items() if node.visits
+        }
+        value = max((v for v, n in zip(root.values, root.counts, strict=True) if n), default=float("nan"))
 
         def action_for_state(state: int) -> int:
             state = int(state)
@@ -231,5 +235,7 @@ class POMCP(Planner):
         return total
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(cost={self.cost}, time_budget={self.time_budget}, "
-                f"exploration={self.exploration:.3g}, horizon={self.horizon})")
+        return (
+            f"{type(self).__name__}(cost={self.cost}, time_budget={self.time_budget}, "
+            f"exploration={self.exploration:.3g}, horizon={self.horizon})"
+        )

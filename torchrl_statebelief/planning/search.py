@@ -6,7 +6,7 @@ answer ``planner.search(belief)`` with a :class:`SearchResult` within their time
 are in POMDP-SR terms (thesis Definition 4.1): one time step is a request decision, then an
 environment action, discounted by γ per step; a request costs ``c`` and is not discounted
 against the action that follows it. With the reward convention of
-:class:`~torchrl_statebelief.planning.pomdp.StateRequestPOMDP` these are exactly the values of
+:class:`~torchrl_statebelief.pomdp.StateRequestPOMDP` these are exactly the values of
 the equivalent POMDP's phase-0 beliefs, so the tree baselines and the graph planner report
 comparable numbers.
 
@@ -21,7 +21,7 @@ state), so the lower bound is refined through a request vector instead:
 lower bound at every phase-0 belief.
 
 :class:`SuccessorCache` is the expansion code AEMS-SR and AEMS share (compiled, in
-:mod:`~torchrl_statebelief.planning._model_kernels`, corner beliefs memoised), and
+:mod:`~torchrl_statebelief.pomdp.kernels`, corner beliefs memoised), and
 :func:`paused_garbage_collection` keeps Python's collector from pausing a search.
 """
 
@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from torchrl_statebelief.planning.bounds import REQUEST_VECTOR, AlphaVectors
-from torchrl_statebelief.planning.pomdp import TabularPOMDP, model_kernels
+from torchrl_statebelief.pomdp.model import TabularPOMDP, model_kernels
 
 __all__ = [
     "Planner",
@@ -143,7 +143,9 @@ def check_belief(belief: Any, num_states: int) -> np.ndarray:
     if isinstance(belief, torch.Tensor):
         belief = belief.detach().cpu().numpy()
     if np.ndim(belief) != 1:
-        raise ValueError(f"belief must be a vector of {num_states} probabilities, got shape {np.shape(belief)}.")
+        raise ValueError(
+            f"belief must be a vector of {num_states} probabilities, got shape {np.shape(belief)}."
+        )
     array = np.array(belief, dtype=np.float64)
     if array.shape != (num_states,):
         raise ValueError(f"belief has {array.size} entries, the model has {num_states} states.")
@@ -218,11 +220,11 @@ class SuccessorCache:
 
     Attributes:
         model: the compiled model and its memo
-            (a :class:`~torchrl_statebelief.planning._model_kernels.Model`, rebuilt when unpickled).
+            (a :class:`~torchrl_statebelief.pomdp.kernels.Model`, rebuilt when unpickled).
 
     Examples:
         >>> import numpy as np
-        >>> from torchrl_statebelief.planning import TabularPOMDP
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((1, 2, 2), 0.5), np.array([[[1.0, 0.0], [0.5, 0.5]]]),
         ...                      np.zeros((2, 1)), 0.9, [1.0, 0.0])
         >>> successors = SuccessorCache(pomdp)(np.array([0]), np.array([1.0]))
@@ -238,8 +240,13 @@ class SuccessorCache:
     def _new_model(self) -> Any:
         """:attr:`model` with an empty memo."""
         _, observation, reward = self.pomdp.arrays()
-        return model_kernels().new_model(*self.pomdp.sparse_transition(), observation, reward,
-                                         self.pomdp.terminal.numpy(), self.pomdp.discount)
+        return model_kernels().new_model(
+            *self.pomdp.sparse_transition(),
+            observation,
+            reward,
+            self.pomdp.terminal.numpy(),
+            self.pomdp.discount,
+        )
 
     def __call__(self, support: np.ndarray, probs: np.ndarray) -> Successors:
         """The successors of the belief ``probs`` on ``support`` (positive probabilities only)."""
@@ -248,7 +255,9 @@ class SuccessorCache:
         state = int(support[0])
         successors = self._corners.get(state)
         if successors is None:
-            successors = self._corners[state] = Successors(*model_kernels().successors(self.model, support, probs))
+            successors = self._corners[state] = Successors(
+                *model_kernels().successors(self.model, support, probs)
+            )
         return successors
 
     def __getstate__(self) -> dict:
@@ -260,7 +269,9 @@ class SuccessorCache:
         self.model = self._new_model()
 
 
-def revealable_states(support: np.ndarray, probs: np.ndarray, terminal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def revealable_states(
+    support: np.ndarray, probs: np.ndarray, terminal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The request branch of a belief on ``support``: the states a request reveals and their probabilities.
 
     A terminal state is worth 0, revealed or not, so it gets no corner unless every state is terminal.
@@ -330,14 +341,15 @@ class BoundTables:
 
     Examples:
         >>> import numpy as np
-        >>> from torchrl_statebelief.planning import TabularPOMDP, blind, fib_sr
+        >>> from torchrl_statebelief.planning import blind, fib_sr
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
         >>> tables = BoundTables(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1))
         >>> upper, lower = tables.belief_bounds(np.array([0, 1]), np.array([0.5, 0.5]))
         >>> round(float(upper), 4), round(float(lower), 4)   # blind alone gives 0; requesting earns 1 - c now
         (1.8, 0.9)
-        >>> tables.corner_upper.round(4).tolist()                 # U after a request: 1 now, then (1 - c) per step
+        >>> tables.corner_upper.round(4).tolist()   # U after a request: 1 now, then (1 - c) per step
         [1.9, 1.9]
     """
 
@@ -349,20 +361,26 @@ class BoundTables:
             if bound.kind != kind:
                 raise ValueError(f"{name} must be a {kind} bound, got a {bound.kind} bound ({bound.name}).")
             if bound.alphas.shape[1] != num_states:
-                raise ValueError(f"{name} has vectors over {bound.alphas.shape[1]} states, the model has {num_states}.")
+                raise ValueError(
+                    f"{name} has vectors over {bound.alphas.shape[1]} states, the model has {num_states}."
+                )
         if not np.any(upper.actions == REQUEST_VECTOR):
             raise ValueError(
-                f"The upper bound {upper.name!r} has no request vector, so it does not bound a POMDP-SR before the "
-                "request decision (Lemma 4.4): use fib_sr(pomdp, cost) or qmdp_sr(pomdp)."
+                f"The upper bound {upper.name!r} has no request vector, so it does not bound a POMDP-SR "
+                "before the request decision (Lemma 4.4): use fib_sr(pomdp, cost) or qmdp_sr(pomdp)."
             )
         self.cost = check_cost(cost)
         self.num_actions = num_actions
         self.upper_name, self.lower_name = upper.name, lower.name
         action_upper = upper.action_alphas()
         if action_upper.shape[0] != num_actions:
-            raise ValueError(f"upper has {action_upper.shape[0]} action vectors, the model has {num_actions} actions.")
+            raise ValueError(
+                f"upper has {action_upper.shape[0]} action vectors, the model has {num_actions} actions."
+            )
         # the vectors belief_bounds maximises over, the request vector last: [A + 1, S] and [K + 1, S]
-        self.upper_stack = np.concatenate([action_upper, upper.alphas[upper.actions == REQUEST_VECTOR].max(0)[None]])
+        self.upper_stack = np.concatenate(
+            [action_upper, upper.alphas[upper.actions == REQUEST_VECTOR].max(0)[None]]
+        )
         self.upper_actions = self.upper_stack[:-1]  # [A, S], refined in place
         self.upper_request = self.upper_stack[-1]  # [S]
         plain_lower = lower.actions != REQUEST_VECTOR
@@ -410,7 +428,9 @@ class BoundTables:
         self.corner_upper[states] = best
         self.upper_request[states] = np.minimum(self.upper_request[states], best - self.cost)
         self.corner_lower[states] = np.maximum(self.corner_lower[states], lower_values)
-        self.lower_request[states] = np.maximum(self.lower_request[states], self.corner_lower[states] - self.cost)
+        self.lower_request[states] = np.maximum(
+            self.lower_request[states], self.corner_lower[states] - self.cost
+        )
         self.refinements += 1
 
 
@@ -421,6 +441,7 @@ def _bounds(upper: np.ndarray, lower: np.ndarray, states: np.ndarray, probs: np.
     """
     probs = np.asarray(probs, np.float64)
     upper_values, lower_values = model_kernels().belief_bounds(
-        upper, lower, np.asarray(states, np.int64), np.ascontiguousarray(probs.reshape(-1, len(states))))
+        upper, lower, np.asarray(states, np.int64), np.ascontiguousarray(probs.reshape(-1, len(states)))
+    )
     shape = probs.shape[:-1]
     return upper_values.reshape(shape)[()], lower_values.reshape(shape)[()]  # [()]: a 0-d array's scalar

@@ -4,7 +4,7 @@ What every expansion of :class:`~torchrl_statebelief.planning.AEMSSR` and
 :class:`~torchrl_statebelief.planning.AEMS` computes, in numba:
 
 * :func:`expand_support` — :meth:`TabularPOMDP.expand_support
-  <torchrl_statebelief.planning.TabularPOMDP.expand_support>`: for every action and observation
+  <torchrl_statebelief.pomdp.TabularPOMDP.expand_support>`: for every action and observation
   ``P(o | b, a)`` and the posterior over the states reachable from the support, and ``R(b, a)``;
 * :func:`successors` — the same in the planners' form
   (:class:`~torchrl_statebelief.planning.search.Successors`): the possible posteriors only,
@@ -21,11 +21,10 @@ fused multiply-adds, as OpenBLAS's matrix product computed them in the NumPy imp
 regression numbers of ``tests/test_aems_sr.py`` were recorded with: RobotDelivery's searches
 reproduce them to the bit (one belief's bounds, a matrix-vector product there, can differ in the
 last bit). Everything is compiled with ``cache=True`` on first use:
-:func:`torchrl_statebelief.planning.pomdp.model_kernels` imports this module and calls
+:func:`torchrl_statebelief.pomdp.model.model_kernels` imports this module and calls
 :func:`warm_up`, never at package import. numba's cache does not follow calls across files: after
-editing this module, delete the cached kernels of
-:mod:`~torchrl_statebelief.planning._aems_sr_kernels` (``__pycache__/_aems_sr_kernels.*.nb[ci]``),
-which call into it.
+editing this module, delete the cached kernels of the AEMS-SR graph, which call into it
+(``torchrl_statebelief/planning/__pycache__/_{graph,expansion,backup,corner_system}.*.nb[ci]``).
 """
 
 from __future__ import annotations
@@ -51,10 +50,10 @@ __all__ = [
 
 
 @intrinsic
-def _fma(typingctx, a, b, c):  # noqa: ANN001, ANN202 (numba's intrinsic protocol)
+def _fma(typingctx, a, b, c):
     """``a * b + c`` rounded once (LLVM's ``llvm.fma``)."""
 
-    def codegen(context, builder, signature, args):  # noqa: ANN001, ANN202
+    def codegen(context, builder, signature, args):
         return builder.fma(*args)
 
     return types.float64(types.float64, types.float64, types.float64), codegen
@@ -64,7 +63,9 @@ def _fma(typingctx, a, b, c):  # noqa: ANN001, ANN202 (numba's intrinsic protoco
 class _ModelType(types.StructRef):
     """The numba type of :class:`Model`."""
 
-    def preprocess_fields(self, fields: tuple[tuple[str, types.Type], ...]) -> tuple[tuple[str, types.Type], ...]:
+    def preprocess_fields(
+        self, fields: tuple[tuple[str, types.Type], ...]
+    ) -> tuple[tuple[str, types.Type], ...]:
         return tuple((name, types.unliteral(kind)) for name, kind in fields)
 
 
@@ -75,26 +76,48 @@ class Model(structref.StructRefProxy):
 structref.define_boxing(_ModelType, Model)
 
 _F, _I, _B = types.float64[::1], types.int64[::1], types.boolean[::1]
-MODEL = _ModelType([
-    ("num_states", types.int64), ("num_actions", types.int64), ("num_observations", types.int64),
-    ("discount", types.float64), ("next_start", _I), ("next_state", _I), ("next_prob", types.float64[:, ::1]),
-    ("observation", types.float64[:, :, ::1]), ("reward", types.float64[:, ::1]), ("terminal", _B),
-    ("position", _I),  # scratch, -1 between calls
-    # the memo: state s's successors at memo_ints[memo_ints_at[s]:] and memo_floats[memo_floats_at[s]:] (-1: none yet)
-    ("memo_ints_at", _I), ("memo_floats_at", _I), ("memo_ints", _I), ("memo_floats", _F),
-    ("ints_end", types.int64), ("floats_end", types.int64),
-])
+MODEL = _ModelType(
+    [
+        ("num_states", types.int64),
+        ("num_actions", types.int64),
+        ("num_observations", types.int64),
+        ("discount", types.float64),
+        ("next_start", _I),
+        ("next_state", _I),
+        ("next_prob", types.float64[:, ::1]),
+        ("observation", types.float64[:, :, ::1]),
+        ("reward", types.float64[:, ::1]),
+        ("terminal", _B),
+        ("position", _I),  # scratch, -1 between calls
+        # the memo: state s's successors at memo_ints[memo_ints_at[s]:] and memo_floats[memo_floats_at[s]:]
+        # (-1: none yet)
+        ("memo_ints_at", _I),
+        ("memo_floats_at", _I),
+        ("memo_ints", _I),
+        ("memo_floats", _F),
+        ("ints_end", types.int64),
+        ("floats_end", types.int64),
+    ]
+)
 """The numba type of :class:`Model` (a field type for structures that hold one)."""
 
 
 @numba.njit(cache=True)
-def new_model(next_start: np.ndarray, next_state: np.ndarray, next_prob: np.ndarray, observation: np.ndarray,
-              reward: np.ndarray, terminal: np.ndarray, discount: float) -> Model:
-    """The model of :class:`~torchrl_statebelief.planning.TabularPOMDP`'s arrays, with an empty memo.
+def new_model(
+    next_start: np.ndarray,
+    next_state: np.ndarray,
+    next_prob: np.ndarray,
+    observation: np.ndarray,
+    reward: np.ndarray,
+    terminal: np.ndarray,
+    discount: float,
+) -> Model:
+    """The model of :class:`~torchrl_statebelief.pomdp.TabularPOMDP`'s arrays, with an empty memo.
 
     Args:
-        next_start: ``[S + 1]`` the states reachable from ``s`` are ``next_state[next_start[s]:next_start[s + 1]]``
-            (:meth:`~torchrl_statebelief.planning.TabularPOMDP.sparse_transition`).
+        next_start: ``[S + 1]`` the states reachable from ``s`` are
+            ``next_state[next_start[s]:next_start[s + 1]]``
+            (:meth:`~torchrl_statebelief.pomdp.TabularPOMDP.sparse_transition`).
         next_state: those states, increasing per state.
         next_prob: ``[nnz, A]`` ``next_prob[i, a] = P(next_state[i] | s, a)``.
         observation: ``[A, S, O]`` ``O(o | s', a)``.
@@ -116,9 +139,16 @@ def new_model(next_start: np.ndarray, next_state: np.ndarray, next_prob: np.ndar
 
 # ---------------------------------------------------------------- expansion
 @numba.njit(cache=True)
-def _predict(next_start: np.ndarray, next_state: np.ndarray, next_prob: np.ndarray, observation: np.ndarray,
-             reward: np.ndarray, position: np.ndarray, support: np.ndarray,
-             weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _predict(
+    next_start: np.ndarray,
+    next_state: np.ndarray,
+    next_prob: np.ndarray,
+    observation: np.ndarray,
+    reward: np.ndarray,
+    position: np.ndarray,
+    support: np.ndarray,
+    weights: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The one-step prediction of the belief ``weights`` on ``support``; ``position`` is scratch, all -1.
 
     Returns:
@@ -159,9 +189,15 @@ def _predict(next_start: np.ndarray, next_state: np.ndarray, next_prob: np.ndarr
 
 
 @numba.njit(cache=True)
-def expand_support(next_start: np.ndarray, next_state: np.ndarray, next_prob: np.ndarray, observation: np.ndarray,
-                   reward: np.ndarray, support: np.ndarray,
-                   weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def expand_support(
+    next_start: np.ndarray,
+    next_state: np.ndarray,
+    next_prob: np.ndarray,
+    observation: np.ndarray,
+    reward: np.ndarray,
+    support: np.ndarray,
+    weights: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every successor of the belief ``weights`` on ``support``, from the arrays that :func:`new_model` takes.
 
     Returns:
@@ -169,8 +205,9 @@ def expand_support(next_start: np.ndarray, next_state: np.ndarray, next_prob: np
         impossible observations are zero.
     """
     position = np.full(len(next_start) - 1, -1, np.int64)
-    reachable, predicted, probability, rewards = _predict(next_start, next_state, next_prob, observation, reward,
-                                                          position, support, weights)
+    reachable, predicted, probability, rewards = _predict(
+        next_start, next_state, next_prob, observation, reward, position, support, weights
+    )
     num_actions, num_observations, count = probability.shape[0], probability.shape[1], len(reachable)
     posterior = np.zeros((num_actions, num_observations, count))
     for a in range(num_actions):
@@ -182,11 +219,13 @@ def expand_support(next_start: np.ndarray, next_state: np.ndarray, next_prob: np
 
 
 @numba.njit(cache=True)
-def _compute_successors(m: Model, support: np.ndarray, weights: np.ndarray) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _compute_successors(
+    m: Model, support: np.ndarray, weights: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`successors` without the memo."""
-    reachable, predicted, probability, rewards = _predict(m.next_start, m.next_state, m.next_prob, m.observation,
-                                                          m.reward, m.position, support, weights)
+    reachable, predicted, probability, rewards = _predict(
+        m.next_start, m.next_state, m.next_prob, m.observation, m.reward, m.position, support, weights
+    )
     num_actions, num_observations, count = m.num_actions, m.num_observations, len(reachable)
     possible = 0
     for a in range(num_actions):
@@ -226,8 +265,9 @@ def _reserve(pool: np.ndarray, end: int, count: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def corner_successors(m: Model, state: int) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def corner_successors(
+    m: Model, state: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`successors` of the corner belief of ``state``, computed once and then read from the memo.
 
     The memo holds, from ``memo_ints_at[state]``: ``k``, ``R``, the splits, the corner states and the
@@ -237,43 +277,46 @@ def corner_successors(m: Model, state: int) -> tuple[
     actions = m.num_actions
     if m.memo_ints_at[state] < 0:
         splits, weights, reachable, posteriors, corner_states, rewards = _compute_successors(
-            m, np.full(1, state, np.int64), np.ones(1))
+            m, np.full(1, state, np.int64), np.ones(1)
+        )
         count, width = len(weights), len(reachable)
         start, end = m.ints_end, m.ints_end + 2 + actions + 1 + count + width
         m.memo_ints = _reserve(m.memo_ints, start, end - start)
         ints = m.memo_ints
         ints[start], ints[start + 1] = count, width
-        ints[start + 2: start + 3 + actions] = splits
-        ints[start + 3 + actions: start + 3 + actions + count] = corner_states
-        ints[start + 3 + actions + count: end] = reachable
+        ints[start + 2 : start + 3 + actions] = splits
+        ints[start + 3 + actions : start + 3 + actions + count] = corner_states
+        ints[start + 3 + actions + count : end] = reachable
         m.memo_ints_at[state], m.ints_end = start, end
         start, end = m.floats_end, m.floats_end + count + actions + count * width
         m.memo_floats = _reserve(m.memo_floats, start, end - start)
         floats = m.memo_floats
-        floats[start: start + count] = weights
-        floats[start + count: start + count + actions] = rewards
-        floats[start + count + actions: end] = posteriors.ravel()
+        floats[start : start + count] = weights
+        floats[start + count : start + count + actions] = rewards
+        floats[start + count + actions : end] = posteriors.ravel()
         m.memo_floats_at[state], m.floats_end = start, end
     first = m.memo_ints_at[state]
     count, width = m.memo_ints[first], m.memo_ints[first + 1]
-    ints = m.memo_ints[first + 2: first + 3 + actions + count + width]
-    splits, corner_states = ints[: actions + 1], ints[actions + 1: actions + 1 + count]
-    reachable = ints[actions + 1 + count: actions + 1 + count + width]
+    ints = m.memo_ints[first + 2 : first + 3 + actions + count + width]
+    splits, corner_states = ints[: actions + 1], ints[actions + 1 : actions + 1 + count]
+    reachable = ints[actions + 1 + count : actions + 1 + count + width]
     first = m.memo_floats_at[state]
-    floats = m.memo_floats[first: first + count + actions + count * width]
-    weights, rewards = floats[:count], floats[count: count + actions]
-    posteriors = floats[count + actions:].reshape((count, width))
+    floats = m.memo_floats[first : first + count + actions + count * width]
+    weights, rewards = floats[:count], floats[count : count + actions]
+    posteriors = floats[count + actions :].reshape((count, width))
     return splits, weights, reachable, posteriors, corner_states, rewards
 
 
 @numba.njit(cache=True)
-def successors(m: Model, support: np.ndarray, weights: np.ndarray) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The successors with non-zero probability of the belief ``weights`` on ``support`` (positive entries only).
+def successors(
+    m: Model, support: np.ndarray, weights: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The successors with non-zero probability of the belief ``weights`` on ``support`` (positive entries).
 
     Returns:
-        ``(splits [A + 1], γ P(o | b, a) [k], reachable [R], posteriors [k, R], corner states [k], R(b, a) [A])``
-        as :class:`~torchrl_statebelief.planning.search.Successors` describes them; memo views for a corner belief.
+        ``(splits [A + 1], γ P(o | b, a) [k], reachable [R], posteriors [k, R], corner states [k],
+        R(b, a) [A])`` as :class:`~torchrl_statebelief.planning.search.Successors` describes them; memo
+        views for a corner belief.
     """
     if len(support) == 1:
         return corner_successors(m, support[0])
@@ -296,8 +339,10 @@ def belief_support(states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, n
 
 
 @numba.njit(cache=True)
-def revealable_states(support: np.ndarray, probs: np.ndarray, terminal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The non-terminal states of ``support`` and their probabilities; all of them if every one is terminal."""
+def revealable_states(
+    support: np.ndarray, probs: np.ndarray, terminal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The non-terminal states of ``support`` and their probabilities; all of them if all are terminal."""
     live = 0
     for s in support:
         live += not terminal[s]
@@ -315,7 +360,7 @@ def revealable_states(support: np.ndarray, probs: np.ndarray, terminal: np.ndarr
 # ------------------------------------------------------------------- bounds
 @numba.njit(cache=True)
 def _max_products(stack: np.ndarray, states: np.ndarray, probs: np.ndarray, out: np.ndarray) -> None:
-    """``out[k] = max_v Σ_r probs[k, r] stack[v, states[r]]``, each sum in fused multiply-adds in order of ``r``.
+    """``out[k] = max_v Σ_r probs[k, r] stack[v, states[r]]``; each sum in fused multiply-adds by ``r``.
 
     Zero probabilities are skipped: with finite vectors they add exact zeros.
     """
@@ -331,8 +376,9 @@ def _max_products(stack: np.ndarray, states: np.ndarray, probs: np.ndarray, out:
 
 
 @numba.njit(cache=True)
-def belief_bounds(upper: np.ndarray, lower: np.ndarray, states: np.ndarray,
-                  probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def belief_bounds(
+    upper: np.ndarray, lower: np.ndarray, states: np.ndarray, probs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """``(max_v ⟨b, upper_v⟩, max_v ⟨b, lower_v⟩)`` at the beliefs ``probs`` ``[k, R]`` over ``states``.
 
     Args:
@@ -356,7 +402,11 @@ def warm_up() -> None:
     if _warmed:
         return
     next_start, next_state, next_prob = np.array([0, 2, 4]), np.array([0, 1, 0, 1]), np.full((4, 1), 0.5)
-    observation, reward, terminal = np.array([[[1.0, 0.0], [0.5, 0.5]]]), np.zeros((2, 1)), np.array([False, True])
+    observation, reward, terminal = (
+        np.array([[[1.0, 0.0], [0.5, 0.5]]]),
+        np.zeros((2, 1)),
+        np.array([False, True]),
+    )
     support, probs = np.array([0, 1]), np.array([0.5, 0.5])
     expand_support(next_start, next_state, next_prob, observation, reward, support, probs)
     m = new_model(next_start, next_state, next_prob, observation, reward, terminal, 0.9)

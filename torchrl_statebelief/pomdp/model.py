@@ -8,7 +8,7 @@ The model is held as float64 NumPy arrays (the planners' hot paths run on them) 
 as torch tensors sharing the same memory. Belief updates and expansions work on the
 belief's support and the states reachable from it in one step, so a belief with a small support
 costs little even on models with hundreds of states. Expansions are compiled
-(:mod:`~torchrl_statebelief.planning._model_kernels`, numba), loaded by :func:`model_kernels` on
+(:mod:`~torchrl_statebelief.pomdp.kernels`, numba), loaded by :func:`model_kernels` on
 first use.
 """
 
@@ -30,13 +30,13 @@ _MODEL_KERNELS: ModuleType | None = None
 
 
 def model_kernels() -> ModuleType:
-    """:mod:`~torchrl_statebelief.planning._model_kernels`, imported (numba with it) and warmed on first use.
+    """:mod:`~torchrl_statebelief.pomdp.kernels`, imported (numba with it) and warmed on first use.
 
     Not at package import: numba's import and the kernels' cache take about a second.
     """
     global _MODEL_KERNELS
     if _MODEL_KERNELS is None:
-        _MODEL_KERNELS = importlib.import_module("torchrl_statebelief.planning._model_kernels")
+        _MODEL_KERNELS = importlib.import_module("torchrl_statebelief.pomdp.kernels")
         _MODEL_KERNELS.warm_up()
     return _MODEL_KERNELS
 
@@ -136,37 +136,58 @@ class TabularPOMDP:
             raise ValueError(f"transition must be [A, S, S], got shape {transition.shape}.")
         if observation.shape[:2] != (num_actions, num_states):
             raise ValueError(
-                f"observation must be [A, S, O] = [{num_actions}, {num_states}, O], got shape {observation.shape}."
+                f"observation must be [A, S, O] = [{num_actions}, {num_states}, O], "
+                f"got shape {observation.shape}."
             )
         if reward.shape != (num_states, num_actions):
-            raise ValueError(f"reward must be [S, A] = [{num_states}, {num_actions}], got shape {reward.shape}.")
+            raise ValueError(
+                f"reward must be [S, A] = [{num_states}, {num_actions}], got shape {reward.shape}."
+            )
         if initial_belief.shape != (num_states,):
-            raise ValueError(f"initial_belief must be [S] = [{num_states}], got shape {initial_belief.shape}.")
+            raise ValueError(
+                f"initial_belief must be [S] = [{num_states}], got shape {initial_belief.shape}."
+            )
         if not 0.0 < float(discount) < 1.0:
             raise ValueError(f"discount must lie in (0, 1), got {discount}.")
-        _check_distribution("transition", transition, "transition[a, s, :] must be a distribution over s'", atol)
-        _check_distribution("observation", observation, "observation[a, s', :] must be a distribution over o", atol)
-        _check_distribution("initial_belief", initial_belief[None], "initial_belief must be a distribution", atol)
+        _check_distribution(
+            "transition", transition, "transition[a, s, :] must be a distribution over s'", atol
+        )
+        _check_distribution(
+            "observation", observation, "observation[a, s', :] must be a distribution over o", atol
+        )
+        _check_distribution(
+            "initial_belief", initial_belief[None], "initial_belief must be a distribution", atol
+        )
 
         terminal_mask = np.zeros(num_states, dtype=bool)
         if terminal is not None:
-            terminal_mask = np.array(terminal.cpu() if isinstance(terminal, torch.Tensor) else terminal, dtype=bool)
+            terminal_mask = np.array(
+                terminal.cpu() if isinstance(terminal, torch.Tensor) else terminal, dtype=bool
+            )
             if terminal_mask.shape != (num_states,):
-                raise ValueError(f"terminal must be a [S] = [{num_states}] mask, got shape {terminal_mask.shape}.")
+                raise ValueError(
+                    f"terminal must be a [S] = [{num_states}] mask, got shape {terminal_mask.shape}."
+                )
             for state in np.flatnonzero(terminal_mask):
                 if np.any(np.abs(transition[:, state, state] - 1.0) > atol):
                     raise ValueError(
                         f"terminal state {state} is not absorbing: transition[:, {state}, {state}] must be 1."
                     )
                 if np.any(reward[state] != 0.0):
-                    raise ValueError(f"terminal state {state} must have zero reward, got {reward[state].tolist()}.")
+                    raise ValueError(
+                        f"terminal state {state} must have zero reward, got {reward[state].tolist()}."
+                    )
 
         if legal_actions is None:
             legal = np.ones((num_states, num_actions), dtype=bool)
         else:
-            legal = np.array(legal_actions.cpu() if isinstance(legal_actions, torch.Tensor) else legal_actions, bool)
+            legal = np.array(
+                legal_actions.cpu() if isinstance(legal_actions, torch.Tensor) else legal_actions, bool
+            )
             if legal.shape != (num_states, num_actions):
-                raise ValueError(f"legal_actions must be [S, A] = [{num_states}, {num_actions}], got {legal.shape}.")
+                raise ValueError(
+                    f"legal_actions must be [S, A] = [{num_states}, {num_actions}], got {legal.shape}."
+                )
             empty = np.flatnonzero(~legal.any(1))
             if len(empty):
                 raise ValueError(f"state {empty[0]} has no legal action.")
@@ -253,7 +274,9 @@ class TabularPOMDP:
 
     def _check_belief(self, belief: np.ndarray) -> None:
         if belief.shape[-1] != self.num_states:
-            raise ValueError(f"belief has {belief.shape[-1]} entries, the model has {self.num_states} states.")
+            raise ValueError(
+                f"belief has {belief.shape[-1]} entries, the model has {self.num_states} states."
+            )
         if np.any(belief < 0) or np.any(np.abs(belief.sum(-1) - 1.0) > _ATOL):
             raise ValueError("belief must be a probability vector (non-negative, summing to 1).")
 
@@ -284,7 +307,8 @@ class TabularPOMDP:
         probability = float(joint.sum())
         if probability <= 0.0:
             raise ValueError(
-                f"observation {observation} is impossible after action {action} from this belief (P(o | b, a) = 0)."
+                f"observation {observation} is impossible after action {action} from this belief "
+                "(P(o | b, a) = 0)."
             )
         return torch.from_numpy(joint / probability), probability
 
@@ -315,9 +339,17 @@ class TabularPOMDP:
             >>> pomdp.expand_support(np.array([2]), np.array([1.0])).posterior.round(3).tolist()
             [[[0.333, 0.333, 0.333]]]
         """
-        return Expansion(*model_kernels().expand_support(
-            self._next_start, self._next_state, self._next_prob, self._observation, self._reward,
-            np.asarray(support, np.int64), np.asarray(weights, np.float64)))
+        return Expansion(
+            *model_kernels().expand_support(
+                self._next_start,
+                self._next_state,
+                self._next_prob,
+                self._observation,
+                self._reward,
+                np.asarray(support, np.int64),
+                np.asarray(weights, np.float64),
+            )
+        )
 
     def with_state_requests(self, cost: float) -> StateRequestPOMDP:
         """The equivalent two-phase POMDP of Definition 4.2 for this model and request ``cost``."""

@@ -5,7 +5,7 @@ Examples:
     >>> import torch
     >>> from torchrl.envs import TransformedEnv
     >>> from torchrl_statebelief.envs import TabularPOMDPEnv
-    >>> from torchrl_statebelief.planning import domains
+    >>> from torchrl_statebelief.pomdp import domains
     >>> from torchrl_statebelief.transforms import ExactBelief, StateRequest
     >>> pomdp = domains.tag()
     >>> env = TransformedEnv(TabularPOMDPEnv(pomdp, num_envs=4, seed=0), StateRequest(1.0))

@@ -24,7 +24,7 @@ Examples:
     >>> from torchrl.envs import TransformedEnv
     >>> from torchrl_statebelief.envs import TabularPOMDPEnv
     >>> from torchrl_statebelief.modules import BeliefUpdater
-    >>> from torchrl_statebelief.planning import TabularPOMDP
+    >>> from torchrl_statebelief.pomdp import TabularPOMDP
     >>> pomdp = TabularPOMDP(torch.eye(2)[None].repeat(2, 1, 1), torch.full((2, 2, 3), 1 / 3),
     ...                      torch.zeros(2, 2), 0.9, [0.5, 0.5])
     >>> updater = BeliefUpdater(3, 2, 4, sub_belief_dim=8, hidden=(16,), made_hidden=(16,))
@@ -73,7 +73,7 @@ class BeliefTransform(Transform):
         >>> from torchrl.envs.utils import check_env_specs
         >>> from torchrl_statebelief.envs import TabularPOMDPEnv
         >>> from torchrl_statebelief.modules import BeliefUpdater
-        >>> from torchrl_statebelief.planning import TabularPOMDP
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(torch.eye(2)[None], torch.eye(2)[None], torch.zeros(2, 1), 0.9, [0.5, 0.5])
         >>> updater = BeliefUpdater(2, 1, 3, sub_belief_dim=4, hidden=(8,), made_hidden=(8,))
         >>> env = TransformedEnv(TabularPOMDPEnv(pomdp, observation_format="one_hot", seed=0),
@@ -95,7 +95,9 @@ class BeliefTransform(Transform):
     ) -> None:
         super().__init__(in_keys=[observation_key, action_key], out_keys=[sub_belief_key])
         if num_actions is not None and int(num_actions) != updater.num_actions:
-            raise ValueError(f"num_actions={num_actions} but the updater reads {updater.num_actions} actions.")
+            raise ValueError(
+                f"num_actions={num_actions} but the updater reads {updater.num_actions} actions."
+            )
         self.updater = updater
         self.observation_key = observation_key
         self.action_key = action_key
@@ -160,13 +162,15 @@ class BeliefTransform(Transform):
         previous = tensordict.get(self.sub_belief_key, None)
         if previous is None:
             raise KeyError(
-                f"BeliefTransform needs the previous {self.sub_belief_key!r} in the tensordict given to env.step "
-                "(pass the tensordict returned by reset / step_mdp)."
+                f"BeliefTransform needs the previous {self.sub_belief_key!r} in the tensordict given to "
+                "env.step (pass the tensordict returned by reset / step_mdp)."
             )
         batch = next_tensordict.batch_size
         action = tensordict.get(self.action_key, None)
         if action is None:
-            raise KeyError(f"BeliefTransform reads the action {self.action_key!r}, which the tensordict does not have.")
+            raise KeyError(
+                f"BeliefTransform reads the action {self.action_key!r}, which the tensordict does not have."
+            )
         observation = next_tensordict.get(self.observation_key)
         with torch.no_grad():
             beta = self.updater(
@@ -187,6 +191,7 @@ class BeliefTransform(Transform):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(observation_key={self.observation_key!r}, action_key={self.action_key!r}, "
+            f"{type(self).__name__}(observation_key={self.observation_key!r}, "
+            f"action_key={self.action_key!r}, "
             f"sub_belief_key={self.sub_belief_key!r}, sub_belief_dim={self.updater.sub_belief_dim})"
         )

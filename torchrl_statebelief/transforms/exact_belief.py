@@ -43,7 +43,7 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.envs.tabular import TabularPOMDPEnv
 
 if TYPE_CHECKING:
-    from torchrl_statebelief.planning import TabularPOMDP
+    from torchrl_statebelief.pomdp import TabularPOMDP
 
 __all__ = ["ExactBelief"]
 
@@ -57,7 +57,7 @@ class ExactBelief(Transform):
     """Keeps ``"state_belief"`` equal to the exact posterior over a tabular model's states.
 
     Args:
-        pomdp: the model the env samples (a :class:`~torchrl_statebelief.planning.TabularPOMDP`
+        pomdp: the model the env samples (a :class:`~torchrl_statebelief.pomdp.TabularPOMDP`
             or anything with its ``transition`` / ``observation`` / ``initial_belief`` tensors).
 
     Keyword Args:
@@ -80,7 +80,7 @@ class ExactBelief(Transform):
         >>> import torch
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_statebelief.envs import TabularPOMDPEnv
-        >>> from torchrl_statebelief.planning import TabularPOMDP
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> T = torch.eye(2)[None]                                   # the state never changes
         >>> O = torch.tensor([[[0.8, 0.2], [0.2, 0.8]]])             # a noisy sensor
         >>> pomdp = TabularPOMDP(T, O, torch.zeros(2, 1), 0.9, [0.5, 0.5])
@@ -120,7 +120,9 @@ class ExactBelief(Transform):
         self.num_observations = int(pomdp.num_observations)
         self.register_buffer("_transition", torch.as_tensor(pomdp.transition, dtype=torch.float64).clone())
         self.register_buffer("_observation", torch.as_tensor(pomdp.observation, dtype=torch.float64).clone())
-        self.register_buffer("_initial_belief", torch.as_tensor(pomdp.initial_belief, dtype=torch.float64).clone())
+        self.register_buffer(
+            "_initial_belief", torch.as_tensor(pomdp.initial_belief, dtype=torch.float64).clone()
+        )
         self._one_hot_observation = False
         self._one_hot_revealed = False
         self._two_phase = False
@@ -157,7 +159,9 @@ class ExactBelief(Transform):
                 hint = ""
                 if key != keys.OBSERVATION:
                     hint = " Put StateRequest below ExactBelief, or pass state_request=False."
-                raise KeyError(f"ExactBelief reads {key!r}, which the parent env does not have ({available}).{hint}")
+                raise KeyError(
+                    f"ExactBelief reads {key!r}, which the parent env does not have ({available}).{hint}"
+                )
         env = self._base_env()
         if env is not None and (env.num_states, env.num_actions, env.num_observations) != (
             self.num_states,
@@ -165,7 +169,8 @@ class ExactBelief(Transform):
             self.num_observations,
         ):
             raise ValueError(
-                f"ExactBelief's model has (S, A, O) = {(self.num_states, self.num_actions, self.num_observations)}, "
+                "ExactBelief's model has (S, A, O) = "
+                f"{(self.num_states, self.num_actions, self.num_observations)}, "
                 f"the env underneath {(env.num_states, env.num_actions, env.num_observations)}."
             )
         self._one_hot_observation = _is_one_hot(observation_spec[keys.OBSERVATION])
@@ -229,8 +234,9 @@ class ExactBelief(Transform):
                 row = rows[impossible][0].item()
                 when = f"after action {a}" if predict else "at reset"
                 raise ValueError(
-                    f"Impossible observation {observation[row].item()} {when} in env {row}: it has probability 0 "
-                    "under the current belief. Does the env sample the same model as ExactBelief?"
+                    f"Impossible observation {observation[row].item()} {when} in env {row}: it has "
+                    "probability 0 under the current belief. Does the env sample the same model as "
+                    "ExactBelief?"
                 )
             posterior[rows] = joint / probability
         return posterior
@@ -246,8 +252,8 @@ class ExactBelief(Transform):
         if bool(zero.any()):
             row = rows[zero][0].item()
             raise ValueError(
-                f"Revealed state {revealed[row].item()} in env {row} has probability 0 under the belief: the env "
-                "and ExactBelief's model disagree."
+                f"Revealed state {revealed[row].item()} in env {row} has probability 0 under the belief: "
+                "the env and ExactBelief's model disagree."
             )
         belief = belief.clone()
         belief[rows] = 0.0
@@ -268,7 +274,9 @@ class ExactBelief(Transform):
             mask = tensordict.get("_reset", None) if tensordict is not None else None
             if mask is not None:
                 rows = rows[mask.reshape(count, *mask.shape[len(batch) :]).flatten(1).any(-1)]
-            observation = self._index(tensordict_reset.get(keys.OBSERVATION), batch, self._one_hot_observation)
+            observation = self._index(
+                tensordict_reset.get(keys.OBSERVATION), batch, self._one_hot_observation
+            )
             action = torch.zeros(rows.numel(), dtype=torch.int64, device=belief.device)
             belief[rows] = self._bayes(belief[rows], action, observation[rows], predict=False)
         tensordict_reset.set(keys.STATE_BELIEF, belief.to(self.dtype).reshape(*batch, self.num_states))

@@ -113,7 +113,7 @@ class StateRequest(Transform):
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl.envs.utils import check_env_specs
         >>> from torchrl_statebelief.envs import TabularPOMDPEnv
-        >>> from torchrl_statebelief.planning import TabularPOMDP
+        >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> T = torch.full((2, 3, 3), 1 / 3)                  # the state reshuffles uniformly
         >>> pomdp = TabularPOMDP(T, torch.ones(2, 3, 1), torch.ones(3, 2), 0.9, torch.ones(3) / 3)
         >>> env = TransformedEnv(TabularPOMDPEnv(pomdp, num_envs=2, seed=0), StateRequest(0.5))
@@ -126,8 +126,10 @@ class StateRequest(Transform):
         >>> out = env.step(td)["next"]
         >>> out["reward"].squeeze(-1).tolist(), out["phase"].squeeze(-1).tolist()
         ([-0.5, 0.0], [1, 1])
-        >>> bool((out["revealed_state"][0] == td["state"][0]).all()), out["state_revealed"].squeeze(-1).tolist()
-        (True, [True, False])
+        >>> bool((out["revealed_state"][0] == td["state"][0]).all())
+        True
+        >>> out["state_revealed"].squeeze(-1).tolist()
+        [True, False]
         >>> bool((out["state"] == td["state"]).all())       # the base env did not move
         True
     """
@@ -139,7 +141,12 @@ class StateRequest(Transform):
         mode: Literal["two_phase", "joint"] = "two_phase",
         state_key: NestedKey = keys.STATE,
     ) -> None:
-        if isinstance(cost, bool) or not isinstance(cost, (int, float)) or not math.isfinite(cost) or cost <= 0:
+        if (
+            isinstance(cost, bool)
+            or not isinstance(cost, (int, float))
+            or not math.isfinite(cost)
+            or cost <= 0
+        ):
             raise ValueError(
                 "StateRequest needs a positive, finite request cost (the price of seeing the state once), "
                 f"got {cost!r}."
@@ -163,7 +170,9 @@ class StateRequest(Transform):
         batch = observation_spec.shape
         device = observation_spec.device
         observation_spec[keys.REVEALED_STATE] = _revealed_spec(observation_spec[self.state_key])
-        observation_spec[keys.STATE_REVEALED] = Categorical(2, shape=(*batch, 1), dtype=torch.bool, device=device)
+        observation_spec[keys.STATE_REVEALED] = Categorical(
+            2, shape=(*batch, 1), dtype=torch.bool, device=device
+        )
         if self.mode == "two_phase":
             observation_spec[keys.PHASE] = Categorical(2, shape=(*batch, 1), dtype=torch.int64, device=device)
         return observation_spec
@@ -198,10 +207,12 @@ class StateRequest(Transform):
             if container.transforms[-1] is not node:
                 later = container.transforms[list(container.transforms).index(node) + 1 :]
                 raise RuntimeError(
-                    "StateRequest(mode='two_phase') must be the last transform of its TransformedEnv: a request "
-                    "sub-step does not step the base env, and TorchRL then skips the _step of every transform of "
-                    f"that TransformedEnv, so {[type(t).__name__ for t in later]} would miss it. Put them in an "
-                    "outer env: TransformedEnv(TransformedEnv(env, StateRequest(cost)), transform, auto_unwrap=False)."
+                    "StateRequest(mode='two_phase') must be the last transform of its TransformedEnv: a "
+                    "request sub-step does not step the base env, and TorchRL then skips the _step of every "
+                    "transform of that TransformedEnv, so "
+                    f"{[type(t).__name__ for t in later]} would miss it. "
+                    "Put them in an outer env: TransformedEnv(TransformedEnv(env, StateRequest(cost)), "
+                    "transform, auto_unwrap=False)."
                 )
             node, ref = container, container.__dict__.get("_container")
 
@@ -216,8 +227,8 @@ class StateRequest(Transform):
         request = tensordict.get(keys.REQUEST_STATE, None)
         if request is None:
             raise KeyError(
-                f"StateRequest expects the action {keys.REQUEST_STATE!r} (1 = pay {self.cost} and see the state) "
-                "in the tensordict given to env.step."
+                f"StateRequest expects the action {keys.REQUEST_STATE!r} (1 = pay {self.cost} and see the "
+                "state) in the tensordict given to env.step."
             )
         request = self._batch_mask(request, tensordict.batch_size)
         check = request if where is None else request[where]
@@ -229,13 +240,17 @@ class StateRequest(Transform):
         parent = self.parent
         reward_keys = list(parent.reward_keys)
         if len(reward_keys) != 1:
-            raise RuntimeError(f"StateRequest needs exactly one reward key in the parent env, found {reward_keys}.")
+            raise RuntimeError(
+                f"StateRequest needs exactly one reward key in the parent env, found {reward_keys}."
+            )
         return list(parent.full_observation_spec.keys(True, True)), reward_keys, list(parent.done_keys)
 
     def _hidden(self, state: torch.Tensor) -> torch.Tensor:
         return torch.zeros_like(state)
 
-    def _request_outputs(self, tensordict: TensorDictBase, request: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
+    def _request_outputs(
+        self, tensordict: TensorDictBase, request: torch.Tensor
+    ) -> dict[NestedKey, torch.Tensor]:
         """What a request sub-step returns: the current observation, ``-cost`` if requested, phase 1."""
         observation_keys, reward_keys, done_keys = self._parent_keys()
         out: dict[NestedKey, torch.Tensor] = {}
@@ -272,7 +287,9 @@ class StateRequest(Transform):
             raise self._missing_state(list(tensordict_reset.keys(True, True)))
         batch = tensordict_reset.batch_size
         tensordict_reset.set(keys.REVEALED_STATE, self._hidden(state))
-        tensordict_reset.set(keys.STATE_REVEALED, torch.zeros((*batch, 1), dtype=torch.bool, device=state.device))
+        tensordict_reset.set(
+            keys.STATE_REVEALED, torch.zeros((*batch, 1), dtype=torch.bool, device=state.device)
+        )
         if self.mode == "two_phase":
             tensordict_reset.set(keys.PHASE, torch.zeros((*batch, 1), dtype=torch.int64, device=state.device))
         return tensordict_reset
@@ -285,8 +302,8 @@ class StateRequest(Transform):
         phase = tensordict.get(keys.PHASE, None)
         if phase is None:
             raise KeyError(
-                f"StateRequest(mode='two_phase') needs the {keys.PHASE!r} entry returned by reset/step in the "
-                "tensordict given to env.step."
+                f"StateRequest(mode='two_phase') needs the {keys.PHASE!r} entry returned by reset/step in "
+                "the tensordict given to env.step."
             )
         batch = tensordict.batch_size
         acting = self._batch_mask(phase, batch) == 1
@@ -326,7 +343,9 @@ class StateRequest(Transform):
         stepping = active & acting
         state = next_tensordict.get(self.state_key)
         next_tensordict.set(keys.REVEALED_STATE, self._hidden(state))
-        next_tensordict.set(keys.STATE_REVEALED, torch.zeros((*batch, 1), dtype=torch.bool, device=state.device))
+        next_tensordict.set(
+            keys.STATE_REVEALED, torch.zeros((*batch, 1), dtype=torch.bool, device=state.device)
+        )
         next_tensordict.set(keys.PHASE, torch.zeros((*batch, 1), dtype=torch.int64, device=state.device))
         if bool(stepping.all()):
             return next_tensordict
@@ -351,9 +370,13 @@ class StateRequest(Transform):
             request = request & active.reshape(batch).bool()
         _, reward_keys, _ = self._parent_keys()
         reward = next_tensordict.get(reward_keys[0])
-        next_tensordict.set(reward_keys[0], reward - self.cost * _expand_mask(request, reward).to(reward.dtype))
+        next_tensordict.set(
+            reward_keys[0], reward - self.cost * _expand_mask(request, reward).to(reward.dtype)
+        )
         state = next_tensordict.get(self.state_key)
-        next_tensordict.set(keys.REVEALED_STATE, torch.where(_expand_mask(request, state), state, self._hidden(state)))
+        next_tensordict.set(
+            keys.REVEALED_STATE, torch.where(_expand_mask(request, state), state, self._hidden(state))
+        )
         next_tensordict.set(keys.STATE_REVEALED, request.unsqueeze(-1).clone())
         return next_tensordict
 

@@ -49,7 +49,8 @@ from torchrl.envs import EnvBase
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs.common import agent_action_spec, done_spec, team_reward_spec
 from torchrl_statebelief.envs.microbattle.maps import MapSpec, get_map
-from torchrl_statebelief.envs.microbattle.sim import BattleSim, BattleTables
+from torchrl_statebelief.envs.microbattle.sim import BattleSim
+from torchrl_statebelief.envs.microbattle.tables import BattleTables
 
 __all__ = ["MicroBattleEnv", "random_legal_actions"]
 
@@ -83,8 +84,8 @@ class MicroBattleEnv(EnvBase):
     Keyword Args:
         num_envs: battles stepped together (the batch size). Defaults to 1.
         device: where the battles live. Defaults to ``"cpu"``.
-        seed: seeds the env's generators (spawn jitter, :meth:`rand_action`, the "smax" AI's draws); ``None`` draws one
-            from torch's global generator.
+        seed: seeds the env's generators (spawn jitter, :meth:`rand_action`, the "smax" AI's draws); ``None``
+            draws one from torch's global generator.
         strict_actions: raise a ``ValueError`` naming the battle, the agent and the action when an
             action is not legal (default). ``False`` replaces illegal actions with stop (no-op for
             dead agents).
@@ -269,7 +270,7 @@ class MicroBattleEnv(EnvBase):
         return self.observe()
 
     def observe(self) -> TensorDict:
-        """The current observation entries (agents' observation and mask, state, flags), batch ``[num_envs]``."""
+        """The current observation entries (agents' observation and mask, state, flags), ``[num_envs]``."""
         sim = self._sim
         return self._output(sim.won.unsqueeze(-1), sim.terminated.unsqueeze(-1), sim.truncated.unsqueeze(-1))
 
@@ -289,8 +290,13 @@ class MicroBattleEnv(EnvBase):
             self._mask = self._mask.index_copy(0, rows, mask)
             self._state = self._state.index_copy(0, rows, state)
 
-    def _output(self, won: torch.Tensor, terminated: torch.Tensor, truncated: torch.Tensor,
-                reward: torch.Tensor | None = None) -> TensorDict:
+    def _output(
+        self,
+        won: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        reward: torch.Tensor | None = None,
+    ) -> TensorDict:
         agents = TensorDict._new_unsafe(
             {"observation": self._obs, "action_mask": self._mask},
             batch_size=(*self.batch_size, self.n_agents),
@@ -311,7 +317,9 @@ class MicroBattleEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         rows = None if tensordict is None else tensordict.get("_reset", None)
         if rows is None or bool(rows.all()):
-            self._sim.reset(torch.ones(self.batch_size, dtype=torch.bool, device=self.device), self._generator)
+            self._sim.reset(
+                torch.ones(self.batch_size, dtype=torch.bool, device=self.device), self._generator
+            )
             self._observe()
         else:
             rows = rows.reshape(self.batch_size[0], -1).any(-1)
@@ -335,8 +343,8 @@ class MicroBattleEnv(EnvBase):
             raise ValueError(
                 f"MicroBattleEnv({self.map_name}): action {value} of agent {agent} in battle {battle} is not "
                 f"available (legal actions: {allowed}); {int(bad.sum())} illegal action(s) in this step. "
-                "Read ('agents', 'action_mask'), or pass strict_actions=False to replace illegal actions with "
-                "stop (no-op for dead agents)."
+                "Read ('agents', 'action_mask'), or pass strict_actions=False to replace illegal actions "
+                "with stop (no-op for dead agents)."
             )
         return torch.where(legal, action, fallback)
 
@@ -362,25 +370,32 @@ class MicroBattleEnv(EnvBase):
             sim.blend(~partial, before)
             reward = result.reward * partial
         self._observe()
-        return self._output(sim.won.unsqueeze(-1), sim.terminated.unsqueeze(-1), sim.truncated.unsqueeze(-1),
-                            reward.unsqueeze(-1))
+        return self._output(
+            sim.won.unsqueeze(-1),
+            sim.terminated.unsqueeze(-1),
+            sim.truncated.unsqueeze(-1),
+            reward.unsqueeze(-1),
+        )
 
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
-        """Writes uniformly random *legal* actions (from the current action mask) under ``("agents", "action")``.
+        """Writes uniformly random *legal* actions to ``("agents", "action")``.
 
         ``env.rollout(n)`` without a policy uses it. Drawn from the env's own generator, so a seeded
         env gives the same rollout every time.
         """
         action = random_legal_actions(self._mask, self._action_generator)
         if tensordict is None:
-            agents = TensorDict({"action": action}, batch_size=(*self.batch_size, self.n_agents), device=self.device)
+            agents = TensorDict(
+                {"action": action}, batch_size=(*self.batch_size, self.n_agents), device=self.device
+            )
             return TensorDict({keys.AGENTS: agents}, batch_size=self.batch_size, device=self.device)
         tensordict.set(keys.AGENT_ACTION, action)
         return tensordict
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(map={self.map_name!r}, num_envs={self.batch_size[0]}, n_agents={self.n_agents}, "
+            f"{type(self).__name__}(map={self.map_name!r}, num_envs={self.batch_size[0]}, "
+            f"n_agents={self.n_agents}, "
             f"n_enemies={self.n_enemies}, n_actions={self.n_actions}, obs_dim={self.obs_dim}, "
             f"state_dim={self.state_dim}, episode_limit={self.episode_limit}, device={self.device})"
         )

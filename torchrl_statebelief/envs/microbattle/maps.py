@@ -14,7 +14,8 @@ Examples:
     >>> spec = get_map("5m_vs_6m")
     >>> spec.n_allies, spec.n_enemies, spec.episode_limit
     (5, 6, 70)
-    >>> register_map("1m_vs_1z", MapSpec(allies=(("marine", 1),), enemies=(("zergling", 1),), episode_limit=30))
+    >>> spec = MapSpec(allies=(("marine", 1),), enemies=(("zergling", 1),), episode_limit=30)
+    >>> register_map("1m_vs_1z", spec)
     >>> get_map("1m_vs_1z").enemy_units
     ('zergling',)
 """
@@ -93,7 +94,11 @@ class MapSpec:
         object.__setattr__(self, "ally_spawn", tuple(float(v) for v in self.ally_spawn))
         object.__setattr__(self, "enemy_spawn", tuple(float(v) for v in self.enemy_spawn))
         object.__setattr__(self, "walls", tuple(tuple(float(v) for v in wall) for wall in self.walls))
-        if not isinstance(self.episode_limit, int) or isinstance(self.episode_limit, bool) or self.episode_limit < 1:
+        if (
+            not isinstance(self.episode_limit, int)
+            or isinstance(self.episode_limit, bool)
+            or self.episode_limit < 1
+        ):
             raise ValueError(f"MapSpec.episode_limit must be a positive int, got {self.episode_limit!r}.")
         if not isinstance(self.ticks_per_step, int) or self.ticks_per_step < 1:
             raise ValueError(f"MapSpec.ticks_per_step must be a positive int, got {self.ticks_per_step!r}.")
@@ -106,7 +111,9 @@ class MapSpec:
             raise ValueError(f"MapSpec.map_size must be two positive numbers, got {self.map_size}.")
         for wall in self.walls:
             if len(wall) != 4 or not (wall[0] < wall[2] and wall[1] < wall[3]):
-                raise ValueError(f"MapSpec.walls: a wall is (x0, y0, x1, y1) with x0 < x1 and y0 < y1, got {wall}.")
+                raise ValueError(
+                    f"MapSpec.walls: a wall is (x0, y0, x1, y1) with x0 < x1 and y0 < y1, got {wall}."
+                )
         if self.spawn_jitter < 0 or (self.spawn_spacing is not None and self.spawn_spacing <= 0):
             raise ValueError("MapSpec.spawn_jitter must be >= 0 and spawn_spacing positive.")
         for side, position in (("ally_spawn", self.ally_spawn), ("enemy_spawn", self.enemy_spawn)):
@@ -118,7 +125,8 @@ class MapSpec:
             for x0, y0, x1, y1 in self.walls:
                 if x0 - margin < x < x1 + margin and y0 - margin < y < y1 + margin:
                     raise ValueError(
-                        f"MapSpec: a unit spawns at ({x:g}, {y:g}), within reach of the wall {(x0, y0, x1, y1)}."
+                        f"MapSpec: a unit spawns at ({x:g}, {y:g}), "
+                        f"within reach of the wall {(x0, y0, x1, y1)}."
                     )
 
     @property
@@ -230,28 +238,40 @@ _BUILTIN = {
     "2s3z": MapSpec((("stalker", 2), ("zealot", 3)), (("stalker", 2), ("zealot", 3)), 120),
     "3s5z": MapSpec((("stalker", 3), ("zealot", 5)), (("stalker", 3), ("zealot", 5)), 150),
     "1c3s5z": MapSpec(
-        (("colossus", 1), ("stalker", 3), ("zealot", 5)), (("colossus", 1), ("stalker", 3), ("zealot", 5)), 180
+        (("colossus", 1), ("stalker", 3), ("zealot", 5)),
+        (("colossus", 1), ("stalker", 3), ("zealot", 5)),
+        180,
     ),
     "5m_vs_6m": MapSpec((("marine", 5),), (("marine", 6),), 70),
     "10m_vs_11m": MapSpec((("marine", 10),), (("marine", 11),), 150),
     "27m_vs_30m": MapSpec((("marine", 27),), (("marine", 30),), 180),
     "3s5z_vs_3s6z": MapSpec((("stalker", 3), ("zealot", 5)), (("stalker", 3), ("zealot", 6)), 170),
     "MMM2": MapSpec(
-        (("marauder", 2), ("marine", 7), ("medivac", 1)), (("marauder", 3), ("marine", 8), ("medivac", 1)), 180
+        (("marauder", 2), ("marine", 7), ("medivac", 1)),
+        (("marauder", 3), ("marine", 8), ("medivac", 1)),
+        180,
     ),
     "2s_vs_1sc": MapSpec((("stalker", 2),), (("spine_crawler", 1),), 300, enemy_spawn=(22.0, 16.0)),
     "3s_vs_5z": MapSpec((("stalker", 3),), (("zealot", 5),), 250),
     "6h_vs_8z": MapSpec((("hydralisk", 6),), (("zealot", 8),), 150),
     "bane_vs_bane": MapSpec(
-        (("zergling", 20), ("baneling", 4)), (("zergling", 20), ("baneling", 4)), 200,
-        ally_spawn=(11.0, 16.0), enemy_spawn=(21.0, 16.0),
+        (("zergling", 20), ("baneling", 4)),
+        (("zergling", 20), ("baneling", 4)),
+        200,
+        ally_spawn=(11.0, 16.0),
+        enemy_spawn=(21.0, 16.0),
     ),
     "2c_vs_64zg": MapSpec((("colossus", 2),), (("zergling", 64),), 400, ally_spawn=(8.0, 16.0)),
     "corridor": MapSpec(
-        (("zealot", 6),), (("zergling", 24),), 400,
-        ally_spawn=(7.0, 16.0), enemy_spawn=(25.0, 16.0),
+        (("zealot", 6),),
+        (("zergling", 24),),
+        400,
+        ally_spawn=(7.0, 16.0),
+        enemy_spawn=(25.0, 16.0),
         walls=((12.0, 0.0, 20.0, 14.0), (12.0, 18.0, 20.0, 32.0)),
-        description="6 Zealots vs 24 Zerglings; the chambers meet in a 4-wide corridor x∈[12, 20], y∈[14, 18]",
+        description=(
+            "6 Zealots vs 24 Zerglings; the chambers meet in a 4-wide corridor x∈[12, 20], y∈[14, 18]"
+        ),
     ),
 }
 for _name, _spec in _BUILTIN.items():

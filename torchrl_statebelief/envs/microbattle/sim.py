@@ -1,12 +1,12 @@
 """The batched MicroBattle simulation: plain tensors, no TorchRL.
 
-:class:`BattleTables` turns a :class:`~torchrl_statebelief.envs.microbattle.maps.MapSpec` into
-per-unit-slot constant tensors (a slot's unit type never changes, so every type-dependent
-number — damage of slot ``u`` on slot ``v``, ranges, which actions target which slot — is
-precomputed once). :class:`BattleSim` holds the state of ``B`` battles as ``[B, U]`` tensors
-(``U`` = allies then enemies) and advances all of them at once: one env step is
-``ticks_per_step`` ticks, each a fixed sequence of tensor ops over the whole batch (no Python
-loop over battles or units).
+:class:`~torchrl_statebelief.envs.microbattle.tables.BattleTables` turns a
+:class:`~torchrl_statebelief.envs.microbattle.maps.MapSpec` into per-unit-slot constant tensors (a
+slot's unit type never changes, so every type-dependent number — damage of slot ``u`` on slot ``v``,
+ranges, which actions target which slot — is precomputed once). :class:`BattleSim` holds the state
+of ``B`` battles as ``[B, U]`` tensors (``U`` = allies then enemies) and advances all of them at
+once: one env step is ``ticks_per_step`` ticks, each a fixed sequence of tensor ops over the whole
+batch (no Python loop over battles or units).
 
 At the start of an env step the agents' actions and the built-in AI fix every unit's order for
 the whole step (as SMAX's heuristic enemy, which acts once per env step). With the map's
@@ -54,241 +54,28 @@ from dataclasses import dataclass
 
 import torch
 
-from torchrl_statebelief.envs.microbattle.maps import MapSpec
-from torchrl_statebelief.envs.microbattle.units import (
-    SHIELD_REGEN_DELAY,
-    SHIELD_REGEN_RATE,
-    TYPE_ORDER,
-    UNIT_TYPES,
+from torchrl_statebelief.envs.microbattle.tables import REWARD_DEATH, REWARD_WIN, UNIT_FEATURES, BattleTables
+
+__all__ = ["BattleSim", "StepResult"]
+
+_STATE_FIELDS = (
+    "x",
+    "y",
+    "hp",
+    "shield",
+    "cooldown",
+    "since_damage",
+    "low",
+    "elapsed",
+    "last_action",
+    "enemy_target",
+    "enemy_goal_x",
+    "enemy_goal_y",
+    "finished",
+    "terminated",
+    "truncated",
+    "won",
 )
-
-__all__ = [
-    "ACTION_ATTACK",
-    "ACTION_MOVE_EAST",
-    "ACTION_MOVE_NORTH",
-    "ACTION_MOVE_SOUTH",
-    "ACTION_MOVE_WEST",
-    "ACTION_NOOP",
-    "ACTION_STOP",
-    "BattleSim",
-    "BattleTables",
-    "StepResult",
-]
-
-ACTION_NOOP = 0
-ACTION_STOP = 1
-ACTION_MOVE_NORTH = 2
-ACTION_MOVE_SOUTH = 3
-ACTION_MOVE_EAST = 4
-ACTION_MOVE_WEST = 5
-ACTION_ATTACK = 6
-"""Action ``ACTION_ATTACK + k`` attacks enemy ``k`` (heals ally ``k`` for a medivac)."""
-
-REWARD_DEATH = 10.0
-REWARD_WIN = 200.0
-REWARD_SCALE_RATE = 20.0
-"""SMAC's ``reward_scale_rate``: the maximal episode return after normalisation."""
-
-_DIRECTIONS = ((0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0))  # N, S, E, W as SMAC's actions 2-5
-_UNIT_FEATURES = 5  # visible, actionable, distance, dx, dy (per observed unit, before hp/shield/type)
-_STATE_FIELDS = ("x", "y", "hp", "shield", "cooldown", "since_damage", "low", "elapsed", "last_action",
-                 "enemy_target", "enemy_goal_x", "enemy_goal_y", "finished", "terminated", "truncated", "won")
-_AXES_X = (0.0, 1.0, 0.0, -1.0)  # SMAX's movement vectors, in its argmax order: N, E, S, W
-_AXES_Y = (1.0, 0.0, -1.0, 0.0)
-
-
-class BattleTables:
-    """Constant per-slot tensors of one map.
-
-    Args:
-        spec: the map.
-        device: where the tensors live.
-
-    Attributes worth knowing: ``n_allies``, ``n_enemies``, ``n_units``, ``n_types`` (unit types
-    present on the map: the type one-hot width), ``n_actions``, ``obs_dim``, ``state_dim``
-    (without last actions), ``reward_scale`` (raw reward / scale = normalised reward).
-    """
-
-    def __init__(self, spec: MapSpec, device: torch.device | str = "cpu") -> None:
-        device = torch.device(device)
-        self.spec = spec
-        self.device = device
-        allies, enemies = spec.ally_units, spec.enemy_units
-        names = allies + enemies
-        units = [UNIT_TYPES[name] for name in names]
-        na, ne = len(allies), len(enemies)
-        nu = na + ne
-        present = [name for name in TYPE_ORDER if name in set(names)]
-        self.unit_names = names
-        self.type_names = tuple(present)
-        self.n_allies, self.n_enemies, self.n_units, self.n_types = na, ne, nu, len(present)
-        self.n_actions = spec.n_actions
-        self.dt = float(spec.tick_seconds)
-        self.ticks = int(spec.ticks_per_step)
-        self.episode_limit = int(spec.episode_limit)
-        width, height = spec.map_size
-        self.width, self.height = float(width), float(height)
-
-        f32 = {"dtype": torch.float32, "device": device}
-        # 0-dim constants: cheaper than Python scalars in torch.where
-        self.zero = torch.zeros((), **f32)
-        self.minus_one = torch.full((), -1.0, **f32)
-        self.inf = torch.full((), math.inf, **f32)
-
-        def vec(values) -> torch.Tensor:
-            return torch.tensor(list(values), **f32)
-
-        team = [0] * na + [1] * ne
-        self.type_onehot = torch.zeros(nu, self.n_types, **f32)
-        for u, name in enumerate(names):
-            self.type_onehot[u, present.index(name)] = 1.0
-        self.max_hp = vec(unit.hp for unit in units)
-        self.max_shield = vec(unit.shield for unit in units)
-        self.inv_max_hp = 1.0 / self.max_hp
-        self.inv_max_shield = torch.where(self.max_shield > 0, 1.0 / self.max_shield.clamp_min(1e-9), 0.0)
-        self.armor = vec(unit.armor for unit in units)
-        self.speed = vec(unit.speed for unit in units)
-        self.range = vec(unit.attack_range for unit in units)
-        self.range_sq = self.range**2
-        self.sight = vec(unit.sight_range for unit in units)
-        self.max_cooldown = vec(unit.cooldown for unit in units)
-        self.inv_max_cooldown = torch.where(self.max_cooldown > 0, 1.0 / self.max_cooldown.clamp_min(1e-9), 0.0)
-        self.heal_per_tick = vec(unit.heal_rate * self.dt for unit in units)
-        self.is_healer = torch.tensor([unit.is_healer for unit in units], dtype=torch.bool, device=device)
-        self.combat = ~self.is_healer
-        self.suicide = torch.tensor([unit.suicide for unit in units], dtype=torch.bool, device=device)
-        self.ground = torch.tensor([not unit.air for unit in units], dtype=torch.bool, device=device)
-        self.mobile = self.speed > 0
-        self.step_length = self.speed * self.dt  # distance per tick
-        splash = [unit.splash_radius > 0 for unit in units]
-        self.direct = self.combat & ~torch.tensor(splash, dtype=torch.bool, device=device)
-
-        damage = torch.zeros(nu, nu, **f32)
-        heal_ok = torch.zeros(nu, nu, dtype=torch.bool, device=device)
-        for u, attacker in enumerate(units):
-            for v, target in enumerate(units):
-                if team[u] != team[v]:
-                    damage[u, v] = attacker.damage_against(target)
-                elif u != v and attacker.can_heal(target):
-                    heal_ok[u, v] = True
-        self.can_hit = damage > 0
-        # what reaches hit points when the victim has no shield: armor once per hit, at least 0.5
-        effective = torch.where(self.can_hit, (damage - self.armor[None, :]).clamp_min(0.5), 0.0)
-        self.damage = damage
-        self.damage_flat = damage.reshape(-1)
-        self.effective_flat = effective.reshape(-1)
-        self.heal_ok = heal_ok
-        self.can_act = self.can_hit | heal_ok
-        self.row_offset = torch.arange(nu, device=device) * nu
-
-        self.splash_rows = torch.tensor([u for u in range(nu) if splash[u]], dtype=torch.long, device=device)
-        self.has_splash = bool(self.splash_rows.numel())
-        if self.has_splash:
-            rows = self.splash_rows.tolist()
-            self.splash_radius_sq = vec(units[u].splash_radius ** 2 for u in rows).unsqueeze(-1)
-            self.splash_on_self = torch.tensor([units[u].splash_on_self for u in rows], dtype=torch.bool, device=device)
-            self.splash_damage = damage[self.splash_rows]
-            self.splash_effective = effective[self.splash_rows]
-            self.splash_can_hit = self.can_hit[self.splash_rows]
-        self.has_shields = bool((self.max_shield > 0).any())
-        self.has_heal = bool(self.is_healer.any())
-        self.has_suicide = bool(self.suicide.any())
-        self.enemy_healers = [u - na for u in range(na, nu) if units[u].is_healer]
-        self.regen_per_tick = SHIELD_REGEN_RATE * self.dt
-        self.regen_delay = SHIELD_REGEN_DELAY
-
-        # enemy AI: which allies each enemy may attack, its range
-        self.hit_enemy_on_ally = self.can_hit[na:, :na]
-        self.enemy_range = self.range[na:]
-        self.enemy_ai = spec.enemy_ai
-        self.enemy_range_sq = (self.range[na:] ** 2).unsqueeze(-1)
-        self.enemy_sight_sq = (self.sight[na:] ** 2).unsqueeze(-1)
-        self.axes_x, self.axes_y = vec(_AXES_X), vec(_AXES_Y)
-        if self.enemy_healers:
-            rows = [na + h for h in self.enemy_healers]
-            self.enemy_healer_rows = torch.tensor(self.enemy_healers, dtype=torch.long, device=device)
-            self.enemy_heal_ok = heal_ok[rows][:, na:]
-            self.enemy_heal_range = self.range[rows]
-
-        # collisions (SMAX's push): pairs of living ground units, static units never pushed
-        self.collisions = bool(spec.collisions)
-        radius = vec(unit.radius for unit in units)
-        self.radius_sum = radius[:, None] + radius[None, :]
-        weight = torch.full((nu, nu), 0.5, **f32)
-        mobile = self.mobile
-        weight = torch.where(mobile[:, None] & ~mobile[None, :], torch.ones_like(weight), weight)
-        weight = torch.where(~mobile[:, None], torch.zeros_like(weight), weight)
-        ground_pair = self.ground[:, None] & self.ground[None, :]
-        weight = weight * ground_pair * (1.0 - torch.eye(nu, **f32))
-        self.push_weight = weight
-        self.eye_eps = torch.eye(nu, **f32) + 1e-12  # squared distances
-
-        self.bounds = torch.tensor([self.width, self.height], **f32)
-        self.half = self.bounds / 2.0
-        self.inv_half = 1.0 / self.half
-        self.half_x, self.half_y = self.width / 2.0, self.height / 2.0
-        self.inv_half_x, self.inv_half_y = 2.0 / self.width, 2.0 / self.height
-        walls = torch.tensor(spec.walls, **f32).reshape(-1, 4)
-        self.has_walls = bool(walls.shape[0])
-        self.walls = walls
-        self.wall_x0, self.wall_y0, self.wall_x1, self.wall_y1 = (walls[:, i].contiguous() for i in range(4))
-
-        # actions: move vectors, and the slot each attack/heal action targets
-        n_actions = self.n_actions
-        move = torch.zeros(n_actions, 2, **f32)
-        for index, direction in enumerate(_DIRECTIONS):
-            move[ACTION_MOVE_NORTH + index] = torch.tensor(direction)
-        self.action_move = move
-        self.action_move_x = move[:, 0].contiguous()
-        self.action_move_y = move[:, 1].contiguous()
-        target = torch.full((na, n_actions), -1, dtype=torch.long, device=device)
-        for i in range(na):
-            for k in range(n_actions - ACTION_ATTACK):
-                if units[i].is_healer:
-                    if k < na and k != i:
-                        target[i, ACTION_ATTACK + k] = k
-                elif k < ne:
-                    target[i, ACTION_ATTACK + k] = na + k
-        self.action_target_flat = target.reshape(-1)
-        self.action_range = torch.arange(n_actions, device=device)
-        self.agent_action_offset = torch.arange(na, device=device) * n_actions
-
-        # observation layout: move availability (4) | enemies | other allies | own; "others" of
-        # agent i = enemies then allies j != i, as slots in [0, U)
-        order = [list(range(na, nu)) + [j for j in range(na) if j != i] for i in range(na)]
-        self.obs_order = torch.tensor(order, dtype=torch.long, device=device).reshape(na, nu - 1)
-        self.obs_order_flat = self.obs_order.reshape(-1)
-        self.others_can_act = self.can_act[:na].gather(1, self.obs_order)
-        self.others_onehot = self.type_onehot[self.obs_order]  # [na, U-1, T]
-        self.others_onehot_fm = self.others_onehot.transpose(1, 2).contiguous()  # [na, T, U-1]
-        position = {(i, u): p for i in range(na) for p, u in enumerate(order[i])}
-        slots = target[:, ACTION_ATTACK:]
-        self.mask_position = torch.tensor(
-            [[position.get((i, int(u)), 0) for u in slots[i]] for i in range(na)], dtype=torch.long, device=device
-        ).reshape(na, n_actions - ACTION_ATTACK)
-        self.mask_valid = slots >= 0
-        self.ally_sight = self.sight[:na].unsqueeze(-1)
-        self.ally_inv_sight = 1.0 / self.ally_sight
-        self.ally_range = self.range[:na].unsqueeze(-1)
-        self.ally_mobile = self.mobile[:na].unsqueeze(-1)
-        self.ally_ground = self.ground[:na].unsqueeze(-1)
-        directions = torch.tensor(_DIRECTIONS, **f32)
-        probe = directions[None] * (self.speed[:na] * spec.step_seconds)[:, None, None]  # [na, 4, 2]
-        self.probe_x, self.probe_y = probe[..., 0].contiguous(), probe[..., 1].contiguous()
-        self.unit_feature_dim = _UNIT_FEATURES + 2 + self.n_types
-        self.obs_dim = 4 + (nu - 1) * self.unit_feature_dim + 2 + self.n_types
-        self.state_unit_dim = 5 + self.n_types
-        self.state_dim = nu * self.state_unit_dim
-
-        # rewards: SMAC's normalisation, max return = REWARD_SCALE_RATE
-        self.enemy_max_ehp = (self.max_hp + self.max_shield)[na:]
-        max_reward = float(self.enemy_max_ehp.sum()) + REWARD_DEATH * ne + REWARD_WIN
-        self.max_raw_return = max_reward
-        self.reward_scale = max_reward / REWARD_SCALE_RATE
-
-        ally_spawn, enemy_spawn = spec.spawn_positions()
-        self.spawn = torch.tensor(ally_spawn + enemy_spawn, **f32)
-        self.spawn_jitter = float(spec.spawn_jitter)
 
 
 @dataclass
@@ -320,11 +107,13 @@ class BattleSim:
     ``enemy_target`` (the ally each enemy attacked last, -1 for none) and ``enemy_goal_x`` / ``enemy_goal_y``
     (its default point: its spawn at the last reset rotated 180° about the map centre; loading a state with
     moved units keeps it) ``[B, n_enemies]``, unused by the ``"closest"`` AI; the outcome flags ``finished``,
-    ``terminated``, ``truncated``, ``won``. Tensors are replaced, never written in place, so earlier outputs stay
-    valid.
+    ``terminated``, ``truncated``, ``won``. Tensors are replaced, never written in place, so earlier outputs
+    stay valid.
     """
 
-    def __init__(self, tables: BattleTables, num_battles: int, *, timeout_is_truncation: bool = False) -> None:
+    def __init__(
+        self, tables: BattleTables, num_battles: int, *, timeout_is_truncation: bool = False
+    ) -> None:
         self.tables = tables
         self.num_battles = int(num_battles)
         self.timeout_is_truncation = bool(timeout_is_truncation)
@@ -381,8 +170,8 @@ class BattleSim:
             "elapsed": torch.zeros(b, dtype=torch.long, device=device),
             "last_action": torch.full((b, t.n_allies), -1, dtype=torch.long, device=device),
             "enemy_target": torch.full((b, t.n_enemies), -1, dtype=torch.long, device=device),
-            "enemy_goal_x": t.width - pos[:, t.n_allies:, 0],
-            "enemy_goal_y": t.height - pos[:, t.n_allies:, 1],
+            "enemy_goal_x": t.width - pos[:, t.n_allies :, 0],
+            "enemy_goal_y": t.height - pos[:, t.n_allies :, 1],
             "finished": torch.zeros(b, dtype=torch.bool, device=device),
             "terminated": torch.zeros(b, dtype=torch.bool, device=device),
             "truncated": torch.zeros(b, dtype=torch.bool, device=device),
@@ -393,7 +182,9 @@ class BattleSim:
                 setattr(self, name, value.contiguous().clone())
             else:
                 current = getattr(self, name)
-                setattr(self, name, torch.where(rows.reshape(-1, *([1] * (current.dim() - 1))), value, current))
+                setattr(
+                    self, name, torch.where(rows.reshape(-1, *([1] * (current.dim() - 1))), value, current)
+                )
 
     def reset(self, rows: torch.Tensor, generator: torch.Generator) -> None:
         """Respawns the battles where ``rows`` (``[B]`` bool) is true, with jitter from ``generator``.
@@ -446,15 +237,18 @@ class BattleSim:
             move_y[:, rows] = (ey.gather(1, goal) - hy) * h_scale
         return target, move_x, move_y
 
-    def _smax_orders(self, alive: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor,
-                     generator: torch.Generator | None):
+    def _smax_orders(
+        self, alive: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, generator: torch.Generator | None
+    ):
         """JaxMARL SMAX's heuristic enemy (``attack_mode="closest"``); updates ``enemy_target``.
 
         Two choices where SMAX has no counterpart: ranges are inclusive (``<=``, as everywhere in this sim;
         SMAX: ``<``), and an enemy may chase a visible ally its weapon cannot hit (SMAX has no flying units).
         """
         if generator is None:
-            raise ValueError("the 'smax' enemy AI draws random chase targets: pass BattleSim.step a generator.")
+            raise ValueError(
+                "the 'smax' enemy AI draws random chase targets: pass BattleSim.step a generator."
+            )
         t = self.tables
         na = t.n_allies
         dist_sq = torch.addcmul(dx * dx, dy, dy)
@@ -467,10 +261,14 @@ class BattleSim:
         self.enemy_target = target
         seen = visible.any(-1)
         noise = torch.rand(dx.shape, generator=generator, device=dx.device, dtype=dx.dtype)
-        chased = torch.where(visible, noise, t.minus_one).argmax(-1, keepdim=True)  # uniform among the visible
+        chased = torch.where(visible, noise, t.minus_one).argmax(
+            -1, keepdim=True
+        )  # uniform among the visible
         to_x = torch.where(seen, dx.gather(-1, chased).squeeze(-1), self.enemy_goal_x - self.x[:, na:])
         to_y = torch.where(seen, dy.gather(-1, chased).squeeze(-1), self.enemy_goal_y - self.y[:, na:])
-        axis = (to_x.unsqueeze(-1) * t.axes_x + to_y.unsqueeze(-1) * t.axes_y).argmax(-1)  # a zero vector: north
+        axis = (to_x.unsqueeze(-1) * t.axes_x + to_y.unsqueeze(-1) * t.axes_y).argmax(
+            -1
+        )  # a zero vector: north
         moving = target < 0
         move_x = torch.where(moving, t.axes_x[axis], t.zero)
         move_y = torch.where(moving, t.axes_y[axis], t.zero)
@@ -504,7 +302,9 @@ class BattleSim:
             cy = torch.where(t.splash_on_self, y[:, rows], ty[:, rows])
             sx = x.unsqueeze(1) - cx.unsqueeze(-1)  # [B, S, U]
             sy = y.unsqueeze(1) - cy.unsqueeze(-1)
-            struck = fire[:, rows].unsqueeze(-1) & (sx * sx + sy * sy <= t.splash_radius_sq) & alive.unsqueeze(1)
+            struck = (
+                fire[:, rows].unsqueeze(-1) & (sx * sx + sy * sy <= t.splash_radius_sq) & alive.unsqueeze(1)
+            )
             struck = (struck & t.splash_can_hit).to(x.dtype)
             incoming_eff = incoming_eff + (struck * t.splash_effective).sum(1)
             if t.has_shields:
@@ -565,7 +365,14 @@ class BattleSim:
         alive_f = (self.hp > 0).to(x.dtype)
         dx = x.unsqueeze(2) - x.unsqueeze(1)  # [B, U, U]: x_i - x_j
         dy = y.unsqueeze(2) - y.unsqueeze(1)
-        overlap = torch.addcmul(dx * dx, dy, dy).add_(t.eye_eps).rsqrt_().mul_(t.radius_sum).sub_(1.0).clamp_min_(0.0)
+        overlap = (
+            torch.addcmul(dx * dx, dy, dy)
+            .add_(t.eye_eps)
+            .rsqrt_()
+            .mul_(t.radius_sum)
+            .sub_(1.0)
+            .clamp_min_(0.0)
+        )
         overlap.mul_(t.push_weight).mul_(alive_f.unsqueeze(2)).mul_(alive_f.unsqueeze(1))
         push_x = dx.mul_(overlap).sum(-1)
         push_y = dy.mul_(overlap).sum(-1)
@@ -637,7 +444,14 @@ class BattleSim:
         """
         t = self.tables
         na, nu = t.n_allies, t.n_units
-        x, y, hp, shield, cooldown, previous = self.x, self.y, self.hp, self.shield, self.cooldown, self.last_action
+        x, y, hp, shield, cooldown, previous = (
+            self.x,
+            self.y,
+            self.hp,
+            self.shield,
+            self.cooldown,
+            self.last_action,
+        )
         if rows is not None:
             x, y, hp, shield, cooldown, previous = (
                 v.index_select(0, rows) for v in (x, y, hp, shield, cooldown, previous)
@@ -669,7 +483,7 @@ class BattleSim:
         torch.mul(dy, inv_sight, out=block[:, :, 4])
         block[:, :, 5] = hp_frac.index_select(1, order).view(b, na, nu - 1)
         block[:, :, 6] = shield_frac.index_select(1, order).view(b, na, nu - 1)
-        block[:, :, _UNIT_FEATURES + 2:] = t.others_onehot_fm
+        block[:, :, UNIT_FEATURES + 2 :] = t.others_onehot_fm
         block.mul_(visible_f.unsqueeze(2))
 
         px = ax.unsqueeze(-1) + t.probe_x  # [B, na, 4]
@@ -688,7 +502,7 @@ class BattleSim:
         ally_alive_f = alive_f[:, :na]
         torch.mul(hp_frac[:, :na], ally_alive_f, out=obs[..., end])
         torch.mul(shield_frac[:, :na], ally_alive_f, out=obs[..., end + 1])
-        torch.mul(t.type_onehot[:na], ally_alive_f.unsqueeze(-1), out=obs[..., end + 2:])
+        torch.mul(t.type_onehot[:na], ally_alive_f.unsqueeze(-1), out=obs[..., end + 2 :])
 
         targets = actable.gather(2, t.mask_position.expand(b, -1, -1)) & t.mask_valid
         mask = torch.cat([(~ally_alive).unsqueeze(-1), ally_alive.unsqueeze(-1), move_ok, targets], -1)
@@ -704,12 +518,17 @@ class BattleSim:
         torch.mul((y - t.half_y) * t.inv_half_y, alive_f, out=units[..., 4])
         torch.mul(t.type_onehot, alive_f.unsqueeze(-1), out=units[..., 5:])
         if last_action:  # one-hot of the previous actions; -1 (nothing yet, after a reset) gives zeros
-            state[:, nu * unit_width:].view(b, na, t.n_actions).copy_(previous.unsqueeze(-1) == t.action_range)
+            state[:, nu * unit_width :].view(b, na, t.n_actions).copy_(
+                previous.unsqueeze(-1) == t.action_range
+            )
         return obs, mask, state
 
     def to(self, device: torch.device | str) -> BattleSim:
         """A copy of the battles on ``device``."""
-        sim = BattleSim(BattleTables(self.tables.spec, device), self.num_battles,
-                        timeout_is_truncation=self.timeout_is_truncation)
+        sim = BattleSim(
+            BattleTables(self.tables.spec, device),
+            self.num_battles,
+            timeout_is_truncation=self.timeout_is_truncation,
+        )
         sim.load({name: value.to(device) for name, value in self.state_dict().items()})
         return sim

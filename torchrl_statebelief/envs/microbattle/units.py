@@ -106,12 +106,25 @@ class UnitType:
     def __post_init__(self) -> None:
         unknown = set(self.attributes) - _ATTRIBUTES
         if unknown:
-            raise ValueError(f"unit {self.name!r}: unknown attributes {sorted(unknown)}; known: {sorted(_ATTRIBUTES)}.")
+            raise ValueError(
+                f"unit {self.name!r}: unknown attributes {sorted(unknown)}; known: {sorted(_ATTRIBUTES)}."
+            )
         if self.hp <= 0:
             raise ValueError(f"unit {self.name!r}: hp must be positive, got {self.hp}.")
-        for name in ("shield", "armor", "damage", "bonus_damage", "attack_range", "speed", "cooldown", "heal_rate"):
+        for name in (
+            "shield",
+            "armor",
+            "damage",
+            "bonus_damage",
+            "attack_range",
+            "speed",
+            "cooldown",
+            "heal_rate",
+        ):
             if getattr(self, name) < 0:
-                raise ValueError(f"unit {self.name!r}: {name} must be non-negative, got {getattr(self, name)}.")
+                raise ValueError(
+                    f"unit {self.name!r}: {name} must be non-negative, got {getattr(self, name)}."
+                )
         if self.sight_range <= 0 or self.radius <= 0:
             raise ValueError(f"unit {self.name!r}: sight_range and radius must be positive.")
         if self.bonus_vs is not None and self.bonus_vs not in _ATTRIBUTES:
@@ -150,36 +163,162 @@ class UnitType:
 
 
 _LIQ = "Liquipedia (SC2 LotV, Faster speed)"
-_SMAX = "SMAX (JaxMARL smax_env.py) hp/damage/range/sight/speed/cooldown/radius; armor, bonus, shield split: " + _LIQ
+_SMAX = (
+    "SMAX (JaxMARL smax_env.py) hp/damage/range/sight/speed/cooldown/radius; armor, bonus, shield split: "
+    + _LIQ
+)
 
 _TYPES = (
-    UnitType("marine", hp=45.0, armor=0.0, damage=9.0, attack_range=5.0, sight_range=9.0, speed=3.15,
-             cooldown=0.61, radius=0.375, attributes=frozenset({"light", "biological"}), hits_air=True, source=_SMAX),
-    UnitType("marauder", hp=125.0, armor=1.0, damage=10.0, bonus_damage=10.0, bonus_vs="armored",
-             attack_range=6.0, sight_range=10.0, speed=2.25, cooldown=1.07, radius=0.5625,
-             attributes=frozenset({"armored", "biological"}), source=_SMAX),
-    UnitType("stalker", hp=80.0, shield=80.0, armor=1.0, damage=13.0, bonus_damage=5.0, bonus_vs="armored",
-             attack_range=6.0, sight_range=10.0, speed=4.13, cooldown=1.87, radius=0.625,
-             attributes=frozenset({"armored", "mechanical"}), hits_air=True, source=_SMAX),
-    UnitType("zealot", hp=100.0, shield=50.0, armor=1.0, damage=8.0, attack_range=2.0, sight_range=9.0,
-             speed=3.15, cooldown=0.86, radius=0.5, attributes=frozenset({"light", "biological"}), source=_SMAX),
-    UnitType("zergling", hp=35.0, armor=0.0, damage=5.0, attack_range=2.0, sight_range=8.0, speed=4.13,
-             cooldown=0.5, radius=0.375, attributes=frozenset({"light", "biological"}), source=_SMAX),
-    UnitType("hydralisk", hp=80.0, armor=0.0, damage=12.0, attack_range=5.0, sight_range=9.0, speed=3.15,
-             cooldown=0.59, radius=0.625, attributes=frozenset({"light", "biological"}), hits_air=True, source=_SMAX),
-    UnitType("medivac", hp=150.0, armor=1.0, attack_range=4.0, sight_range=11.0, speed=3.5, radius=0.75,
-             attributes=frozenset({"armored", "mechanical"}), air=True, heal_rate=12.6, source=_LIQ),
-    UnitType("colossus", hp=200.0, shield=150.0, armor=1.0, damage=20.0, bonus_damage=10.0, bonus_vs="light",
-             attack_range=7.0, sight_range=10.0, speed=3.15, cooldown=1.07, radius=1.0,
-             attributes=frozenset({"armored", "mechanical", "massive"}), splash_radius=1.4,
-             source=_LIQ + "; 2x(10+5 light) as one hit; line splash modelled as radius 1.4 around the target"),
-    UnitType("baneling", hp=30.0, armor=0.0, damage=16.0, bonus_damage=19.0, bonus_vs="light", attack_range=2.0,
-             sight_range=8.0, speed=3.5, cooldown=0.0, radius=0.375, attributes=frozenset({"biological"}),
-             splash_radius=2.2, splash_on_self=True, suicide=True,
-             source=_LIQ + "; contact range modelled as SMAX's melee range 2"),
-    UnitType("spine_crawler", hp=300.0, armor=2.0, damage=25.0, bonus_damage=5.0, bonus_vs="armored",
-             attack_range=7.0, sight_range=11.0, speed=0.0, cooldown=1.32, radius=1.0,
-             attributes=frozenset({"armored", "biological", "structure"}), source=_LIQ + "; rooted"),
+    UnitType(
+        "marine",
+        hp=45.0,
+        armor=0.0,
+        damage=9.0,
+        attack_range=5.0,
+        sight_range=9.0,
+        speed=3.15,
+        cooldown=0.61,
+        radius=0.375,
+        attributes=frozenset({"light", "biological"}),
+        hits_air=True,
+        source=_SMAX,
+    ),
+    UnitType(
+        "marauder",
+        hp=125.0,
+        armor=1.0,
+        damage=10.0,
+        bonus_damage=10.0,
+        bonus_vs="armored",
+        attack_range=6.0,
+        sight_range=10.0,
+        speed=2.25,
+        cooldown=1.07,
+        radius=0.5625,
+        attributes=frozenset({"armored", "biological"}),
+        source=_SMAX,
+    ),
+    UnitType(
+        "stalker",
+        hp=80.0,
+        shield=80.0,
+        armor=1.0,
+        damage=13.0,
+        bonus_damage=5.0,
+        bonus_vs="armored",
+        attack_range=6.0,
+        sight_range=10.0,
+        speed=4.13,
+        cooldown=1.87,
+        radius=0.625,
+        attributes=frozenset({"armored", "mechanical"}),
+        hits_air=True,
+        source=_SMAX,
+    ),
+    UnitType(
+        "zealot",
+        hp=100.0,
+        shield=50.0,
+        armor=1.0,
+        damage=8.0,
+        attack_range=2.0,
+        sight_range=9.0,
+        speed=3.15,
+        cooldown=0.86,
+        radius=0.5,
+        attributes=frozenset({"light", "biological"}),
+        source=_SMAX,
+    ),
+    UnitType(
+        "zergling",
+        hp=35.0,
+        armor=0.0,
+        damage=5.0,
+        attack_range=2.0,
+        sight_range=8.0,
+        speed=4.13,
+        cooldown=0.5,
+        radius=0.375,
+        attributes=frozenset({"light", "biological"}),
+        source=_SMAX,
+    ),
+    UnitType(
+        "hydralisk",
+        hp=80.0,
+        armor=0.0,
+        damage=12.0,
+        attack_range=5.0,
+        sight_range=9.0,
+        speed=3.15,
+        cooldown=0.59,
+        radius=0.625,
+        attributes=frozenset({"light", "biological"}),
+        hits_air=True,
+        source=_SMAX,
+    ),
+    UnitType(
+        "medivac",
+        hp=150.0,
+        armor=1.0,
+        attack_range=4.0,
+        sight_range=11.0,
+        speed=3.5,
+        radius=0.75,
+        attributes=frozenset({"armored", "mechanical"}),
+        air=True,
+        heal_rate=12.6,
+        source=_LIQ,
+    ),
+    UnitType(
+        "colossus",
+        hp=200.0,
+        shield=150.0,
+        armor=1.0,
+        damage=20.0,
+        bonus_damage=10.0,
+        bonus_vs="light",
+        attack_range=7.0,
+        sight_range=10.0,
+        speed=3.15,
+        cooldown=1.07,
+        radius=1.0,
+        attributes=frozenset({"armored", "mechanical", "massive"}),
+        splash_radius=1.4,
+        source=_LIQ + "; 2x(10+5 light) as one hit; line splash modelled as radius 1.4 around the target",
+    ),
+    UnitType(
+        "baneling",
+        hp=30.0,
+        armor=0.0,
+        damage=16.0,
+        bonus_damage=19.0,
+        bonus_vs="light",
+        attack_range=2.0,
+        sight_range=8.0,
+        speed=3.5,
+        cooldown=0.0,
+        radius=0.375,
+        attributes=frozenset({"biological"}),
+        splash_radius=2.2,
+        splash_on_self=True,
+        suicide=True,
+        source=_LIQ + "; contact range modelled as SMAX's melee range 2",
+    ),
+    UnitType(
+        "spine_crawler",
+        hp=300.0,
+        armor=2.0,
+        damage=25.0,
+        bonus_damage=5.0,
+        bonus_vs="armored",
+        attack_range=7.0,
+        sight_range=11.0,
+        speed=0.0,
+        cooldown=1.32,
+        radius=1.0,
+        attributes=frozenset({"armored", "biological", "structure"}),
+        source=_LIQ + "; rooted",
+    ),
 )
 
 UNIT_TYPES: MappingProxyType[str, UnitType] = MappingProxyType({unit.name: unit for unit in _TYPES})

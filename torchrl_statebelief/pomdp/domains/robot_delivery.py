@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
+from torchrl_statebelief.pomdp.model import TabularPOMDP
 
 __all__ = ["ROBOT_DELIVERY_ACTIONS", "robot_delivery", "robot_delivery_state_count"]
 
@@ -95,43 +95,76 @@ def robot_delivery(
         raise ValueError(f"delivery_column must lie in [0, {width}), got {delivery_column}.")
     if exit_row not in (2, 3, 4):
         raise ValueError(f"exit_row must be a room row (2, 3 or 4), got {exit_row}.")
-
-    cells = [(row, col) for row in range(2) for col in range(0, width, 2)]
-    cells += [(row, col) for row in range(2, 5) for col in range(width)]
-    delivery = (5, delivery_column)
-    cells.append(delivery)
-    cell_index = {cell: i for i, cell in enumerate(cells)}
+    layout = _Layout(n, delivery_column, exit_row)
     start = (4, delivery_column) if start is None else tuple(start)
-    if start not in cell_index or start == delivery:
+    if start not in layout.cell_index or start == layout.delivery:
         raise ValueError(f"start {start} is not a room or corridor cell.")
 
-    # Package status: 0..n-1 at pickup i, then waiting area, carried, none left.
-    waiting, carried, none_left = n, n + 1, n + 2
-    statuses = n + 3
-    num_positions = len(cells)
-    exit_state = num_positions * statuses
-    num_states = exit_state + 1
+    transition, reward = _dynamics(layout, fail, transfer, stop)
+    observation = _observations(layout)
+    transition[:, layout.exit_state, layout.exit_state] = 1.0
 
-    def state(cell: tuple[int, int], status: int) -> int:
-        return cell_index[cell] * statuses + status
+    initial_belief = np.zeros(layout.num_states)
+    for pickup in range(n):
+        initial_belief[layout.state(start, pickup)] = 1.0 / n
+    terminal = np.zeros(layout.num_states, dtype=bool)
+    terminal[layout.exit_state] = True
+    return TabularPOMDP(transition, observation, reward, discount, initial_belief, terminal)
 
+
+class _Layout:
+    """The cells of RobotDelivery with ``n`` corridors and its states (cell × package status, the exit)."""
+
+    def __init__(self, n: int, delivery_column: int, exit_row: int) -> None:
+        width = 2 * n - 1
+        cells = [(row, col) for row in range(2) for col in range(0, width, 2)]
+        cells += [(row, col) for row in range(2, 5) for col in range(width)]
+        self.delivery = (5, delivery_column)
+        cells.append(self.delivery)
+        self.n, self.width, self.exit_row, self.cells = n, width, exit_row, cells
+        self.cell_index = {cell: i for i, cell in enumerate(cells)}
+        # Package status: 0..n-1 at pickup i, then waiting area, carried, none left.
+        self.waiting, self.carried, self.none_left = n, n + 1, n + 2
+        self.statuses = n + 3
+        self.exit_state = len(cells) * self.statuses
+        self.num_states = self.exit_state + 1
+
+    def state(self, cell: tuple[int, int], status: int) -> int:
+        """The index of the state: the agent at ``cell``, the package at ``status``."""
+        return self.cell_index[cell] * self.statuses + status
+
+    @staticmethod
     def pickup_above(cell: tuple[int, int]) -> int | None:
+        """The pickup point a move up from ``cell`` goes into, or ``None``."""
         row, col = cell
         return col // 2 if row == 0 else None
 
-    def walls(cell: tuple[int, int]) -> int:
+    def is_exit_cell(self, cell: tuple[int, int]) -> bool:
+        """Whether moving right from ``cell`` leaves the room through the exit."""
+        return cell == (self.exit_row, self.width - 1)
+
+    def walls(self, cell: tuple[int, int]) -> int:
+        """How many walls surround ``cell`` (pickup points count as walls, the exit does not)."""
         row, col = cell
         count = 0
         for delta in _DELTAS:
             neighbour = (row + delta[0], col + delta[1])
-            if neighbour in cell_index:
+            if neighbour in self.cell_index:
                 continue
-            if cell == (exit_row, width - 1) and delta == _DELTAS[_RIGHT]:
+            if self.is_exit_cell(cell) and delta == _DELTAS[_RIGHT]:
                 continue
             count += 1
         return count
 
-    after_delivery = {none_left: stop, waiting: (1 - stop) * (1 - transfer)}
+
+_Outcome = tuple[float, tuple[int, int] | None, dict[int, float], float]
+"""``(probability, next cell or None for the exit, next package status distribution, reward)``."""
+
+
+def _dynamics(layout: _Layout, fail: float, transfer: float, stop: float) -> tuple[np.ndarray, np.ndarray]:
+    """``transition [4, S, S]`` (the exit state's row left empty) and ``reward [S, 4]``."""
+    n, waiting, num_states = layout.n, layout.waiting, layout.num_states
+    after_delivery = {layout.none_left: stop, waiting: (1 - stop) * (1 - transfer)}
     package_drift = {waiting: 1 - transfer}
     for pickup in range(n):
         after_delivery[pickup] = (1 - stop) * transfer / n
@@ -139,51 +172,67 @@ def robot_delivery(
 
     transition = np.zeros((4, num_states, num_states))
     reward = np.zeros((num_states, 4))
-    observation = np.zeros((4, num_states, 5))
-    for cell in cells:
-        for status in range(statuses):
-            source = state(cell, status)
+    for cell in layout.cells:
+        for status in range(layout.statuses):
+            source = layout.state(cell, status)
             drift = package_drift if status == waiting else {status: 1.0}
             for action, delta in enumerate(_DELTAS):
-                target = (cell[0] + delta[0], cell[1] + delta[1])
-                outcomes: list[tuple[float, tuple[int, int] | None, dict[int, float], float]] = []
-                if action == _UP and pickup_above(cell) is not None and status == pickup_above(cell):
-                    outcomes.append((1.0, cell, {carried: 1.0}, 0.0))
-                elif target == delivery:
-                    delivered = status == carried
-                    outcomes.append((1.0, delivery, after_delivery if delivered else drift, 1.0 if delivered else 0.0))
-                elif action == _RIGHT and cell == (exit_row, width - 1):
-                    outcomes.append((1.0 - fail, None, {}, 1.0))
-                    outcomes.append((fail, cell, drift, 0.0))
-                elif target in cell_index:
-                    outcomes.append((1.0 - fail, target, drift, 0.0))
-                    outcomes.append((fail, cell, drift, 0.0))
-                else:
-                    outcomes.append((1.0, cell, drift, 0.0))
+                outcomes = _move_outcomes(layout, cell, status, action, delta, fail, drift, after_delivery)
                 for probability, next_cell, next_status, gain in outcomes:
                     reward[source, action] += probability * gain
                     if next_cell is None:
-                        transition[action, source, exit_state] += probability
+                        transition[action, source, layout.exit_state] += probability
                         continue
                     for status_after, status_probability in next_status.items():
-                        transition[action, source, state(next_cell, status_after)] += probability * status_probability
+                        transition[action, source, layout.state(next_cell, status_after)] += (
+                            probability * status_probability
+                        )
+    return transition, reward
 
-    for cell in cells:
-        for status in range(statuses):
-            target = state(cell, status)
-            observation[:, target, walls(cell)] = 1.0
-            if cell == delivery:
+
+def _move_outcomes(
+    layout: _Layout,
+    cell: tuple[int, int],
+    status: int,
+    action: int,
+    delta: tuple[int, int],
+    fail: float,
+    drift: dict[int, float],
+    after_delivery: dict[int, float],
+) -> list[_Outcome]:
+    """What the move ``action`` from ``cell`` with the package at ``status`` can lead to."""
+    target = (cell[0] + delta[0], cell[1] + delta[1])
+    outcomes: list[_Outcome] = []
+    if action == _UP and layout.pickup_above(cell) is not None and status == layout.pickup_above(cell):
+        outcomes.append((1.0, cell, {layout.carried: 1.0}, 0.0))
+    elif target == layout.delivery:
+        delivered = status == layout.carried
+        outcomes.append(
+            (1.0, layout.delivery, after_delivery if delivered else drift, 1.0 if delivered else 0.0)
+        )
+    elif action == _RIGHT and layout.is_exit_cell(cell):
+        outcomes.append((1.0 - fail, None, {}, 1.0))
+        outcomes.append((fail, cell, drift, 0.0))
+    elif target in layout.cell_index:
+        outcomes.append((1.0 - fail, target, drift, 0.0))
+        outcomes.append((fail, cell, drift, 0.0))
+    else:
+        outcomes.append((1.0, cell, drift, 0.0))
+    return outcomes
+
+
+def _observations(layout: _Layout) -> np.ndarray:
+    """``observation [4, S, 5]``: the wall count of the new cell, or the special observation."""
+    observation = np.zeros((4, layout.num_states, 5))
+    for cell in layout.cells:
+        for status in range(layout.statuses):
+            target = layout.state(cell, status)
+            observation[:, target, layout.walls(cell)] = 1.0
+            if cell == layout.delivery:
                 observation[_DOWN, target] = 0.0
                 observation[_DOWN, target, _SPECIAL_OBSERVATION] = 1.0
-            if pickup_above(cell) is not None and status == carried:
+            if layout.pickup_above(cell) is not None and status == layout.carried:
                 observation[_UP, target] = 0.0
                 observation[_UP, target, _SPECIAL_OBSERVATION] = 1.0
-    observation[:, exit_state, 0] = 1.0
-    transition[:, exit_state, exit_state] = 1.0
-
-    initial_belief = np.zeros(num_states)
-    for pickup in range(n):
-        initial_belief[state(start, pickup)] = 1.0 / n
-    terminal = np.zeros(num_states, dtype=bool)
-    terminal[exit_state] = True
-    return TabularPOMDP(transition, observation, reward, discount, initial_belief, terminal)
+    observation[:, layout.exit_state, 0] = 1.0
+    return observation

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from torchrl_statebelief.planning.pomdp import TabularPOMDP
+from torchrl_statebelief.pomdp.model import TabularPOMDP
 
 __all__ = ["TAG_ACTIONS", "TAG_CELLS", "tag"]
 
 TAG_CELLS: tuple[tuple[int, int], ...] = tuple(
-    [(row, col) for row in range(3) for col in range(5, 8)] + [(row, col) for row in range(3, 5) for col in range(10)]
+    [(row, col) for row in range(3) for col in range(5, 8)]
+    + [(row, col) for row in range(3, 5) for col in range(10)]
 )
 """The 29 cells as ``(row, column)``; row 0 is the top, north is ``row - 1``."""
 TAG_ACTIONS = ("north", "south", "east", "west", "tag")

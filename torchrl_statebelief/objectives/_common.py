@@ -1,0 +1,253 @@
+"""What the TD losses on episode sequences share: a base loss, input checks, masks and the T + 1 sequence.
+
+Used by :class:`~torchrl_statebelief.objectives.lan.LANLoss` and
+:class:`~torchrl_statebelief.objectives.value_decomposition.ValueDecompositionLoss`: the data layout is a
+``[*B, T]`` batch of sequences with TorchRL's root / ``"next"`` layout, an optional padding mask
+``[*B]`` (episode replay) and per-agent values ``[*B, N, A]``.
+
+Examples:
+    >>> import torch
+    >>> values = torch.tensor([[1.0, 3.0, 2.0]])
+    >>> masked_argmax(values, torch.tensor([[True, False, True]])).tolist()
+    [2]
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators
+
+from torchrl_statebelief import keys
+
+__all__ = [
+    "EpisodeTDLoss",
+    "check_action_space",
+    "check_loss_function",
+    "chosen_values",
+    "extended_sequence",
+    "masked_argmax",
+    "masked_mean",
+    "next_step",
+    "per_step",
+    "require",
+    "split_time",
+    "valid_mask",
+]
+
+_ACTION_SPACES = {"categorical": "categorical", "one_hot": "one_hot", "one-hot": "one_hot"}
+_LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+
+
+def check_action_space(action_space: str) -> str:
+    if action_space not in _ACTION_SPACES:
+        raise ValueError(f"action_space must be 'categorical' or 'one_hot'; got {action_space!r}.")
+    return _ACTION_SPACES[action_space]
+
+
+def check_loss_function(loss_function: str) -> str:
+    if loss_function not in _LOSS_FUNCTIONS:
+        raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}; got {loss_function!r}.")
+    return loss_function
+
+
+def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> torch.Tensor:
+    """``tensordict[key]``, or a ``KeyError`` naming the key and who needs it."""
+    value = tensordict.get(key, None)
+    if value is None:
+        raise KeyError(f"{owner}: the input tensordict has no entry {key!r}.")
+    return value
+
+
+def chosen_values(values: torch.Tensor, action: torch.Tensor, action_space: str) -> torch.Tensor:
+    """``values[..., a]`` for per-agent ``values [*, N, A]`` and actions (indices ``[*, N]`` or one-hot)."""
+    if action_space == "one_hot":
+        return (values * action.to(values.dtype)).sum(-1)
+    if action.ndim == values.ndim:  # [*, N, 1] indices
+        action = action.squeeze(-1)
+    return values.gather(-1, action.long().unsqueeze(-1)).squeeze(-1)
+
+
+def masked_argmax(values: torch.Tensor, legal: torch.Tensor | None) -> torch.Tensor:
+    """Argmax over the legal actions (all actions where ``legal`` is ``None``)."""
+    if legal is not None:
+        values = torch.where(legal.to(torch.bool), values, torch.finfo(values.dtype).min)
+    return values.argmax(-1)
+
+
+def per_step(value: torch.Tensor, batch_ndim: int) -> torch.Tensor:
+    """A reward / flag ``[*B, 1]`` (or ``[*B]``) as ``[*B, 1]`` to broadcast against agents ``[*B, N]``."""
+    if value.ndim == batch_ndim:
+        value = value.unsqueeze(-1)
+    return value
+
+
+def valid_mask(
+    tensordict: TensorDictBase, key: NestedKey | None, batch_shape: torch.Size
+) -> torch.Tensor | None:
+    """The padding mask as a bool ``[*B]`` tensor, or ``None`` when absent (every step valid)."""
+    if key is None:
+        return None
+    mask = tensordict.get(key, None)
+    if mask is None:
+        return None
+    while mask.ndim > len(batch_shape) and mask.shape[-1] == 1:
+        mask = mask.squeeze(-1)
+    if mask.shape != batch_shape:
+        raise ValueError(
+            f"The mask {key!r} has shape {tuple(mask.shape)}; expected the batch shape {tuple(batch_shape)}."
+        )
+    return mask.to(torch.bool)
+
+
+def masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``values [*B, ...]`` over the valid batch positions ``mask [*B]`` (and every trailing dim)."""
+    if mask is None:
+        return values.mean()
+    weight = mask.reshape(*mask.shape, *([1] * (values.ndim - mask.ndim))).expand_as(values)
+    return torch.where(weight, values, torch.zeros_like(values)).sum() / weight.sum().clamp_min(1)
+
+
+def next_step(tensordict: TensorDictBase, owner: str) -> TensorDictBase:
+    """A shallow copy of ``tensordict["next"]`` to run networks on without touching the input."""
+    nxt = tensordict.get(keys.NEXT, None)
+    if nxt is None:
+        raise KeyError(
+            f"{owner}: the input tensordict has no 'next' entries (next observations, reward, done)."
+        )
+    nxt = nxt.copy()
+    if keys.IS_INIT in nxt.keys():  # a next step is never an episode start
+        nxt.set(keys.IS_INIT, torch.zeros_like(nxt.get(keys.IS_INIT)))
+    return nxt
+
+
+def extended_sequence(tensordict: TensorDictBase, in_keys: list[NestedKey]) -> TensorDictBase | None:
+    """The ``[*B, T + 1]`` sequence ``root_0 … root_{T-1}, next_{T-1}`` of ``in_keys``, when it is exact.
+
+    It is exact when every ``"next"`` step equals the following root step on ``in_keys`` and no
+    episode starts after ``t = 0`` (``"is_init"``), which always holds for episode-replay batches.
+    One recurrent pass over ``T + 1`` steps then gives both the values at ``t`` and at ``t + 1``
+    (PyMARL's layout) instead of a sequence pass plus a step pass. Returns ``None`` otherwise.
+    """
+    if tensordict.batch_dims < 1 or tensordict.shape[-1] < 1:
+        return None
+    nxt = tensordict.get(keys.NEXT, None)
+    if nxt is None:
+        return None
+    root_keys = set(tensordict.keys(True, True))
+    next_keys = set(nxt.keys(True, True))
+    present = []
+    for key in dict.fromkeys(in_keys):
+        if key == keys.IS_INIT:
+            continue
+        in_root, in_next = key in root_keys, key in next_keys
+        if in_root != in_next:
+            return None
+        if in_root:
+            present.append(key)
+    time_dim = tensordict.batch_dims - 1
+    steps = tensordict.shape[-1]
+    views = {key: _shifted_view(tensordict.get(key), nxt.get(key), time_dim) for key in present}
+    if all(view is not None for view in views.values()):  # root and next share memory: no copy, no check
+        extended = tensordict.select(*present).empty(batch_size=[*tensordict.batch_size[:-1], steps + 1])
+        for key, view in views.items():
+            extended.set(key, view)
+        return _with_is_init(extended, tensordict, time_dim)
+    for key in present:  # next_t == root_{t+1} on every input, compared in place
+        later = tensordict.get(key).narrow(time_dim, 1, steps - 1) if steps > 1 else None
+        if later is not None and not torch.equal(later, nxt.get(key).narrow(time_dim, 0, steps - 1)):
+            return None
+    root, following = tensordict.select(*present), nxt.select(*present)
+    return _with_is_init(torch.cat([root, following[..., -1:]], dim=time_dim), tensordict, time_dim)
+
+
+def _with_is_init(
+    extended: TensorDictBase, tensordict: TensorDictBase, time_dim: int
+) -> TensorDictBase | None:
+    """Adds the root ``"is_init"`` (false at the extra step); ``None`` when an episode starts after t = 0."""
+    is_init = tensordict.get(keys.IS_INIT, None)
+    if is_init is not None:
+        if bool(is_init.reshape(*tensordict.batch_size, -1)[..., 1:, :].any()):
+            return None
+        last = torch.zeros_like(is_init.narrow(time_dim, 0, 1))
+        extended.set(keys.IS_INIT, torch.cat([is_init, last], dim=time_dim))
+    return extended
+
+
+def _shifted_view(root: torch.Tensor, following: torch.Tensor, time_dim: int) -> torch.Tensor | None:
+    """The ``T + 1`` view when ``following`` is ``root`` shifted by one step in the same memory.
+
+    Episode replay samples store each episode once (``T + 1`` observations) and give the root and
+    ``"next"`` entries as two overlapping views of it; then the extended sequence is that memory.
+    """
+    if root.shape != following.shape or root.stride() != following.stride() or root.dtype != following.dtype:
+        return None
+    if (
+        root.device != following.device
+        or root.untyped_storage().data_ptr() != following.untyped_storage().data_ptr()
+    ):
+        return None
+    if following.storage_offset() - root.storage_offset() != root.stride(time_dim):
+        return None
+    shape = list(root.shape)
+    shape[time_dim] += 1
+    return root.as_strided(shape, root.stride(), root.storage_offset())
+
+
+def split_time(value: torch.Tensor, time_dim: int, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(value[:T], value[1:T+1])`` along ``time_dim`` of a ``T + 1`` sequence."""
+    return value.narrow(time_dim, 0, steps), value.narrow(time_dim, 1, steps)
+
+
+class EpisodeTDLoss(LossModule):
+    """Base of the TD(0) losses on episode sequences: LAN's and its value-decomposition baselines'.
+
+    Their ``action_mask`` and padding ``mask`` keys can be switched off. TorchRL's ``set_keys(name=None)``
+    restores a key's default; for these two keys ``None`` means "not in the data": every action is legal (an
+    env without action masks, such as MPE) or every step is valid (unpadded batches). The target is TD(0),
+    its discount set by :meth:`make_value_estimator`.
+    """
+
+    OPTIONAL_KEYS = ("action_mask", "mask")
+    default_value_estimator = ValueEstimators.TD0
+
+    def set_keys(self, **kwargs) -> None:
+        """As :meth:`LossModule.set_keys`; ``action_mask=None`` / ``mask=None`` stop reading that entry."""
+        switched_off = [name for name in self.OPTIONAL_KEYS if name in kwargs and kwargs[name] is None]
+        super().set_keys(**kwargs)
+        for name in switched_off:
+            setattr(self.tensor_keys, name, None)
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
+        """Sets the discount: ``loss.make_value_estimator(gamma=0.99)`` (TD(0), the only estimator).
+
+        Args:
+            value_type: ``None`` or ``ValueEstimators.TD0`` (LAN disables TD(λ), thesis §3.6.2).
+
+        Keyword Args:
+            gamma: the discount factor in ``(0, 1]``. Defaults to 0.99.
+
+        Raises:
+            NotImplementedError: another estimator.
+            TypeError: other hyper-parameters.
+        """
+        if value_type is None:
+            value_type = self.default_value_estimator
+        if value_type != ValueEstimators.TD0:
+            raise NotImplementedError(
+                f"{type(self).__name__} supports only the TD(0) target; got {value_type}."
+            )
+        gamma = hyperparams.pop("gamma", 0.99)
+        hyperparams.pop("device", None)
+        if hyperparams:
+            raise TypeError(f"{type(self).__name__}.make_value_estimator: unexpected {sorted(hyperparams)}.")
+        gamma = float(gamma)
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1]; got {gamma}.")
+        self.gamma = gamma
+        self.value_type = value_type
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
