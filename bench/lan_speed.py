@@ -43,7 +43,7 @@ from torchrl_statebelief.modules.lan import CentralizedValue, LocalAdvantageNetw
 from torchrl_statebelief.modules.multi_agent_gru import AGENT_HIDDEN
 from torchrl_statebelief.objectives.lan import LANLoss
 from torchrl_statebelief.objectives.value_decomposition import ValueDecompositionLoss, make_mixer
-from torchrl_statebelief.recipes.lan import reuse_freed_memory
+from torchrl_statebelief.recipes.lan import reuse_freed_memory, td_update
 
 UPDATE_TARGET_MS = 100.0
 REPO = Path(__file__).resolve().parents[1]
@@ -83,12 +83,7 @@ def _time_updates(losses: dict[str, object], batch, repeats: int) -> dict[str, d
     for i in range(repeats + 3):
         for name, (loss, optim, updater, params) in steps.items():
             wall, cpu = time.perf_counter(), time.process_time()
-            out = loss(batch)
-            optim.zero_grad(set_to_none=True)
-            out["loss_td"].backward()
-            torch.nn.utils.clip_grad_norm_(params, 10.0)
-            optim.step()
-            updater.step()
+            td_update(loss, optim, updater, params, batch, max_grad_norm=10.0)
             if i >= 3:  # warm-up
                 walls[name].append(1000 * (time.perf_counter() - wall))
                 cpus[name].append(1000 * (time.process_time() - cpu))

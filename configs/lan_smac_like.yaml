@@ -13,7 +13,7 @@ defaults:
 
 hydra:
   searchpath:
-    # configs/lan, wherever the trainer is launched from (resolver registered by the trainer)
+    # configs/lan, wherever the trainer is launched from (resolver registered on importing torchrl_statebelief.recipes)
     - file://${lan_config_dir:}
 
 algorithm: lan          # lan | iql | vdn | qmix [QMIX] | iql_no_fog [Thesis §3.6.5]; vdn [VDN]

@@ -16,7 +16,7 @@ defaults:
 
 hydra:
   searchpath:
-    # configs/wbu, wherever the trainer is launched from (resolver registered by the trainer)
+    # configs/wbu, wherever the trainer is launched from (resolver registered on importing torchrl_statebelief.recipes)
     - file://${wbu_config_dir:}
 
 algorithm: wbu          # wbu | r_a2c

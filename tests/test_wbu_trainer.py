@@ -53,7 +53,7 @@ def test_critic_only_iterations_train_exactly_as_full_forwards():
         torch.testing.assert_close(fast[name], full[name], rtol=1e-5, atol=1e-6, msg=name)
 
 
-def test_default_config_env_settings_and_presets():  # the trainer registers the config-dir resolver
+def test_default_config_env_settings_and_presets():
     default = _config()
     assert (default.algorithm, default.env.kind, default.env.name) == ("wbu", "popgym", "RepeatPrevious")
     assert default.collector.total_frames == 150_000 and default.time_limit_minutes == 19

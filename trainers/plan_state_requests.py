@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault(
-    "OPENBLAS_NUM_THREADS", "1"
-)  # before NumPy loads: one core per search, no BLAS thread stalls
+# Before NumPy loads: one core per search, and no BLAS thread stalls in the planners' small solves.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import hydra
 from omegaconf import DictConfig

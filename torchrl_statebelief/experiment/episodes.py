@@ -46,7 +46,7 @@ from torchrl.envs import EnvBase
 from torchrl_statebelief import keys
 from torchrl_statebelief.keys import PADDING_MASK
 
-__all__ = ["PADDING_MASK", "EpisodeAssembler", "EpisodeLayout", "EpisodeReplayBuffer", "episode_statistics"]
+__all__ = ["EpisodeAssembler", "EpisodeLayout", "EpisodeReplayBuffer", "episode_statistics"]
 
 _OBS, _ACT, _TRANS, _LEN = "obs", "act", "trans", "length"
 

@@ -1,4 +1,4 @@
-"""Building blocks shared by the networks: a fully connected network and input encodings.
+"""Building blocks shared by the networks: a fully connected network, input encodings, size checks.
 
 Examples:
     >>> import torch
@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["EMPTY_SHAPE", "as_features", "as_one_hot", "mlp"]
+__all__ = ["EMPTY_SHAPE", "as_features", "as_one_hot", "mlp", "positive_int"]
 
 EMPTY_SHAPE = torch.Size()
 """The default ``sample_shape`` / ``batch_shape``: one sample, no batch dimensions."""
@@ -108,4 +108,20 @@ def as_features(value: Tensor, dim: int, batch_shape: torch.Size, *, name: str) 
             f"{name} must be float features of shape {(*batch_shape, dim)} (or an integer index of shape "
             f"{tuple(batch_shape)}), got {tuple(value.shape)}."
         )
+    return value
+
+
+def positive_int(name: str, value: object) -> int:
+    """``value`` if it is a positive ``int`` (not a ``bool``), else a ``ValueError`` naming ``name``.
+
+    Examples:
+        >>> positive_int("hidden_size", 64)
+        64
+        >>> positive_int("n_agents", 0)
+        Traceback (most recent call last):
+        ...
+        ValueError: n_agents must be a positive integer, got 0.
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
     return value

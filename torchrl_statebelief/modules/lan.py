@@ -30,6 +30,7 @@ from torch import nn
 from torchrl.data import Composite, TensorSpec
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.modules.common import positive_int
 from torchrl_statebelief.modules.multi_agent_gru import (
     AGENT_HIDDEN,
     AGENT_HISTORY,
@@ -54,12 +55,6 @@ AGENT_PREV_ACTION = (keys.AGENTS, "prev_action")
 """Default key of the previous action, one-hot float ``[*B, n_agents, n_actions]`` (zeros at t = 0)."""
 AGENT_EMBEDDING = (keys.AGENTS, "embedding")
 """Default key of the FC(64) features the GRU reads."""
-
-
-def _positive(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
-    return value
 
 
 def _key(key: NestedKey) -> NestedKey:
@@ -162,10 +157,10 @@ class AgentInputEncoder(TensorDictModuleBase):
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__()
-        self.observation_size = _positive("observation_size", observation_size)
-        self.n_actions = _positive("n_actions", n_actions)
-        self.n_agents = _positive("n_agents", n_agents)
-        self.state_size = None if state_size is None else _positive("state_size", state_size)
+        self.observation_size = positive_int("observation_size", observation_size)
+        self.n_actions = positive_int("n_actions", n_actions)
+        self.n_agents = positive_int("n_agents", n_agents)
+        self.state_size = None if state_size is None else positive_int("state_size", state_size)
         self.observation_key, self.prev_action_key = _key(observation_key), _key(prev_action_key)
         self.state_key = _key(state_key)
         in_keys = [self.observation_key, self.prev_action_key]
@@ -176,7 +171,7 @@ class AgentInputEncoder(TensorDictModuleBase):
         in_features = self.observation_size + self.n_actions + self.n_agents + (self.state_size or 0)
         self.linear = AgentLinear(
             in_features,
-            _positive("hidden_size", hidden_size),
+            positive_int("hidden_size", hidden_size),
             self.n_agents,
             share_params=share_params,
             device=device,
@@ -289,7 +284,7 @@ class LocalAdvantageNetwork(TensorDictSequential):
         out_key: NestedKey = keys.AGENT_ADVANTAGE,
         device: torch.device | str | None = None,
     ) -> None:
-        hidden_size = _positive("hidden_size", hidden_size)
+        hidden_size = positive_int("hidden_size", hidden_size)
         hidden_key = _key(hidden_key)
         embedding_key = (keys.AGENTS, "embedding")
         encoder = AgentInputEncoder(
@@ -399,12 +394,12 @@ class CentralizedValue(TensorDictModuleBase):
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__()
-        self.history_size = _positive("history_size", history_size)
-        self.observation_size = _positive("observation_size", observation_size)
-        self.n_actions = _positive("n_actions", n_actions)
-        self.n_agents = _positive("n_agents", n_agents)
-        self.state_size = _positive("state_size", state_size)
-        hidden_size = _positive("hidden_size", hidden_size)
+        self.history_size = positive_int("history_size", history_size)
+        self.observation_size = positive_int("observation_size", observation_size)
+        self.n_actions = positive_int("n_actions", n_actions)
+        self.n_agents = positive_int("n_agents", n_agents)
+        self.state_size = positive_int("state_size", state_size)
+        hidden_size = positive_int("hidden_size", hidden_size)
         self.in_keys = [_key(history_key), _key(observation_key), _key(prev_action_key), _key(state_key)]
         self.out_keys = [_key(out_key)]
         agent_features = self.history_size + self.observation_size + self.n_actions + self.n_agents
@@ -472,7 +467,7 @@ class PreviousActionRecorder(TensorDictModuleBase):
         one_hot_actions: bool = False,
     ) -> None:
         super().__init__()
-        self.n_actions = _positive("n_actions", n_actions)
+        self.n_actions = positive_int("n_actions", n_actions)
         self.one_hot_actions = bool(one_hot_actions)
         self.in_keys = [_key(action_key)]
         self.out_keys = [keys.next_key(_key(prev_action_key))]

@@ -33,6 +33,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.modules.tensordict_module.rnn import recurrent_mode
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.modules.common import positive_int
 
 __all__ = ["AGENT_HIDDEN", "AGENT_HISTORY", "MultiAgentGRU", "agent_primer", "set_with_groups"]
 
@@ -114,12 +115,6 @@ def _as_key(key: NestedKey) -> NestedKey:
     return key
 
 
-def _positive(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
-    return value
-
-
 class MultiAgentGRU(TensorDictModuleBase):
     """A single-layer GRU applied to every agent of a multi-agent tensordict.
 
@@ -172,9 +167,9 @@ class MultiAgentGRU(TensorDictModuleBase):
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__()
-        self.input_size = _positive("input_size", input_size)
-        self.hidden_size = _positive("hidden_size", hidden_size)
-        self.n_agents = _positive("n_agents", n_agents)
+        self.input_size = positive_int("input_size", input_size)
+        self.hidden_size = positive_int("hidden_size", hidden_size)
+        self.n_agents = positive_int("n_agents", n_agents)
         self.share_params = bool(share_params)
         if in_keys is None:
             in_keys = [(keys.AGENTS, "embedding"), AGENT_HIDDEN, keys.IS_INIT]

@@ -42,22 +42,38 @@ _LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 
 
 def check_action_space(action_space: str) -> str:
+    """The action layout of ``action_space`` (``"categorical"`` or ``"one_hot"``), or a ``ValueError``."""
     if action_space not in _ACTION_SPACES:
         raise ValueError(f"action_space must be 'categorical' or 'one_hot'; got {action_space!r}.")
     return _ACTION_SPACES[action_space]
 
 
 def check_loss_function(loss_function: str) -> str:
+    """``loss_function`` if TorchRL's ``distance_loss`` takes it (``"l1"``, ``"l2"``, ``"smooth_l1"``), else a
+    ``ValueError``."""
     if loss_function not in _LOSS_FUNCTIONS:
         raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}; got {loss_function!r}.")
     return loss_function
 
 
 def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> torch.Tensor:
-    """``tensordict[key]``, or a ``KeyError`` naming the key and who needs it."""
+    """``tensordict[key]``, or a ``KeyError`` that names the key, the loss and the keys present.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> try:
+        ...     require(TensorDict({}, []), ("next", "observation"), "MyLoss")
+        ... except KeyError as err:
+        ...     print("has no entry ('next', 'observation')" in str(err))
+        True
+    """
     value = tensordict.get(key, None)
     if value is None:
-        raise KeyError(f"{owner}: the input tensordict has no entry {key!r}.")
+        present = sorted(str(k) for k in tensordict.keys(True, True))
+        raise KeyError(
+            f"{owner}: the input tensordict has no entry {key!r} (present: {present}). "
+            f"Rename it with {owner}.set_keys(...)."
+        )
     return value
 
 

@@ -78,7 +78,8 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.modules.belief import BeliefUpdater
 from torchrl_statebelief.modules.common import as_features
 from torchrl_statebelief.modules.wae_mdp import LipschitzCritic
-from torchrl_statebelief.objectives.wae_mdp import critic_terms, gradient_penalty, require
+from torchrl_statebelief.objectives._common import require
+from torchrl_statebelief.objectives.wae_mdp import critic_terms, gradient_penalty
 
 __all__ = ["BeliefLoss"]
 

@@ -80,32 +80,12 @@ from torchrl.objectives import LossModule
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.common import as_features
 from torchrl_statebelief.modules.wae_mdp import WAEMDP, LipschitzCritic, call_with_detached_parameters
+from torchrl_statebelief.objectives._common import require
 
 if TYPE_CHECKING:
     from torchrl_statebelief.modules.relaxed_bernoulli import AutoregressiveRelaxedBernoulliDistribution
 
-__all__ = ["WAEMDPLoss", "critic_terms", "gradient_penalty", "require"]
-
-
-def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> Tensor:
-    """``tensordict[key]``, or a ``KeyError`` that names the key, the loss and the keys present.
-
-    Examples:
-        >>> from tensordict import TensorDict
-        >>> try:
-        ...     require(TensorDict({}, []), ("next", "observation"), "MyLoss")
-        ... except KeyError as err:
-        ...     print("('next', 'observation')" in str(err))
-        True
-    """
-    value = tensordict.get(key, None)
-    if value is None:
-        present = sorted(str(k) for k in tensordict.keys(True, True))
-        raise KeyError(
-            f"{owner} reads {key!r}, which the input tensordict does not have (present: {present}). "
-            f"Rename it with {owner}.set_keys(...)."
-        )
-    return value
+__all__ = ["WAEMDPLoss", "critic_terms", "gradient_penalty"]
 
 
 def gradient_penalty(

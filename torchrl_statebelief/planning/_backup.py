@@ -5,8 +5,8 @@ fringe score of its greedy subtree and its corner flow (the direct-path weights 
 which feed the corner system of :mod:`~torchrl_statebelief.planning._corner_system`). After an
 expansion, :func:`update_ancestors` backs the changes up through a priority queue; the deadline checks
 stay in Python (it stops every 64 backups, 0.1 ms at most). numba's cache does not follow calls across files:
-after editing one kernel module, delete the cached kernels of the modules that call into it
-(``__pycache__/<module>.*.nb[ci]``).
+the planner discards these kernels' cache when any kernel module changed
+(:func:`~torchrl_statebelief.pomdp.numba_cache.discard_stale_caches`).
 """
 
 from __future__ import annotations

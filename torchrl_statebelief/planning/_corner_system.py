@@ -3,8 +3,9 @@
 :func:`prepare_corner_psi` finds the expanded corners reachable under π̂. Small systems are solved
 with NumPy (:func:`corner_system` builds the system, the planner solves it and hands Ψ back with
 :func:`set_corner_psi`), larger ones from an inverse kept up to date across the search
-(:func:`solve_corner_psi`). numba's cache does not follow calls across files: after editing one kernel module,
-delete the cached kernels of the modules that call into it (``__pycache__/<module>.*.nb[ci]``).
+(:func:`solve_corner_psi`). numba's cache does not follow calls across files: the planner
+discards these kernels' cache when any kernel module changed
+(:func:`~torchrl_statebelief.pomdp.numba_cache.discard_stale_caches`).
 """
 
 from __future__ import annotations

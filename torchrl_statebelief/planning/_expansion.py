@@ -6,9 +6,9 @@ whose memo holds the corner beliefs' successors) and the offline bounds of the n
 bound tables' alpha vectors (read in place, so the planner's refinements between searches are seen),
 and links them into the graph (:mod:`~torchrl_statebelief.planning._graph`); :func:`expand_next` does
 both and starts the ancestor updates (:mod:`~torchrl_statebelief.planning._backup`). :func:`warm_up`
-compiles every kernel of the search once per process. numba's cache does not follow calls across files: after
-editing one kernel module, delete the cached kernels of the modules that call into it
-(``__pycache__/<module>.*.nb[ci]``).
+compiles every kernel of the search once per process. numba's cache does not follow calls
+across files: the planner discards these kernels' cache when any kernel module changed
+(:func:`~torchrl_statebelief.pomdp.numba_cache.discard_stale_caches`).
 """
 
 from __future__ import annotations

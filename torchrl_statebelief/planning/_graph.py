@@ -43,8 +43,9 @@ and the expansion of a node); :mod:`~torchrl_statebelief.planning._backup` (back
 work queue); :mod:`~torchrl_statebelief.planning._corner_system` (the corner system Ψ of Eq. 4.17).
 Everything is compiled with ``cache=True`` on first use: the planner imports them, and calls
 :func:`~torchrl_statebelief.planning._expansion.warm_up`, when it is built, never at package import.
-numba's cache does not follow calls across files: after editing one kernel module, delete the
-cached kernels of the modules that call into it (``__pycache__/<module>.*.nb[ci]``).
+numba's cache does not follow calls across files: the planner's import discards the four modules'
+cached kernels whenever any of them or :mod:`torchrl_statebelief.pomdp.kernels` changed
+(:func:`~torchrl_statebelief.pomdp.numba_cache.discard_stale_caches`).
 """
 
 from __future__ import annotations

@@ -77,6 +77,7 @@ from torchrl_statebelief.planning.search import (
     tie_break_argmax,
 )
 from torchrl_statebelief.pomdp.model import TabularPOMDP
+from torchrl_statebelief.pomdp.numba_cache import discard_stale_caches
 
 if TYPE_CHECKING:
     from torchrl_statebelief.planning._graph import Graph
@@ -98,16 +99,16 @@ class _Kernels(NamedTuple):
 
 
 _KERNELS: _Kernels | None = None
+_KERNEL_MODULES = ("_graph", "_expansion", "_backup", "_corner_system")
 
 
 def _kernels() -> _Kernels:
     """The compiled kernels, imported (numba with them) and warmed on first use, not at package import."""
     global _KERNELS
     if _KERNELS is None:
-        names = ("_graph", "_expansion", "_backup", "_corner_system")
-        _KERNELS = _Kernels(
-            *(importlib.import_module(f"torchrl_statebelief.planning.{name}") for name in names)
-        )
+        names = [f"torchrl_statebelief.planning.{name}" for name in _KERNEL_MODULES]
+        discard_stale_caches(names, depends_on=["torchrl_statebelief.pomdp.kernels"])
+        _KERNELS = _Kernels(*(importlib.import_module(name) for name in names))
         _KERNELS.expansion.warm_up()
     return _KERNELS
 

@@ -22,9 +22,9 @@ regression numbers of ``tests/test_aems_sr.py`` were recorded with: RobotDeliver
 reproduce them to the bit (one belief's bounds, a matrix-vector product there, can differ in the
 last bit). Everything is compiled with ``cache=True`` on first use:
 :func:`torchrl_statebelief.pomdp.model.model_kernels` imports this module and calls
-:func:`warm_up`, never at package import. numba's cache does not follow calls across files: after
-editing this module, delete the cached kernels of the AEMS-SR graph, which call into it
-(``torchrl_statebelief/planning/__pycache__/_{graph,expansion,backup,corner_system}.*.nb[ci]``).
+:func:`warm_up`, never at package import. numba's cache does not follow calls across files: the AEMS-SR
+kernels, which call into this module, are discarded when it changes
+(:func:`~torchrl_statebelief.pomdp.numba_cache.discard_stale_caches`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
 """The training recipes behind ``trainers/*.py``, importable: LAN, WBU and the planners' evaluation.
 
 Each recipe takes a composed Hydra config (``configs/<trainer>.yaml``) and runs it end to end; the
-LAN and WBU recipes share :class:`~torchrl_statebelief.experiment.run_loop.RunLoop`.
+LAN and WBU recipes share :class:`~torchrl_statebelief.experiment.run_loop.RunLoop`. The configs live in
+the repository's ``configs/`` (:data:`CONFIG_DIR`), not in the package: use the recipes from a clone
+installed with ``pip install -e .``.
 
 * :mod:`torchrl_statebelief.recipes.lan`: LAN and the IQL / VDN / QMIX / IQL (no fog) baselines
   (``trainers/lan_smac_like.py``).

@@ -14,7 +14,10 @@ battles with an ε-greedy policy over the legal actions; an
 episodes, kept padded in an episode replay buffer; every collected episode buys
 ``optim.updates_per_episode`` gradient updates on 32-episode batches, the recurrent networks
 unrolled from a zero hidden state; a hard target copy every ``optim.target_update_interval``
-updates; greedy evaluation on ``eval.episodes`` episodes every ``eval.every`` frames.
+updates; greedy evaluation on ``eval.episodes`` episodes every ``eval.every`` frames. Logged:
+``train/*`` (episode return, length and win rate, every loss output, the grad norm, ε, the counters),
+``eval/*`` and ``time/*`` (elapsed seconds, frames/s, and ``time/collect_ms``, the collection time per batch,
+which the shared :class:`~torchrl_statebelief.experiment.run_loop.RunLoop` measures for every recipe).
 
 Resuming restores the networks, targets, optimizer, replay buffer, ε, counters, logger and RNGs;
 the episodes that were running when the checkpoint was written are dropped and the battles start
@@ -283,16 +286,42 @@ class EpisodeUpdates:
 
     def _update(self, scalars: ScalarMeans) -> None:
         parts = self.parts
-        out = parts.loss(parts.buffer.sample())
-        parts.optim.zero_grad(set_to_none=True)
-        out["loss_td"].backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.params, self.max_grad_norm)
-        parts.optim.step()
-        parts.target_updater.step()
+        out, grad_norm = td_update(
+            parts.loss,
+            parts.optim,
+            parts.target_updater,
+            self.params,
+            parts.buffer.sample(),
+            max_grad_norm=self.max_grad_norm,
+        )
         self.counters["updates"] += 1
         for name, value in out.items():
             scalars.add(f"train/{name}", value.item())
         scalars.add("train/grad_norm", float(grad_norm))
+
+
+def td_update(
+    loss: LANLoss | ValueDecompositionLoss,
+    optim: torch.optim.Optimizer,
+    target_updater: HardUpdate,
+    params: list[torch.nn.Parameter],
+    batch: TensorDictBase,
+    *,
+    max_grad_norm: float,
+) -> tuple[TensorDictBase, torch.Tensor]:
+    """One gradient update of the protocol: the TD loss on ``batch``, its gradients clipped to
+    ``max_grad_norm`` (one global norm over ``params``), an optimizer step and the target updater's step.
+
+    Returns:
+        The loss's output and the gradient norm before clipping.
+    """
+    out = loss(batch)
+    optim.zero_grad(set_to_none=True)
+    out["loss_td"].backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+    optim.step()
+    target_updater.step()
+    return out, grad_norm
 
 
 def _progress_postfix(last_eval: dict[str, float]) -> dict[str, str]:
