@@ -403,7 +403,7 @@ def test_keys_are_configurable_and_missing_keys_are_named():
     renamed = td.rename_key_("observation", "obs").rename_key_(("next", "observation"), ("next", "obs"))
     with pytest.raises(KeyError) as info:
         loss(renamed)
-    assert "reads 'observation'" in info.value.args[0] and "set_keys" in info.value.args[0]
+    assert "has no entry 'observation'" in info.value.args[0] and "set_keys" in info.value.args[0]
     loss.set_keys(observation="obs")
     assert "obs" in loss.in_keys and ("next", "obs") in loss.in_keys
     assert torch.isfinite(loss(renamed)["loss_reconstruction"])

@@ -69,9 +69,9 @@ def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> torch.Ten
     """
     value = tensordict.get(key, None)
     if value is None:
-        present = sorted(str(k) for k in tensordict.keys(True, True))
+        present = ", ".join(sorted(str(k) for k in tensordict.keys(True, True)))
         raise KeyError(
-            f"{owner}: the input tensordict has no entry {key!r} (present: {present}). "
+            f"{owner}: the input tensordict has no entry {key!r} (present: {present or 'none'}). "
             f"Rename it with {owner}.set_keys(...)."
         )
     return value
