@@ -3,6 +3,10 @@ seed: 0
 device: cpu
 # A checkpoint file or a run directory holding checkpoint.pt: continue that run exactly.
 resume: null
+# Off a terminal (CI, nohup, a cluster job) the progress bar is hidden: one progress line (frames, frames/s,
+# the last evaluation, ETA) goes to stderr every interval_s seconds instead.
+progress:
+  interval_s: 30
 
 hydra:
   run:

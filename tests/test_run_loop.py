@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from torchrl_statebelief.experiment import load_checkpoint, make_logger, read_scalars
+from torchrl_statebelief.experiment.progress import ProgressLines
 from torchrl_statebelief.experiment.run_loop import (
     RunLoop,
     RunSchedule,
@@ -106,3 +108,35 @@ def test_scalar_means_weigh_and_skip_non_scalars():
     means.add_all("loss", {"x": torch.tensor(2.0), "per_agent": torch.ones(3), "y": 4})
     assert means.pop() == {"a": pytest.approx(2.0), "loss/x": 2.0, "loss/y": 4.0}
     assert means.pop() == {}
+
+
+def test_off_a_terminal_the_loop_prints_progress_lines(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("CI", "true")  # is_quiet(): no bar, lines instead
+    schedule = RunSchedule(
+        total_frames=30, log_every=10, eval_every=10, checkpoint_every=100, progress_interval_s=0.0
+    )
+    counters, evaluations = initial_counters(schedule, updates=0), []
+    loop = _loop(tmp_path, schedule, _Batches(n=3, size=10), counters, evaluations)
+    loop.progress_postfix = lambda last: {"ret": f"{last['return']:.1f}"}
+    loop.run()
+    lines = [line for line in capsys.readouterr().err.splitlines() if "frames/s" in line]
+    assert len(lines) == 3
+    assert lines[0].startswith("10/30 frames (33.3%), ") and ", ret 10.0, ETA " in lines[0]
+    assert lines[-1].startswith("30/30 frames (100.0%)")
+
+
+def test_progress_interval_comes_from_the_config():
+    cfg = OmegaConf.create(
+        {
+            "collector": {"total_frames": 10},
+            "log_every": 1,
+            "eval": {"every": 1},
+            "checkpoint_every": 1,
+            "progress": {"interval_s": 5},
+        }
+    )
+    assert RunSchedule.from_config(cfg).progress_interval_s == 5.0
+    cfg.pop("progress")
+    assert RunSchedule.from_config(cfg).progress_interval_s == 30.0
+    with pytest.raises(ValueError, match="progress.interval_s"):
+        ProgressLines(10, interval_s=-1)

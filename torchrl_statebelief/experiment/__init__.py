@@ -22,7 +22,7 @@ from torchrl_statebelief.experiment.config import (
 )
 from torchrl_statebelief.experiment.loggers import CSV_SUBDIR, MultiLogger, make_logger, read_scalars
 from torchrl_statebelief.experiment.plots import plot_learning_curves
-from torchrl_statebelief.experiment.progress import is_quiet, progress_bar
+from torchrl_statebelief.experiment.progress import ProgressLines, is_quiet, progress_bar
 from torchrl_statebelief.experiment.resume import (
     RESUME_MAY_CHANGE,
     RUN_CONFIG_FILENAME,
@@ -42,6 +42,7 @@ __all__ = [
     "RUN_CONFIG_FILENAME",
     "SUMMARY_FILENAME",
     "MultiLogger",
+    "ProgressLines",
     "check_resume_config",
     "checked_resume_path",
     "config_to_dict",

@@ -61,6 +61,7 @@ RESUME_MAY_CHANGE = (
     "logger",
     "log_every",
     "checkpoint_every",
+    "progress",
 )
 """Config keys (and sections) a resume may set to other values than the run's first start: what bounds, paces,
 logs or saves the training without changing what it computes."""

@@ -49,7 +49,7 @@ from torchrl_statebelief.experiment.checkpoint import save_checkpoint
 from torchrl_statebelief.experiment.config import CHECKPOINT_FILENAME
 from torchrl_statebelief.experiment.loggers import read_scalars
 from torchrl_statebelief.experiment.plots import plot_learning_curves
-from torchrl_statebelief.experiment.progress import progress_bar
+from torchrl_statebelief.experiment.progress import ProgressLines, is_quiet, progress_bar
 from torchrl_statebelief.experiment.resume import restore_run, save_run_config
 from torchrl_statebelief.experiment.run_summary import write_run_summary
 
@@ -124,6 +124,8 @@ class RunSchedule:
         time_limit_minutes: stop (with a checkpoint) after this much training time; ``None``: no limit.
         crash_at_frames: the tests' hook: exit with :data:`CRASH_EXIT_CODE` right after the first
             checkpoint at or past this frame; ``None`` in real runs.
+        progress_interval_s: off a terminal (where the progress bar is hidden), seconds between two
+            progress lines on stderr (:class:`~torchrl_statebelief.experiment.progress.ProgressLines`).
     """
 
     total_frames: int
@@ -132,11 +134,13 @@ class RunSchedule:
     checkpoint_every: int
     time_limit_minutes: float | None = None
     crash_at_frames: int | None = None
+    progress_interval_s: float = 30.0
 
     @classmethod
     def from_config(cls, cfg: Any) -> RunSchedule:
         """The schedule of a trainer config (``collector.total_frames``, ``log_every``, ``eval.every``, …)."""
         time_limit, crash_at = cfg.get("time_limit_minutes"), cfg.get("crash_at_frames")
+        progress = cfg.get("progress") or {}
         return cls(
             total_frames=int(cfg.collector.total_frames),
             log_every=int(cfg.log_every),
@@ -144,6 +148,7 @@ class RunSchedule:
             checkpoint_every=int(cfg.checkpoint_every),
             time_limit_minutes=None if time_limit is None else float(time_limit),
             crash_at_frames=None if crash_at is None else int(crash_at),
+            progress_interval_s=float(progress.get("interval_s", 30.0)),
         )
 
 
@@ -288,9 +293,13 @@ class RunLoop:
         """
         counters, total = self.counters, self.schedule.total_frames
         stopped_early = False
-        with progress_bar(
-            total, initial=min(counters["frames"], total), desc=self.desc, unit="frames"
-        ) as bar:
+        initial = min(counters["frames"], total)
+        lines = None
+        if is_quiet():  # no bar: a line every progress_interval_s instead
+            lines = ProgressLines(
+                total, desc=self.desc, interval_s=self.schedule.progress_interval_s, initial=initial
+            )
+        with progress_bar(total, initial=initial, desc=self.desc, unit="frames") as bar:
             if counters["next_eval"] <= counters["frames"] < total:
                 self.evaluate()
             body_end = time.perf_counter()
@@ -303,6 +312,8 @@ class RunLoop:
                 bar.update(min(frames, total - bar.n))
                 self.process_batch(batch, self.scalars)
                 self._after_batch(bar)
+                if lines is not None:
+                    lines.update(counters["frames"], **self._progress_fields())
                 if self._out_of_time():
                     stopped_early = True
                     break
@@ -318,14 +329,18 @@ class RunLoop:
             self._log_row()
         if counters["frames"] >= counters["next_eval"]:
             self.evaluate()
-            if self.progress_postfix is not None:
-                bar.set_postfix(**self.progress_postfix(self.last_eval))
+            bar.set_postfix(**self._progress_fields())
         if counters["frames"] >= counters["next_checkpoint"]:
             self.checkpoint()
             counters["next_checkpoint"] = counters["frames"] + schedule.checkpoint_every
             if schedule.crash_at_frames is not None and counters["frames"] >= schedule.crash_at_frames:
                 self._shutdown_collector()
                 os._exit(CRASH_EXIT_CODE)
+
+    def _progress_fields(self) -> dict[str, str]:
+        if self.progress_postfix is None or not self.last_eval:
+            return {}
+        return self.progress_postfix(self.last_eval)
 
     def _log_row(self) -> None:
         frames, elapsed = self.counters["frames"], self.elapsed()
