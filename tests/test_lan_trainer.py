@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
+import subprocess
+import sys
 
 import pytest
 from conftest import REPO_ROOT, compose_config, run_script
@@ -150,3 +154,33 @@ def test_docs_python_snippets_run(tmp_path, monkeypatch):
     for block in blocks:  # later blocks build on the earlier ones, as a reader would run them
         exec(compile(block, "docs/lan.md", "exec"), namespace)
     assert namespace["out"]["loss_td"].ndim == 0
+
+
+def test_sigterm_checkpoints_and_exits_cleanly_and_the_run_resumes(tmp_path):
+    command = [
+        sys.executable,
+        str(TRAINER),
+        "preset=smoke",
+        "collector.total_frames=100000",
+        "progress.interval_s=0",
+    ]
+    job = subprocess.Popen(
+        command,
+        cwd=tmp_path,
+        stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "CI": "true"},
+    )
+    for line in job.stderr:  # the first progress line: training has started
+        if "frames/s" in line:
+            job.send_signal(signal.SIGTERM)
+            break
+    out, err = job.communicate(timeout=120)
+    assert job.returncode == 0, err[-3000:]
+    (run_dir,) = sorted((tmp_path / "runs" / "lan_smac_like").iterdir())
+    assert "SIGTERM at " in err and f"resume={run_dir}" in err
+    assert (run_dir / "checkpoint.pt").is_file() and not (run_dir / "final_model.pt").exists()
+    result = _run(tmp_path, "collector.total_frames=480", f"resume={run_dir}")
+    assert re.search(r"SUMMARY .*frames=(4[89]\d|[5-9]\d\d) ", result.stdout)
+    assert (run_dir / "final_model.pt").is_file()

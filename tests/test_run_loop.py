@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import signal
+
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -140,3 +143,24 @@ def test_progress_interval_comes_from_the_config():
     assert RunSchedule.from_config(cfg).progress_interval_s == 30.0
     with pytest.raises(ValueError, match="progress.interval_s"):
         ProgressLines(10, interval_s=-1)
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGUSR1"])
+def test_a_preemption_signal_checkpoints_after_the_batch_and_stops(tmp_path, name):
+    schedule = RunSchedule(total_frames=100, log_every=10, eval_every=1000, checkpoint_every=1000)
+    counters, evaluations = initial_counters(schedule, updates=0), []
+    loop = _loop(tmp_path, schedule, _Batches(n=10, size=10), counters, evaluations)
+    process_batch = loop.process_batch
+
+    def preempted_during_the_third_batch(batch, scalars):
+        process_batch(batch, scalars)
+        if counters["updates"] == 3:
+            os.kill(os.getpid(), getattr(signal, name))
+
+    loop.process_batch = preempted_during_the_third_batch
+    before = signal.getsignal(signal.SIGTERM)
+    assert loop.run() is True and loop.preempted_by == name
+    assert counters["frames"] == 30 and evaluations == [0]  # no final evaluation
+    saved = load_checkpoint(tmp_path / "checkpoint.pt", net=torch.nn.Linear(1, 1))
+    assert saved["counters"]["frames"] == 30
+    assert signal.getsignal(signal.SIGTERM) is before  # the handlers are the caller's again

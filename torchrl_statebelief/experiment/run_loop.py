@@ -35,10 +35,13 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import sys
+import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,10 +58,12 @@ from torchrl_statebelief.experiment.run_summary import write_run_summary
 
 __all__ = [
     "CRASH_EXIT_CODE",
+    "PREEMPTION_SIGNALS",
     "RunLoop",
     "RunSchedule",
     "RunStart",
     "ScalarMeans",
+    "finish_preempted_run",
     "finish_run",
     "initial_counters",
     "plot_run_curves",
@@ -69,7 +74,38 @@ __all__ = [
 CRASH_EXIT_CODE = 3
 """Exit status of the tests' crash hook (``crash_at_frames``): a crash right after a checkpoint."""
 
+PREEMPTION_SIGNALS = ("SIGTERM", "SIGUSR1")
+"""The signals with which clusters pre-empt a job: the loop checkpoints at the end of the batch and stops."""
+
 _RESTART_SEED_STRIDE = 7919
+
+
+class _StopRequest:
+    """The pre-emption signal received while the loop runs, if any."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+
+
+@contextlib.contextmanager
+def _preemption_handlers() -> Iterator[_StopRequest]:
+    """Handlers of SIGTERM / SIGUSR1 that only note the signal (main thread only); the old ones come back."""
+    request = _StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+    previous = {}
+    for name in PREEMPTION_SIGNALS:
+        number = getattr(signal, name, None)
+        if number is not None:
+            previous[number] = signal.signal(
+                number, lambda sig, frame: setattr(request, "signal", signal.Signals(sig).name)
+            )
+    try:
+        yield request
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 class ScalarMeans:
@@ -260,6 +296,7 @@ class RunLoop:
         self.desc = desc
         self.scalars = ScalarMeans()
         self.last_eval: dict[str, float] = {}
+        self.preempted_by: str | None = None
         self._segment_start = time.perf_counter()
 
     def elapsed(self) -> float:
@@ -288,8 +325,12 @@ class RunLoop:
     def run(self) -> bool:
         """Trains to the frame budget (or the time limit), then evaluates and checkpoints once more.
 
+        On SIGTERM or SIGUSR1 (:data:`PREEMPTION_SIGNALS`) the loop finishes the batch at hand, writes
+        the checkpoint without the final evaluation, and stops with :attr:`preempted_by` set to the
+        signal's name: a requeued job resumes from that checkpoint.
+
         Returns:
-            Whether the time limit stopped the run before its frame budget.
+            Whether the time limit (or a pre-emption signal) stopped the run before its frame budget.
         """
         counters, total = self.counters, self.schedule.total_frames
         stopped_early = False
@@ -299,7 +340,10 @@ class RunLoop:
             lines = ProgressLines(
                 total, desc=self.desc, interval_s=self.schedule.progress_interval_s, initial=initial
             )
-        with progress_bar(total, initial=initial, desc=self.desc, unit="frames") as bar:
+        with (
+            _preemption_handlers() as stop,
+            progress_bar(total, initial=initial, desc=self.desc, unit="frames") as bar,
+        ):
             if counters["next_eval"] <= counters["frames"] < total:
                 self.evaluate()
             body_end = time.perf_counter()
@@ -314,12 +358,17 @@ class RunLoop:
                 self._after_batch(bar)
                 if lines is not None:
                     lines.update(counters["frames"], **self._progress_fields())
+                if stop.signal is not None:
+                    self.preempted_by = stop.signal
+                    stopped_early = True
+                    break
                 if self._out_of_time():
                     stopped_early = True
                     break
                 body_end = time.perf_counter()
         self._shutdown_collector()
-        self.evaluate()
+        if self.preempted_by is None:
+            self.evaluate()
         self.checkpoint()
         return stopped_early
 
@@ -371,6 +420,23 @@ def plot_run_curves(run_dir: Path, curves: Iterable[str], *, title: str) -> Path
     return plot_learning_curves(
         Path(run_dir) / "logs", present, Path(run_dir) / "learning_curves.png", title=title
     )
+
+
+def finish_preempted_run(loop: RunLoop, logger: Any) -> dict[str, Any]:
+    """Closes the logger of a pre-empted run and says how to resume it; writes no final model or summary.
+
+    Returns:
+        ``{"preempted_by": <signal>, "frames": ..., "run_dir": ...}``.
+    """
+    logger.shutdown()
+    frames, run_dir = loop.counters["frames"], loop.run_dir
+    print(
+        f"{loop.preempted_by} at {frames} frames: checkpoint written to {run_dir / CHECKPOINT_FILENAME}; "
+        f"resume with the run's overrides and resume={run_dir}",
+        file=sys.stderr,
+    )
+    print(f"RUN_DIR={run_dir}")
+    return {"preempted_by": loop.preempted_by, "frames": frames, "run_dir": str(run_dir)}
 
 
 def finish_run(run_dir: Path, logger: Any, summary: dict[str, Any]) -> dict[str, Any]:

@@ -58,6 +58,7 @@ from torchrl_statebelief.experiment.run_loop import (
     RunLoop,
     RunSchedule,
     ScalarMeans,
+    finish_preempted_run,
     finish_run,
     initial_counters,
     plot_run_curves,
@@ -377,6 +378,8 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         desc=desc,
     )
     stopped_early = loop.run()
+    if loop.preempted_by is not None:
+        return finish_preempted_run(loop, logger)
     torch.save(parts.loss.state_dict(), run_dir / "final_model.pt")
     curves = (
         ["eval/win_rate", "eval/return", "train/loss_td"]

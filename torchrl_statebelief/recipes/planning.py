@@ -60,6 +60,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
         max_steps=int(cfg.max_steps),
         pomcp_horizon=int(cfg.pomcp_horizon),
         keep_refinements=bool(cfg.keep_refinements),
+        max_expansions=cfg.get("max_expansions"),  # None: time only
     )
     load_before = os.getloadavg()
     with progress_bar(cfg.episodes, desc=f"{cfg.planner} {cfg.domain.name}", unit="episode") as bar:
@@ -79,6 +80,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             else f"robot_delivery_{cfg.domain.n_corridors}",
             "planner": cfg.planner,
             "budget": float(cfg.budget),
+            "max_expansions": evaluation.max_expansions,
             "cost": cost,
             "upper_bound": cfg.bounds.upper,
             "improve_bounds": bool(cfg.improve_bounds),
@@ -103,8 +105,10 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
 
 def describe(summary: dict[str, Any]) -> str:
     """One line of an evaluation's summary: the planner, the domain, its return and search figures."""
+    limit = summary.get("max_expansions")
+    budget = f"{summary['budget']} s" + ("" if limit is None else f" or {limit} expansions")
     return (
-        f"{summary['planner']} on {summary['domain']} (c = {summary['cost']}, {summary['budget']} s, "
+        f"{summary['planner']} on {summary['domain']} (c = {summary['cost']}, {budget}, "
         f"{summary['upper_bound']}, refine={summary['improve_bounds']}): "
         f"return {summary['return_mean']:.3f} ± {summary['return_se']:.3f} "
         f"over {summary['episodes']} episodes, {summary['expansions_per_step']:.0f} expansions/step, "

@@ -81,6 +81,7 @@ from torchrl_statebelief.experiment.run_loop import (
     RunLoop,
     RunSchedule,
     ScalarMeans,
+    finish_preempted_run,
     finish_run,
     initial_counters,
     plot_run_curves,
@@ -656,6 +657,8 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         desc=f"{cfg.algorithm} {cfg.env.name}",
     )
     stopped_early = loop.run()
+    if loop.preempted_by is not None:
+        return finish_preempted_run(loop, logger)
     torch.save(
         {name: module.state_dict() for name, module in agent.modules().items()}, run_dir / "final_model.pt"
     )
