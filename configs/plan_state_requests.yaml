@@ -13,6 +13,7 @@ domain:
 cost: null               # request cost; null = the thesis's: 0.1 on RobotDelivery, 1 on Tag [Thesis Table 4.1]
 planner: aems_sr         # aems_sr | aems | pomcp
 budget: 0.1              # seconds per decision (the thesis: 0.1, 0.5, 1 [Thesis §4.7.2])
+max_expansions: null     # and at most this many expansions (POMCP: simulations) per decision; null: time only (ours)
 bounds:
   upper: fib_sr          # fib_sr [Thesis §4.6.3] | qmdp_sr [Thesis §4.6.1] (the lower bound is blind)
 improve_bounds: false    # online refinement at corner beliefs [Thesis §4.6.4] (AEMS-SR and AEMS)

@@ -9,6 +9,27 @@ from torchrl_statebelief.pomdp import TabularPOMDP
 
 HORIZON = 8
 
+SAFETY_NET_S = 60.0
+"""The time budget of the planners in the tests, a safety net only: every search there ends at its expansion
+(POMCP: simulation) limit or once its gap closes, long before it, so a slow or busy machine makes a test
+slower, never different. No planner test depends on wall-clock time."""
+
+
+class FakeClock:
+    """A stand-in for the planners' ``time`` module whose ``perf_counter`` advances ``tick`` per reading.
+
+    Patched into the planner modules, it makes their deadline logic testable without wall-clock time: a
+    search's clock readings, and so where it stops, depend on its code path only.
+    """
+
+    def __init__(self, tick: float) -> None:
+        self.tick = tick
+        self.readings = 0
+
+    def perf_counter(self) -> float:
+        self.readings += 1
+        return self.readings * self.tick
+
 
 def tail(pomdp: TabularPOMDP, cost: float, horizon: int = HORIZON) -> float:
     """How far the ``HORIZON``-step value can be from the infinite-horizon one."""

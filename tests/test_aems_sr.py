@@ -9,7 +9,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
-from planner_reference import HORIZON, exact_q, revealing_pomdp, tail
+from planner_reference import HORIZON, SAFETY_NET_S, exact_q, revealing_pomdp, tail
 from pomdp_reference import exact_sr_value
 
 from torchrl_statebelief.planning import AEMS, AEMSSR, AlphaVectors, blind, fib_sr
@@ -21,7 +21,8 @@ GAMMA = 0.3
 
 
 def _planner(pomdp, cost, **options):
-    options.setdefault("time_budget", 5.0)
+    """AEMS-SR with the tests' bounds; every caller sets ``max_expansions`` (the time is a safety net)."""
+    options.setdefault("time_budget", SAFETY_NET_S)
     return AEMSSR(pomdp, cost, lower=blind(pomdp), upper=fib_sr(pomdp, cost), **options)
 
 
@@ -152,11 +153,22 @@ def test_vectorised_corner_psi_equals_the_walk(seed, expansions):
 
 @pytest.mark.parametrize("keep", [False, True])
 def test_kept_refinements_carry_over_between_episodes(keep):
+    # 400 expansions per decision, not a time budget (it was 0.02 s, ~1300 expansions unloaded, and failed
+    # under load): every search expands corners, so each of the 3 steps refines the bounds once
     pomdp, cost, lower, upper = _thesis_domain("robot_delivery_3")
     evaluation = Evaluation(
-        pomdp, cost, "aems_sr", (lower, upper), 0.02, improve_bounds=True, max_steps=3, keep_refinements=keep
+        pomdp,
+        cost,
+        "aems_sr",
+        (lower, upper),
+        SAFETY_NET_S,
+        improve_bounds=True,
+        max_steps=3,
+        keep_refinements=keep,
+        max_expansions=400,
     )
-    evaluation.episode(0)
+    first = evaluation.episode(0)
+    assert first.steps == 3 and first.expansions == 400
     kept = evaluation.__dict__.get("_kept_planner")
     assert (kept is not None) == keep
     if keep:
@@ -448,7 +460,12 @@ def test_searches_compile_nothing_and_planners_copy():
     copy.search(np.full(4, 0.25))
     planner.search(np.full(4, 0.25))
     assert copy.history == planner.history
-    AEMS(pomdp, 0.05, lower=blind(pomdp), upper=fib_sr(pomdp, 0.05), max_expansions=20).search(
-        np.full(4, 0.25)
-    )
+    AEMS(
+        pomdp,
+        0.05,
+        lower=blind(pomdp),
+        upper=fib_sr(pomdp, 0.05),
+        max_expansions=20,
+        time_budget=SAFETY_NET_S,
+    ).search(np.full(4, 0.25))
     assert signatures() == compiled

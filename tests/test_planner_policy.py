@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from planner_reference import SAFETY_NET_S
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 
@@ -30,10 +31,20 @@ def _env(cost: float, *, num_envs: int = 3, state_format: str = "index", seed: i
 
 
 def _planner(kind: str, cost: float):
+    """A planner bounded by expansions (POMCP: simulations), not time: about what 0.02 s gave each
+    unloaded (AEMS-SR closes its gap first); the time budget is a safety net, so a rollout is the same
+    on any machine."""
     if kind == "pomcp":
-        return POMCP(POMDP, cost, time_budget=0.02, horizon=12, seed=0)
-    cls = AEMSSR if kind == "aems_sr" else AEMS
-    return cls(POMDP, cost, lower=blind(POMDP), upper=fib_sr(POMDP, cost), time_budget=0.02)
+        return POMCP(POMDP, cost, time_budget=SAFETY_NET_S, max_expansions=300, horizon=12, seed=0)
+    cls, limit = (AEMSSR, 2000) if kind == "aems_sr" else (AEMS, 150)
+    return cls(
+        POMDP,
+        cost,
+        lower=blind(POMDP),
+        upper=fib_sr(POMDP, cost),
+        time_budget=SAFETY_NET_S,
+        max_expansions=limit,
+    )
 
 
 @pytest.mark.parametrize("kind", ["aems_sr", "aems", "pomcp"])

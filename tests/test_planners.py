@@ -5,10 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from planner_reference import HORIZON, exact_q, example_4_1, tail
+from planner_reference import HORIZON, SAFETY_NET_S, FakeClock, exact_q, example_4_1, tail
 from pomdp_reference import exact_sr_value, random_pomdp
 
 from torchrl_statebelief.planning import AEMS, AEMSSR, POMCP, SearchResult, blind, fib, fib_sr, qmdp_sr
+from torchrl_statebelief.planning import aems as aems_module
+from torchrl_statebelief.planning import aems_sr as aems_sr_module
+from torchrl_statebelief.planning import pomcp as pomcp_module
+from torchrl_statebelief.planning import search as search_module
+from torchrl_statebelief.planning.evaluation import PLANNERS, Evaluation
 from torchrl_statebelief.pomdp.domains import robot_delivery
 
 GAMMA = 0.3
@@ -28,7 +33,9 @@ def delivery():
 
 
 def _planner(cls, pomdp, cost, **options):
-    options.setdefault("time_budget", 5.0)
+    """A bounded planner whose searches end at their gap or ``max_expansions``, never at the clock."""
+    options.setdefault("time_budget", SAFETY_NET_S)
+    options.setdefault("max_expansions", 20_000)  # the gap closes first in these tests (AEMS: ≤ ~1000)
     return cls(pomdp, cost, lower=blind(pomdp), upper=fib_sr(pomdp, cost), **options)
 
 
@@ -96,7 +103,7 @@ def test_pomcp_follows_example_4_1(cost):
     gamma = 0.9
     pomdp = example_4_1(gamma)
     right_wins = 1 / gamma**2 < cost < 4 / gamma
-    planner = POMCP(pomdp, cost, time_budget=30.0, max_expansions=20_000, horizon=8, seed=1)
+    planner = POMCP(pomdp, cost, time_budget=SAFETY_NET_S, max_expansions=20_000, horizon=8, seed=1)
     result = planner.search(pomdp.initial_belief)
     assert result.expansions == 20_000
     assert not result.request_state
@@ -107,8 +114,8 @@ def test_pomcp_follows_example_4_1(cost):
 
 def test_pomcp_uses_the_legal_actions_of_each_phase():
     pomdp = random_pomdp(2, discount=0.5)
-    planner = POMCP(pomdp, 0.2, time_budget=10.0, max_expansions=500, horizon=10, seed=0)
-    planner.search(pomdp.initial_belief)
+    planner = POMCP(pomdp, 0.2, time_budget=SAFETY_NET_S, max_expansions=500, horizon=10, seed=0)
+    assert planner.search(pomdp.initial_belief).expansions == 500
     stack, seen = [(planner.root, 0)], 0
     while stack:
         node, phase = stack.pop()
@@ -122,9 +129,10 @@ def test_pomcp_uses_the_legal_actions_of_each_phase():
 def test_pomcp_is_reproducible_with_a_seed():
     pomdp = random_pomdp(3, discount=0.5)
     runs = [
-        POMCP(pomdp, 0.2, max_expansions=300, time_budget=10.0, seed=7).search(pomdp.initial_belief)
+        POMCP(pomdp, 0.2, max_expansions=300, time_budget=SAFETY_NET_S, seed=7).search(pomdp.initial_belief)
         for _ in range(2)
     ]
+    assert runs[0].expansions == runs[1].expansions == 300
     assert runs[0].lower == runs[1].lower and runs[0].action == runs[1].action
 
 
@@ -132,7 +140,9 @@ def test_pomcp_is_reproducible_with_a_seed():
 def test_bounds_are_monotone_during_a_search(cls, delivery):
     pomdp, lower, upper = delivery
     # a fixed number of expansions, not a time budget: the history's length must not depend on the load
-    planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=10.0, max_expansions=40, epsilon=0.0)
+    planner = cls(
+        pomdp, 0.1, lower=lower, upper=upper, time_budget=SAFETY_NET_S, max_expansions=40, epsilon=0.0
+    )
     for _ in range(2):  # the second search starts from refined bounds
         planner.search(pomdp.initial_belief)
         low, high = np.array(planner.history).T
@@ -142,22 +152,32 @@ def test_bounds_are_monotone_during_a_search(cls, delivery):
 
 
 @pytest.mark.parametrize("cls", [AEMSSR, AEMS, POMCP])
-def test_answers_within_the_time_budget(cls, delivery):
+def test_answers_at_the_deadline(cls, delivery, monkeypatch):
+    """The deadline logic on a fake clock, one tick per reading: no wall-clock time, so no load, involved.
+
+    A search with no other limit runs until its time budget and stops at the first reading past it (the
+    wall-clock decision times, p99 included, are measured by bench/aems_sr_speed.py).
+    """
     pomdp, lower, upper = delivery
+    tick, budget = 1e-3, 0.03
+    clock = FakeClock(tick)
+    for module in (search_module, aems_sr_module, aems_module, pomcp_module):
+        monkeypatch.setattr(module, "time", clock)
     if cls is POMCP:
-        planner = POMCP(pomdp, 0.1, time_budget=0.03, seed=0)
+        planner = POMCP(pomdp, 0.1, time_budget=budget, seed=0)
     else:
-        planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=0.03, epsilon=0.0)
-    elapsed = [planner.search(pomdp.initial_belief).elapsed for _ in range(5)]
-    # the median, with a margin: one descheduling on a shared CI machine must not fail it (the p99 is
-    # measured by bench/aems_sr_speed.py)
-    assert sorted(elapsed)[2] <= 0.03 + 0.05
+        planner = cls(pomdp, 0.1, lower=lower, upper=upper, time_budget=budget, epsilon=0.0)
+    for _ in range(3):  # the later searches start from refined bounds (AEMS-SR, AEMS)
+        result = planner.search(pomdp.initial_belief)
+        assert result.expansions > 0
+        assert budget <= result.elapsed <= budget + 3 * tick
+    assert clock.readings > 3 * budget / tick
 
 
 @pytest.mark.parametrize("cls", BOUNDED)
 def test_bad_input_is_refused(cls):
     pomdp = random_pomdp(0, discount=GAMMA)
-    planner = _planner(cls, pomdp, 0.1, time_budget=0.01)
+    planner = _planner(cls, pomdp, 0.1, max_expansions=20)
     assert isinstance(planner.search(torch.tensor([0.2, 0.3, 0.5])).action, int)
     with pytest.raises(ValueError, match="sum to 1"):
         planner.search([0.2, 0.2, 0.2])
@@ -171,6 +191,9 @@ def test_bad_input_is_refused(cls):
         cls(pomdp, 0.1, lower=qmdp_sr(pomdp), upper=fib_sr(pomdp, 0.1))
     with pytest.raises(ValueError, match="time_budget"):
         _planner(cls, pomdp, 0.1, time_budget=0.0)
+    for limit in (0, -3, 2.5, True, "10"):
+        with pytest.raises(ValueError, match="max_expansions must be None .*or a positive integer"):
+            _planner(cls, pomdp, 0.1, max_expansions=limit)
     with pytest.raises(ValueError, match="outside"):
         planner.search([0.2, 0.3, 0.5]).action_for_state(3)
 
@@ -180,7 +203,30 @@ def test_pomcp_refuses_bad_input():
     with pytest.raises(ValueError, match="cost"):
         POMCP(pomdp, 0.0)
     with pytest.raises(ValueError, match="sum to 1"):
-        POMCP(pomdp, 0.1, time_budget=0.01).search([0.5, 0.6, 0.0])
+        POMCP(pomdp, 0.1, max_expansions=10).search([0.5, 0.6, 0.0])
+    with pytest.raises(ValueError, match="max_expansions"):
+        POMCP(pomdp, 0.1, max_expansions=0)
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_budgeted_evaluation_episodes_are_reproducible(name, delivery):
+    """With ``max_expansions`` (POMCP: simulations) an episode is the same on any machine, at any load."""
+    pomdp, lower, upper = delivery
+    bounds = None if name == "pomcp" else (lower, upper)
+
+    def evaluation() -> Evaluation:
+        return Evaluation(
+            pomdp, 0.1, name, bounds, SAFETY_NET_S, improve_bounds=True, max_steps=3, max_expansions=30
+        )
+
+    first, second = (evaluation().episode(2).as_dict() for _ in range(2))
+    assert 0 < first["expansions"] <= 30 and first["steps"] == 3
+    first["decision_times"] = second["decision_times"] = None  # the only wall-clock figures
+    assert repr(first) == repr(second)  # exact floats; repr: POMCP's error reduction is NaN
+    assert Evaluation(pomdp, 0.1, name, bounds, 0.1).max_expansions is None  # the default: time only
+    for limit in (0, 2.5, True):
+        with pytest.raises(ValueError, match="max_expansions"):
+            Evaluation(pomdp, 0.1, name, bounds, 0.1, max_expansions=limit)
 
 
 @pytest.mark.parametrize("seed", range(4))

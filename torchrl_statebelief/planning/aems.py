@@ -116,7 +116,8 @@ class AEMS(Planner):
         >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
-        >>> planner = AEMS(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1), time_budget=1.0)
+        >>> planner = AEMS(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1),
+        ...                max_expansions=2000, time_budget=60.0)   # the gap closes first (~950 expansions)
         >>> result = planner.search(pomdp.initial_belief)
         >>> result.request_state, [result.action_for_state(s) for s in range(2)], round(result.lower, 2)
         (True, [0, 1], 1.8)

@@ -171,7 +171,8 @@ class AEMSSR(Planner):
         >>> # two states that swap at random; one observation; each state pays a different action
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
-        >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1), time_budget=1.0)
+        >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1),
+        ...                  max_expansions=100, time_budget=60.0)   # the gap closes first (5 expansions)
         >>> result = planner.search(pomdp.initial_belief)
         >>> result.request_state, [result.action_for_state(s) for s in range(2)]
         (True, [0, 1])

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ from torchrl_statebelief.planning.aems import AEMS
 from torchrl_statebelief.planning.aems_sr import AEMSSR
 from torchrl_statebelief.planning.bounds import AlphaVectors, blind, fib_sr, qmdp_sr
 from torchrl_statebelief.planning.pomcp import POMCP
+from torchrl_statebelief.planning.search import check_max_expansions
 from torchrl_statebelief.pomdp import domains
 from torchrl_statebelief.pomdp.model import TabularPOMDP
 
@@ -103,7 +104,10 @@ def make_planner(
     pomcp_horizon: int = 100,
     max_expansions: int | None = None,
 ) -> AEMSSR | AEMS | POMCP:
-    """One of :data:`PLANNERS` with the evaluation's options (``bounds`` unused by POMCP)."""
+    """One of :data:`PLANNERS` with the evaluation's options.
+
+    ``bounds`` is unused by POMCP; ``max_expansions`` counts POMCP's simulations (``None``: no limit).
+    """
     if name == "pomcp":
         return POMCP(
             pomdp,
@@ -151,7 +155,8 @@ def run_episode(
         >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
-        >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1), time_budget=0.05)
+        >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1),
+        ...                  max_expansions=100, time_budget=60.0)
         >>> stats = run_episode(pomdp, 0.1, planner, seed=0, episode=0, max_steps=10)
         >>> stats.requests, round(stats.discounted_return, 4)    # request, then collect 1, every step
         (10, 1.7982)
@@ -239,6 +244,13 @@ class Evaluation:
         seed: with the episode index, fixes the episode and the planner's own randomness.
         max_steps: POMDP-SR steps before an episode is cut.
         pomcp_horizon: POMCP's depth limit in equivalent-POMDP steps.
+        max_expansions: keyword-only; at most this many expansions (POMCP: simulations) per decision, on
+            top of ``time_budget``: a search stops at whichever comes first. ``None`` (the default): the
+            time budget alone. With a limit and a time budget it never reaches (e.g. 60 s) episodes do not
+            depend on the machine's speed or load: the same seed gives the same episodes.
+
+    Raises:
+        ValueError: ``max_expansions`` is neither ``None`` nor a positive integer.
     """
 
     pomdp: TabularPOMDP
@@ -252,6 +264,10 @@ class Evaluation:
     max_steps: int = 100
     pomcp_horizon: int = 100
     keep_refinements: bool = False
+    max_expansions: int | None = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "max_expansions", check_max_expansions(self.max_expansions))
 
     def episode(self, index: int) -> EpisodeStats:
         """Runs episode ``index`` with a fresh planner, or this process's kept one (``keep_refinements``)."""
@@ -267,6 +283,7 @@ class Evaluation:
                 epsilon=self.epsilon,
                 seed=self.seed * 100_003 + index,
                 pomcp_horizon=self.pomcp_horizon,
+                max_expansions=self.max_expansions,
             )
             if (
                 self.keep_refinements

@@ -52,7 +52,8 @@ class PlannerPolicy(TensorDictModuleBase):
         >>> base = TabularPOMDPEnv(pomdp, num_envs=2, reset_observation=0, seed=0)
         >>> env = TransformedEnv(base, StateRequest(0.1))
         >>> env = TransformedEnv(env, ExactBelief(pomdp), auto_unwrap=False)
-        >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1), time_budget=0.05)
+        >>> planner = AEMSSR(pomdp, 0.1, lower=blind(pomdp), upper=fib_sr(pomdp, 0.1),
+        ...                  max_expansions=100, time_budget=60.0)
         >>> rollout = env.rollout(6, PlannerPolicy(planner))
         >>> rollout["request_state"][:, ::2].tolist()          # it always buys the state here...
         [[1, 1, 1], [1, 1, 1]]

@@ -91,7 +91,8 @@ class POMCP(Planner):
         num_particles: particles drawn from the root belief. Defaults to 1000.
         horizon: depth limit of simulations and rollouts, in equivalent-POMDP steps (two per
             POMDP-SR step). Defaults to 100.
-        max_expansions: stop after this many simulations (``None``: no limit).
+        max_expansions: stop after this many simulations (``None``: no limit). With a ``seed`` and a
+            ``time_budget`` the search never reaches, the search is reproducible on any machine.
         seed: seeds the planner's random generator.
 
     Raises:
@@ -102,7 +103,7 @@ class POMCP(Planner):
         >>> from torchrl_statebelief.pomdp import TabularPOMDP
         >>> pomdp = TabularPOMDP(np.full((2, 2, 2), 0.5), np.ones((2, 2, 1)),
         ...                      np.array([[1.0, -1.0], [-1.0, 1.0]]), 0.5, [0.5, 0.5])
-        >>> planner = POMCP(pomdp, 0.1, time_budget=10.0, max_expansions=3000, horizon=20, seed=0)
+        >>> planner = POMCP(pomdp, 0.1, time_budget=60.0, max_expansions=3000, horizon=20, seed=0)
         >>> result = planner.search(pomdp.initial_belief)
         >>> result.request_state, [result.action_for_state(s) for s in range(2)], result.expansions
         (True, [0, 1], 3000)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import math
+import numbers
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
@@ -52,6 +53,7 @@ __all__ = [
     "belief_support",
     "check_belief",
     "check_cost",
+    "check_max_expansions",
     "check_planner_options",
     "paused_garbage_collection",
     "revealable_states",
@@ -128,14 +130,39 @@ def check_cost(cost: float) -> float:
     return float(cost)
 
 
+def check_max_expansions(max_expansions: int | None) -> int | None:
+    """``max_expansions`` (expansions, for POMCP simulations, per search) as an int, or ``None`` (no limit).
+
+    A search stops at whichever comes first, its time budget or this many expansions; with a limit and a
+    time budget it never reaches, a search is deterministic (the same on a slow or busy machine).
+
+    Raises:
+        ValueError: neither ``None`` nor a positive integer (a float such as ``1e3`` is refused too).
+
+    Examples:
+        >>> check_max_expansions(None), check_max_expansions(200)
+        (None, 200)
+    """
+    if max_expansions is None:
+        return None
+    if (
+        isinstance(max_expansions, bool)
+        or not isinstance(max_expansions, numbers.Integral)
+        or max_expansions < 1
+    ):
+        raise ValueError(
+            f"max_expansions must be None (no limit) or a positive integer, got {max_expansions!r}."
+        )
+    return int(max_expansions)
+
+
 def check_planner_options(time_budget: float, epsilon: float, max_expansions: int | None) -> None:
     """Validates the options every planner shares."""
     if not time_budget > 0 or not math.isfinite(time_budget):
         raise ValueError(f"time_budget must be a positive number of seconds, got {time_budget!r}.")
     if not epsilon >= 0:
         raise ValueError(f"epsilon must be non-negative, got {epsilon!r}.")
-    if max_expansions is not None and (isinstance(max_expansions, bool) or int(max_expansions) < 1):
-        raise ValueError(f"max_expansions must be None or a positive integer, got {max_expansions!r}.")
+    check_max_expansions(max_expansions)
 
 
 def check_belief(belief: Any, num_states: int) -> np.ndarray:
