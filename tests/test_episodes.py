@@ -131,3 +131,34 @@ def test_greedy_evaluation_counts_exactly_the_requested_episodes():
     battle_env = _battles(num_envs=4)
     battles = evaluate_greedy(battle_env, battle_env.base_env.rand_action, num_episodes=6)
     assert 0.0 <= battles["win_rate"] <= 1.0
+
+
+def test_buffer_state_holds_the_stored_episodes_only_and_restores_exactly():
+    layout = EpisodeLayout(("obs",), ("action",), ("reward",), max_steps=4)
+    steps = TensorDict(
+        {
+            "obs": torch.arange(3.0),
+            "action": torch.zeros(3),
+            "next": {"obs": torch.arange(1.0, 4.0), "reward": torch.ones(3)},
+        },
+        [3],
+    )
+    for stored in (3, 13):  # part-filled, and wrapped around a 10-episode capacity
+        buffer = EpisodeReplayBuffer(layout, 10, batch_size=2)
+        for i in range(stored):
+            buffer.extend(torch.stack([layout.compact(steps * (i + 1))]))
+        state = buffer.state_dict()
+        assert all(rows["shape"][0] == min(stored, 10) for rows in state["_storage"]["_storage"].values())
+        restored = EpisodeReplayBuffer(layout, 10, batch_size=2)
+        restored.load_state_dict(state)
+        assert len(restored) == len(buffer)
+        for extra in (None, torch.stack([layout.compact(steps * 50)])):
+            buffer.extend(extra)
+            restored.extend(extra)
+            torch.manual_seed(stored)
+            expected = buffer.sample()
+            torch.manual_seed(stored)
+            assert (restored.sample() == expected).all()
+    empty = EpisodeReplayBuffer(layout, 10, batch_size=2)
+    empty.load_state_dict(EpisodeReplayBuffer(layout, 10, batch_size=2).state_dict())
+    assert len(empty) == 0

@@ -34,8 +34,11 @@ Examples:
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import copy
+import zlib
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -375,11 +378,61 @@ class EpisodeReplayBuffer:
         return self.layout.expand(records, trim=self.trim, mask_key=self.mask_key)
 
     def state_dict(self) -> dict:
-        """The stored episodes and the write cursor (TorchRL's replay-buffer state)."""
-        return self.buffer.state_dict()
+        """TorchRL's replay-buffer state (write cursor, counters) with the stored episodes only.
+
+        The storage's rows past ``len(self)`` are never sampled and are left out: an early checkpoint of
+        a 5000-episode buffer holds the episodes collected so far, not 5000 rows of padding. The rows are
+        zlib-compressed (level 1; the padding of short episodes is zeros), exactly restored on load.
+        """
+        state = self.buffer.state_dict()
+        n = len(self)
+        return _with_storage_rows(state, lambda rows: _compressed(rows[:n]))
 
     def load_state_dict(self, state_dict: dict) -> None:
-        self.buffer.load_state_dict(state_dict)
+        """Restores a :meth:`state_dict` (or the full TorchRL replay-buffer state older checkpoints hold)."""
+        capacity = self.buffer.storage.max_size
+        self.buffer.load_state_dict(
+            _with_storage_rows(state_dict, lambda rows: _padded(_decompressed(rows), capacity))
+        )
+
+
+def _with_storage_rows(state: dict, change: Callable[[Any], Any]) -> dict:
+    """``state`` (a replay buffer's) with ``change`` applied to every stored tensor; the rest as it is.
+
+    The storage's state dict is copied, not rebuilt: it carries the tensordict's metadata (its batch size).
+    """
+    rows = state["_storage"].get("_storage")
+    if not isinstance(rows, dict):  # an empty buffer: nothing stored yet
+        return state
+    changed = copy.copy(rows)
+    for key, value in rows.items():
+        changed[key] = change(value)
+    return {**state, "_storage": {**state["_storage"], "_storage": changed}}
+
+
+def _compressed(rows: torch.Tensor) -> dict:
+    """``rows`` as zlib-compressed bytes with their dtype and shape (what a ``weights_only`` load accepts)."""
+    data = rows.contiguous().cpu().numpy().tobytes()
+    return {"zlib": zlib.compress(data, 1), "dtype": rows.dtype, "shape": tuple(rows.shape)}
+
+
+def _decompressed(rows: torch.Tensor | dict) -> torch.Tensor:
+    """The tensor of :func:`_compressed` (a tensor, as older checkpoints store them, is returned as it is)."""
+    if isinstance(rows, torch.Tensor):
+        return rows
+    data = bytearray(zlib.decompress(rows["zlib"]))
+    if not data:
+        return torch.empty(rows["shape"], dtype=rows["dtype"])
+    return torch.frombuffer(data, dtype=rows["dtype"]).reshape(rows["shape"])
+
+
+def _padded(rows: torch.Tensor, capacity: int) -> torch.Tensor:
+    """``rows`` followed by zero rows up to ``capacity`` (the storage's unwritten rows)."""
+    if rows.shape[0] >= capacity:
+        return rows
+    full = rows.new_zeros((capacity, *rows.shape[1:]))
+    full[: rows.shape[0]] = rows
+    return full
 
 
 def episode_statistics(
