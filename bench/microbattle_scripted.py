@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 
 from bench.report import machine_description, write_report
+from torchrl_statebelief import keys
 from torchrl_statebelief.envs.microbattle import MicroBattleEnv
 from torchrl_statebelief.envs.microbattle.maps import ENEMY_AIS
 
@@ -67,7 +68,7 @@ def run(map_name: str, battles: int, seed: int, **env_options) -> dict[str, floa
         returns += torch.where(done, 0.0, out["reward"].squeeze(-1))
         ended = out["done"].squeeze(-1) & ~done
         hp = env.get_battle_state()["hp"]
-        won |= ended & out["battle_won"].squeeze(-1)
+        won |= ended & out[keys.BATTLE_WON].squeeze(-1)
         length = torch.where(ended, float(step + 1), length)
         allies_left = torch.where(ended, (hp[:, : env.n_agents] > 0).sum(-1).float(), allies_left)
         enemies_left = torch.where(ended, (hp[:, env.n_agents :] > 0).sum(-1).float(), enemies_left)

@@ -692,3 +692,23 @@ def test_docs_microbattle_examples_run():
     assert "## CheckersEnv and POSpreadEnv" in text
     for name in BUILTIN:
         assert f"`{name}`" in section
+
+
+def test_the_battle_flag_sits_under_info_as_in_torchrl_and_the_root_key_is_deprecated():
+    import warnings
+
+    import torchrl_statebelief.envs.microbattle.env as env_module
+
+    env_module._LEGACY_WARNED = False
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = MicroBattleEnv("3m", num_envs=4, seed=0)
+        MicroBattleEnv("3m", num_envs=1, seed=0)  # once per process
+    deprecations = [w for w in caught if issubclass(w.category, DeprecationWarning)]
+    assert len(deprecations) == 1 and '("info", "battle_won")' in str(deprecations[0].message)
+    assert deprecations[0].filename == __file__  # points at the caller
+    assert keys.BATTLE_WON == ("info", "battle_won")
+    rollout = env.rollout(80, break_when_any_done=False)
+    assert rollout["next", "info", "battle_won"].dtype == torch.bool
+    assert torch.equal(rollout["next", keys.BATTLE_WON], rollout["next", keys.LEGACY_BATTLE_WON])
+    assert keys.BATTLE_WON in env.full_observation_spec.keys(True, True)

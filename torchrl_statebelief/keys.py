@@ -50,8 +50,13 @@ AGENT_ADVANTAGE = (AGENTS, "advantage")
 """LAN's local advantages ``[*B, n_agents, n_actions]``."""
 STATE_VALUE = "state_value"
 """LAN's centralized value ``[*B, 1]``, read from the privileged state."""
-BATTLE_WON = "battle_won"
-"""Boolean flag of SMAC-like envs, written under ``"next"`` when a battle is won."""
+INFO = "info"
+"""Sub-tensordict of per-step episode information (TorchRL's SMACv2 wrapper's name)."""
+BATTLE_WON = (INFO, "battle_won")
+"""Boolean flag ``[*B, 1]`` of SMAC-like envs, written under ``"next"`` when a battle is won (as TorchRL's
+``SMACv2Env`` writes it)."""
+LEGACY_BATTLE_WON = "battle_won"
+"""The root key :data:`BATTLE_WON` had before; ``MicroBattleEnv`` writes it one more release (deprecated)."""
 
 REQUEST_STATE = "request_state"
 """Action added by ``StateRequest``: 1 = pay the cost and see the state."""

@@ -235,7 +235,9 @@ def build(cfg: DictConfig) -> LANParts:
         annealing_num_steps=int(cfg.exploration.annealing_frames),
     )
     eval_env = transformed(make_base_env(cfg, num_envs=int(cfg.eval.num_envs), seed=seed + 10_000), agent)
-    layout = EpisodeLayout.from_env(env, max_steps=info.episode_limit, exclude=[AGENT_HIDDEN])
+    layout = EpisodeLayout.from_env(
+        env, max_steps=info.episode_limit, exclude=[AGENT_HIDDEN, keys.LEGACY_BATTLE_WON]
+    )
     return LANParts(
         info=info,
         agent=agent,

@@ -12,7 +12,8 @@ Keys (``torchrl_statebelief.keys``), for ``B = num_envs``, ``N = n_agents``, ``A
 * ``("agents", "action_mask")`` bool ``[B, N, A]``: the legal actions (an observation);
 * ``("agents", "action")`` ``Categorical(A)`` ``[B, N]``: the agents' actions;
 * ``"state"`` float32 ``[B, state_dim]``: the privileged true state;
-* ``"battle_won"`` bool ``[B, 1]``: set in the ``"next"`` of the step that wins the battle;
+* ``("info", "battle_won")`` bool ``[B, 1]``: set in the ``"next"`` of the step that wins the battle
+  (TorchRL's ``SMACv2Env`` key; the root ``"battle_won"`` is written too for one release, deprecated);
 * ``"reward"`` float32 ``[B, 1]`` (under ``"next"``): the team reward, at most 20 per episode;
 * ``"done"``, ``"terminated"``, ``"truncated"`` bool ``[B, 1]``: the battle is over; won, lost,
   drawn or timed out; timed out when ``timeout_is_truncation=True`` (then not terminated).
@@ -40,6 +41,8 @@ never negative. A time-out is a defeat.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -72,6 +75,23 @@ def random_legal_actions(mask: torch.Tensor, generator: torch.Generator | None =
     """
     noise = torch.rand(mask.shape, generator=generator, device=mask.device)
     return noise.masked_fill_(~mask, -1.0).argmax(-1)
+
+
+_LEGACY_WARNED = False
+
+
+def _warn_legacy_battle_won() -> None:
+    """Once per process: the root ``"battle_won"`` is deprecated in favour of ``("info", "battle_won")``."""
+    global _LEGACY_WARNED
+    if not _LEGACY_WARNED:
+        _LEGACY_WARNED = True
+        warnings.warn(
+            'MicroBattleEnv writes the battle flag under ("info", "battle_won") (keys.BATTLE_WON), as '
+            'TorchRL\'s SMACv2Env does; the root key "battle_won" it also writes is deprecated and goes in '
+            "the next release.",
+            DeprecationWarning,
+            stacklevel=4,  # the caller of MicroBattleEnv(...), past TorchRL's env metaclass
+        )
 
 
 class MicroBattleEnv(EnvBase):
@@ -144,6 +164,7 @@ class MicroBattleEnv(EnvBase):
         self._action_generator = torch.Generator(device=device)
         self._ai_generator = torch.Generator(device=device)
         self._make_specs()
+        _warn_legacy_battle_won()
         self._false = torch.zeros(num_envs, 1, dtype=torch.bool, device=device)
         self._observe()
         if seed is None:
@@ -210,7 +231,8 @@ class MicroBattleEnv(EnvBase):
             {
                 keys.AGENTS: agents,
                 keys.STATE: Unbounded(shape=(*batch, self.state_dim), dtype=torch.float32, device=device),
-                keys.BATTLE_WON: flag.clone(),
+                keys.INFO: Composite({keys.BATTLE_WON[-1]: flag.clone()}, shape=batch, device=device),
+                keys.LEGACY_BATTLE_WON: flag.clone(),
             },
             shape=batch,
             device=device,
@@ -305,7 +327,10 @@ class MicroBattleEnv(EnvBase):
         source = {
             keys.AGENTS: agents,
             keys.STATE: self._state,
-            keys.BATTLE_WON: won,
+            keys.INFO: TensorDict._new_unsafe(
+                {keys.BATTLE_WON[-1]: won}, batch_size=self.batch_size, device=self.device
+            ),
+            keys.LEGACY_BATTLE_WON: won.clone(),
             keys.DONE: terminated | truncated,
             keys.TERMINATED: terminated,
             keys.TRUNCATED: truncated,
