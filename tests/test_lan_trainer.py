@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 from conftest import REPO_ROOT, compose_config, run_script
 
 from torchrl_statebelief.experiment import read_scalars
@@ -62,6 +63,7 @@ def test_every_algorithm_trains_for_a_few_hundred_frames(tmp_path, algorithm):
     for produced in (
         "checkpoint.pt",
         "final_model.pt",
+        "policy.pt",
         "learning_curves.png",
         "logs/scalars/eval/win_rate.csv",
         "logs/scalars/train/loss_td.csv",
@@ -184,3 +186,15 @@ def test_sigterm_checkpoints_and_exits_cleanly_and_the_run_resumes(tmp_path):
     result = _run(tmp_path, "collector.total_frames=480", f"resume={run_dir}")
     assert re.search(r"SUMMARY .*frames=(4[89]\d|[5-9]\d\d) ", result.stdout)
     assert (run_dir / "final_model.pt").is_file()
+
+
+def test_the_policy_export_loads_into_a_fresh_agent_network(tmp_path):
+    cfg = _config("preset=smoke")
+    lan.train(cfg, tmp_path)
+    agent = lan.make_agent_network(cfg, lan.env_info(lan.make_base_env(cfg, num_envs=1, seed=0)))
+    exported = torch.load(tmp_path / lan.POLICY_FILENAME, weights_only=True)
+    agent.load_state_dict(exported)  # strict: exactly the agent network's weights
+    trained = torch.load(tmp_path / "final_model.pt", weights_only=True)
+    online = {k.split(".", 1)[1]: v for k, v in trained.items() if k.startswith("advantage_network_params.")}
+    assert online.keys() == exported.keys()  # the trained online weights, not the target copy
+    assert all(torch.equal(exported[name], value) for name, value in online.items())

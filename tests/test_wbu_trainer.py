@@ -114,8 +114,10 @@ def test_default_config_env_settings_and_presets():
 
 def _smoke(tmp_path, *overrides):
     summary = wbu.train(_config("preset=smoke", *overrides), tmp_path)
-    for produced in ("checkpoint.pt", "final_model.pt", "logs/scalars/eval/return.csv"):
+    for produced in ("checkpoint.pt", "final_model.pt", "policy.pt", "logs/scalars/eval/return.csv"):
         assert (tmp_path / produced).is_file(), produced
+    exported = torch.load(tmp_path / wbu.POLICY_FILENAME, weights_only=True)
+    assert set(exported) in ({"actor", "updater"}, {"actor", "encoder"})
     return summary, read_scalars(tmp_path / "logs")
 
 

@@ -70,6 +70,9 @@ from torchrl_statebelief.modules.multi_agent_gru import AGENT_HIDDEN
 from torchrl_statebelief.objectives.lan import LANLoss
 from torchrl_statebelief.objectives.value_decomposition import ValueDecompositionLoss, make_mixer
 
+POLICY_FILENAME = "policy.pt"
+"""The weights-only export of a run: the agent network's ``state_dict``, all a decentralized policy needs
+(``LocalAdvantageNetwork(...).load_state_dict(torch.load(path))``, then :func:`make_greedy_policy`)."""
 ALGORITHMS = ("lan", "iql", "vdn", "qmix", "iql_no_fog")
 ENVS = ("microbattle", "checkers")
 AGENT_ACTION_VALUE = (keys.AGENTS, "action_value")
@@ -383,6 +386,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     if loop.preempted_by is not None:
         return finish_preempted_run(loop, logger)
     torch.save(parts.loss.state_dict(), run_dir / "final_model.pt")
+    torch.save(parts.agent.state_dict(), run_dir / POLICY_FILENAME)
     curves = (
         ["eval/win_rate", "eval/return", "train/loss_td"]
         if parts.info.has_battles

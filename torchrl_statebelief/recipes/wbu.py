@@ -41,8 +41,8 @@ neither the belief nor the A2C loss reaches the WAE-MDP.
 encodes the observation history; the same A2C heads, loss and GAE read its output, trained by
 BPTT over each batch's steps. No random phase, no WAE-MDP.
 
-A run directory ends with ``checkpoint.pt``, ``final_model.pt``, ``summary.json`` (what the last line
-prints), ``learning_curves.png`` and ``logs/``.
+A run directory ends with ``checkpoint.pt``, ``final_model.pt``, ``policy.pt`` (the weights that act),
+``summary.json`` (what the last line prints), ``learning_curves.png`` and ``logs/``.
 
 Logged (CSV, and W&B with ``logger=wandb``): ``train/episode_return`` (the collected episodes),
 ``eval/return`` (greedy episodes on separate envs every ``eval.every`` frames), the A2C losses,
@@ -96,6 +96,8 @@ from torchrl_statebelief.objectives.belief import BeliefLoss
 from torchrl_statebelief.objectives.wae_mdp import WAEMDPLoss
 from torchrl_statebelief.transforms.belief_transform import BeliefTransform
 
+POLICY_FILENAME = "policy.pt"
+"""The weights-only export of a run (:meth:`Agent.policy_state_dict`): what a deployed agent needs."""
 ALGORITHMS = ("wbu", "r_a2c")
 ENV_KINDS = ("popgym", "minatar")
 ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -254,6 +256,11 @@ class Agent:
     belief_loss: BeliefLoss | None = None
     updater: BeliefUpdater | None = None
     encoder: RecurrentEncoder | None = None
+
+    def policy_state_dict(self) -> dict[str, dict[str, torch.Tensor]]:
+        """The weights that act: the actor and the belief updater (WBU) or the GRU encoder (R-A2C)."""
+        carried = {"updater": self.updater} if self.updater is not None else {"encoder": self.encoder}
+        return {"actor": self.actor.state_dict(), **{name: m.state_dict() for name, m in carried.items()}}
 
     def modules(self) -> dict[str, nn.Module]:
         """The modules a checkpoint holds, by name."""
@@ -662,6 +669,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     torch.save(
         {name: module.state_dict() for name, module in agent.modules().items()}, run_dir / "final_model.pt"
     )
+    torch.save(agent.policy_state_dict(), run_dir / POLICY_FILENAME)
     plot_run_curves(run_dir, CURVES, title=f"{cfg.algorithm} on {cfg.env.name} (seed {cfg.seed})")
     elapsed = loop.elapsed()
     summary = {
