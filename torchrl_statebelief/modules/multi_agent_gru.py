@@ -15,7 +15,12 @@ default) or its own (``share_params=False``), and follows ``GRUModule``'s protoc
   TorchRL ``LossModule`` forward sets): the last batch dimension is time. The sequence is
   unrolled from the stored hidden state at ``t = 0`` — or from zeros where ``is_init`` is set
   there or no hidden state is stored, which is how PyMARL trains (no stored hidden states) —
-  and restarted from zeros wherever ``is_init`` is set later in the sequence.
+  and restarted from zeros wherever ``is_init`` is set later in the sequence. A flat batch ``[B*T]``
+  (what TorchRL's ``SliceSampler`` returns) is split into its trajectories — where ``is_init`` is set,
+  where ``("collector", "traj_ids")`` changes, after a ``("next", "done" | "truncated")`` flag (see
+  :func:`~torchrl_statebelief.modules.common.sequence_starts`) — and each is unrolled from its stored
+  hidden state (zeros at an episode start), as the rows of a ``[B, T]`` batch; a flat batch that marks
+  none of these is refused (``ValueError``) rather than unrolled as one long sequence.
 
 Both modes give the same numbers: unrolling step by step equals the sequence pass.
 """
@@ -33,7 +38,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.modules.tensordict_module.rnn import recurrent_mode
 
 from torchrl_statebelief import keys
-from torchrl_statebelief.modules.common import positive_int
+from torchrl_statebelief.modules.common import positive_int, segment_layout, sequence_starts
 
 __all__ = ["AGENT_HIDDEN", "AGENT_HISTORY", "MultiAgentGRU", "agent_primer", "set_with_groups"]
 
@@ -277,6 +282,10 @@ class MultiAgentGRU(TensorDictModuleBase):
             raise ValueError(
                 "MultiAgentGRU in recurrent mode needs a tensordict with a time dimension (its last)."
             )
+        if tensordict.batch_dims == 1:  # a flat batch: split into its trajectories, or refused
+            starts = sequence_starts(tensordict, type(self).__name__, is_init_key=self.in_keys[2])
+            if bool(starts[1:].any()):
+                return self._segments(x, hidden, is_init, starts)
         N, H = self.n_agents, self.hidden_size
         lead = x.shape[: tensordict.batch_dims - 1]
         T = x.shape[tensordict.batch_dims - 1]
@@ -299,6 +308,29 @@ class MultiAgentGRU(TensorDictModuleBase):
                 steps.append(h)
             out = torch.stack(steps, dim=1)
         return out.reshape(*lead, T, N, H)
+
+    def _segments(
+        self, x: torch.Tensor, hidden: torch.Tensor | None, is_init: torch.Tensor | None, starts: torch.Tensor
+    ) -> torch.Tensor:
+        """The sequence pass over a flat batch ``x [T, N, F]`` holding several trajectories (``starts [T]``).
+
+        The trajectories are packed into a padded ``[S, L]`` batch and run at once, each from its stored
+        hidden state at its first step (zeros where ``is_init`` is set there or none is stored): the
+        numbers of the same trajectories laid out as ``[S, L]`` rows.
+        """
+        N, H = self.n_agents, self.hidden_size
+        T = x.shape[0]
+        segment, position, S, L = segment_layout(starts)
+        first = starts.nonzero().squeeze(-1)
+        padded = x.new_zeros(S, L, N, x.shape[-1]).index_put((segment, position), x)
+        if hidden is None:
+            h0 = x.new_zeros(S, N, H)
+        else:
+            h0 = hidden.reshape(T, N, H)[first]
+            if is_init is not None:
+                reset = is_init.reshape(T).to(torch.bool)[first]
+                h0 = torch.where(reset[:, None, None], torch.zeros_like(h0), h0)
+        return self._run(padded, h0)[segment, position]
 
     def __repr__(self) -> str:
         return (

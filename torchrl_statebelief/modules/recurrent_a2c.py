@@ -46,7 +46,7 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.keys import RECURRENT_STATE, RNN_EMBEDDING
-from torchrl_statebelief.modules.common import mlp
+from torchrl_statebelief.modules.common import mlp, segment_layout, sequence_starts
 
 __all__ = ["RecurrentEncoder", "make_actor_critic"]
 
@@ -214,7 +214,11 @@ class RecurrentEncoder(nn.Module):
         """Writes ``"rnn_embedding"`` and ``("next", "rnn_embedding")`` with gradients, time = last batch dim.
 
         The hidden state before the first step is the stored ``"recurrent_state"`` (detached);
-        inside the batch it is recomputed, and reset where ``"is_init"`` is set.
+        inside the batch it is recomputed, and reset where ``"is_init"`` is set. A flat batch ``[B*T]``
+        is split into its trajectories where ``"is_init"`` is set, where ``("collector", "traj_ids")``
+        changes or after a ``("next", "done" | "truncated")`` flag (see
+        :func:`~torchrl_statebelief.modules.common.sequence_starts`; ``SliceSampler`` marks the end of
+        each slice so); each starts from its stored ``"recurrent_state"``, as the rows of a ``[B, T]`` batch.
 
         Raises:
             KeyError: a key the unroll needs is missing.
@@ -227,13 +231,35 @@ class RecurrentEncoder(nn.Module):
         observation = tensordict.get(self.observation_key)
         next_observation = tensordict.get((keys.NEXT, self.observation_key))
         is_init = tensordict.get(keys.IS_INIT).reshape(tensordict.batch_size)
-        hidden = tensordict.get(RECURRENT_STATE)[..., 0, :].detach()
-        steps = tensordict.batch_size[-1]
+        stored = tensordict.get(RECURRENT_STATE)
+        starts = None
+        if tensordict.batch_dims == 1:
+            starts = sequence_starts(tensordict, "RecurrentEncoder.unroll")
+        if starts is not None and bool(starts[1:].any()):  # a flat batch of several trajectories
+            segment, position, rows, steps = segment_layout(starts)
+            index = (segment, position)
+            padded = [
+                value.new_zeros(rows, steps, *value.shape[1:]).index_put(index, value)
+                for value in (observation, next_observation, is_init)
+            ]
+            hidden = stored[starts].detach()
+            embeddings, nexts = self._unroll_rows(*padded, hidden)
+            embeddings, nexts = embeddings[index], nexts[index]
+        else:
+            embeddings, nexts = self._unroll_rows(
+                observation, next_observation, is_init, stored[..., 0, :].detach()
+            )
+        tensordict.set(RNN_EMBEDDING, embeddings)
+        tensordict.set((keys.NEXT, RNN_EMBEDDING), nexts)
+        return tensordict
+
+    def _unroll_rows(
+        self, observation: Tensor, next_observation: Tensor, is_init: Tensor, hidden: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """``(h_t, GRU(o_{t+1}, h_t))`` ``[*B, T, H]`` of the rows ``[*B, T]`` from the states ``[*B, H]``."""
         embeddings, nexts = [], []
-        for t in range(steps):
+        for t in range(observation.shape[is_init.ndim - 1]):
             hidden = self.step(observation[..., t, :], hidden, is_init[..., t])
             embeddings.append(hidden)
             nexts.append(self.step(next_observation[..., t, :], hidden))
-        tensordict.set(RNN_EMBEDDING, torch.stack(embeddings, -2))
-        tensordict.set((keys.NEXT, RNN_EMBEDDING), torch.stack(nexts, -2))
-        return tensordict
+        return torch.stack(embeddings, -2), torch.stack(nexts, -2)

@@ -21,6 +21,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.modules.common import TRAJ_IDS, sequence_starts
 
 __all__ = [
     "EpisodeTDLoss",
@@ -33,6 +34,7 @@ __all__ = [
     "next_step",
     "per_step",
     "require",
+    "split_flat_batch",
     "split_time",
     "valid_mask",
 ]
@@ -139,16 +141,62 @@ def next_step(tensordict: TensorDictBase, owner: str) -> TensorDictBase:
     return nxt
 
 
+def split_flat_batch(tensordict: TensorDictBase, in_keys: list[NestedKey]) -> TensorDictBase:
+    """A flat batch with every trajectory start made explicit for the recurrent networks.
+
+    The starts are those of :func:`~torchrl_statebelief.modules.common.sequence_starts` and, in a flat
+    batch that carries such entries, also every ``t + 1`` that does not continue ``t``: a ``"next"``
+    entry of ``in_keys`` at ``t`` differs from the root one at ``t + 1`` (a buffer's chunk that ends
+    without a done flag, a slice that starts inside an episode without ``"is_init"``). Where that adds
+    starts, the result is a shallow copy numbering the trajectories in ``("collector", "traj_ids")``;
+    otherwise (and for any other batch) it is ``tensordict`` itself.
+    """
+    if tensordict.batch_dims != 1 or tensordict.shape[0] < 2:
+        return tensordict
+    nxt = tensordict.get(keys.NEXT, None)
+    starts = sequence_starts(tensordict, "split_flat_batch", required=False)
+    if nxt is None or starts is None:
+        return tensordict
+    broken = torch.zeros_like(starts[1:])
+    for key in dict.fromkeys(in_keys):
+        root, following = tensordict.get(key, None), nxt.get(key, None)
+        if (
+            key == keys.IS_INIT
+            or not isinstance(root, torch.Tensor)
+            or not isinstance(following, torch.Tensor)
+        ):
+            continue
+        if root.shape == following.shape:
+            broken |= (root[1:] != following[:-1]).reshape(broken.shape[0], -1).any(-1)
+    if not bool((broken & ~starts[1:]).any()):
+        return tensordict
+    starts = starts.clone()
+    starts[1:] |= broken
+    out = tensordict.copy()
+    group = out.get(TRAJ_IDS[0], None)
+    if isinstance(group, TensorDictBase):  # the copy is shallow: write into a copy of the group
+        out.set(TRAJ_IDS[0], group.copy())
+    out.set(TRAJ_IDS, starts.long().cumsum(0))
+    return out
+
+
 def extended_sequence(tensordict: TensorDictBase, in_keys: list[NestedKey]) -> TensorDictBase | None:
     """The ``[*B, T + 1]`` sequence ``root_0 … root_{T-1}, next_{T-1}`` of ``in_keys``, when it is exact.
 
     It is exact when every ``"next"`` step equals the following root step on ``in_keys`` and no
-    episode starts after ``t = 0`` (``"is_init"``), which always holds for episode-replay batches.
-    One recurrent pass over ``T + 1`` steps then gives both the values at ``t`` and at ``t + 1``
-    (PyMARL's layout) instead of a sequence pass plus a step pass. Returns ``None`` otherwise.
+    episode starts after ``t = 0`` (``"is_init"``; in a flat batch also a trajectory-id change or a done
+    flag, see :func:`~torchrl_statebelief.modules.common.sequence_starts`), which always holds for
+    episode-replay batches. One recurrent pass over ``T + 1`` steps then gives both the values at ``t``
+    and at ``t + 1`` (PyMARL's layout) instead of a sequence pass plus a step pass. Returns ``None``
+    otherwise.
     """
     if tensordict.batch_dims < 1 or tensordict.shape[-1] < 1:
         return None
+    flat_starts = None
+    if tensordict.batch_dims == 1:  # a flat batch: one trajectory, or the sequence pass splits it
+        flat_starts = sequence_starts(tensordict, "extended_sequence", required=False)
+        if flat_starts is not None and bool(flat_starts[1:].any()):
+            return None
     nxt = tensordict.get(keys.NEXT, None)
     if nxt is None:
         return None
@@ -170,25 +218,33 @@ def extended_sequence(tensordict: TensorDictBase, in_keys: list[NestedKey]) -> T
         extended = tensordict.select(*present).empty(batch_size=[*tensordict.batch_size[:-1], steps + 1])
         for key, view in views.items():
             extended.set(key, view)
-        return _with_is_init(extended, tensordict, time_dim)
+        return _with_is_init(extended, tensordict, time_dim, one_trajectory=flat_starts is not None)
     for key in present:  # next_t == root_{t+1} on every input, compared in place
         later = tensordict.get(key).narrow(time_dim, 1, steps - 1) if steps > 1 else None
         if later is not None and not torch.equal(later, nxt.get(key).narrow(time_dim, 0, steps - 1)):
             return None
     root, following = tensordict.select(*present), nxt.select(*present)
-    return _with_is_init(torch.cat([root, following[..., -1:]], dim=time_dim), tensordict, time_dim)
+    extended = torch.cat([root, following[..., -1:]], dim=time_dim)
+    return _with_is_init(extended, tensordict, time_dim, one_trajectory=flat_starts is not None)
 
 
 def _with_is_init(
-    extended: TensorDictBase, tensordict: TensorDictBase, time_dim: int
+    extended: TensorDictBase, tensordict: TensorDictBase, time_dim: int, *, one_trajectory: bool = False
 ) -> TensorDictBase | None:
-    """Adds the root ``"is_init"`` (false at the extra step); ``None`` when an episode starts after t = 0."""
+    """Adds the root ``"is_init"`` (false at the extra step); ``None`` when an episode starts after t = 0.
+
+    ``one_trajectory``: a flat batch whose boundary entries say it is one trajectory; without an
+    ``"is_init"`` of its own it gets an all-false one, so that the recurrent networks know it is one.
+    """
     is_init = tensordict.get(keys.IS_INIT, None)
     if is_init is not None:
         if bool(is_init.reshape(*tensordict.batch_size, -1)[..., 1:, :].any()):
             return None
         last = torch.zeros_like(is_init.narrow(time_dim, 0, 1))
         extended.set(keys.IS_INIT, torch.cat([is_init, last], dim=time_dim))
+    elif one_trajectory:
+        device = next((value.device for value in extended.values(True, True)), None)
+        extended.set(keys.IS_INIT, torch.zeros(*extended.batch_size, 1, dtype=torch.bool, device=device))
     return extended
 
 

@@ -38,7 +38,10 @@ For the regularizers to train Φ^sub, ``b̄_t`` must carry a gradient: the loss 
 dimension (time, as a collector lays it out) is that step — detected by
 ``("next", "sub_belief")`` of the previous row being equal to ``"sub_belief"`` of this
 row — and the recomputed ``β_0`` on ``is_init`` rows; otherwise the stored ``β_t`` (then only
-the belief head M gets the regularizers' gradient).
+the belief head M gets the regularizers' gradient). In a flat batch ``[B*T]`` rows are linked only
+inside a trajectory (split where ``"is_init"`` is set, where ``("collector", "traj_ids")`` changes or
+after a ``("next", "done" | "truncated")`` flag); a flat batch that marks none of them is refused when the
+regularizers would link its rows.
 
 Examples:
     >>> import torch
@@ -76,7 +79,7 @@ from torchrl.objectives import LossModule
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.belief import BeliefUpdater
-from torchrl_statebelief.modules.common import as_features
+from torchrl_statebelief.modules.common import as_features, sequence_starts
 from torchrl_statebelief.modules.wae_mdp import LipschitzCritic
 from torchrl_statebelief.objectives._common import require
 from torchrl_statebelief.objectives.wae_mdp import critic_terms, gradient_penalty
@@ -385,7 +388,13 @@ class BeliefLoss(LossModule):
         out = self._belief_terms(kl, log_q, normalizer, next_sub_belief)
         if self._regularized:
             current = self._current_sub_belief(
-                td, sub_belief, next_sub_belief, steps, initial_rows, first_sub_belief
+                td,
+                sub_belief,
+                next_sub_belief,
+                steps,
+                initial_rows,
+                first_sub_belief,
+                flat=tensordict.batch_dims == 1,
             )
             out.update(self._regularizer_terms(td, name, current, action, observation, next_observation))
         return TensorDict(out, batch_size=[])
@@ -441,8 +450,14 @@ class BeliefLoss(LossModule):
         steps: int,
         initial_rows: Tensor | None,
         first_sub_belief: Tensor | None,
+        *,
+        flat: bool = False,
     ) -> Tensor:
-        """β_t with a gradient where it can be had: from the previous step's update, or from the reset."""
+        """β_t with a gradient where it can be had: from the previous step's update, or from the reset.
+
+        ``flat``: ``td`` is the caller's flat batch, whose rows are linked only inside a trajectory
+        (:func:`~torchrl_statebelief.modules.common.sequence_starts`; refused when it marks none).
+        """
         n = sub_belief.shape[0]
         current = sub_belief
         stored_next = td.get(keys.next_key(self.tensor_keys.sub_belief), None)
@@ -452,6 +467,8 @@ class BeliefLoss(LossModule):
             linked[1:] = (time_index[1:] > 0) & (stored_next[:-1].detach() == sub_belief[1:]).all(-1)
             if initial_rows is not None:
                 linked &= ~initial_rows
+            if flat:  # a flat batch links a row to the previous one only inside a trajectory
+                linked &= ~sequence_starts(td, type(self).__name__, is_init_key=self.tensor_keys.is_init)
             shifted = torch.cat([sub_belief[:1], next_sub_belief[:-1]], 0)
             current = torch.where(linked[:, None], shifted, current)
         if first_sub_belief is not None:

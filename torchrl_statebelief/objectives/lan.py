@@ -16,7 +16,13 @@ When every ``"next"`` step equals the following root step (episode replay, Torch
 ``trajs_per_batch`` collectors), one pass over the ``T + 1`` observations gives the values at ``t``
 and ``t + 1``; otherwise (rows holding several episodes, ``"is_init"`` restarting the GRU) the
 sequence pass is followed by one step from each hidden state on the ``"next"`` entries. Both give
-the same loss. A batch without a time dimension also works for feed-forward networks.
+the same loss. A flat ``[B*T]`` batch (TorchRL's ``SliceSampler``) gives the loss of the same data as
+``[B, T]``: the recurrent networks split it into trajectories where ``"is_init"`` is set, where
+``("collector", "traj_ids")`` changes or after a ``("next", "done" | "truncated")`` flag, and refuse a flat
+batch that marks none of them (see :func:`~torchrl_statebelief.modules.common.sequence_starts`); the loss
+also splits where a ``"next"`` step differs from the following root step
+(:func:`~torchrl_statebelief.objectives._common.split_flat_batch`). Feed-forward networks take any flat
+batch.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from torchrl_statebelief.objectives._common import (
     next_step,
     per_step,
     require,
+    split_flat_batch,
     split_time,
     valid_mask,
 )
@@ -263,6 +270,7 @@ class LANLoss(EpisodeTDLoss):
         batch_ndim = tensordict.batch_dims
         mask = valid_mask(tensordict, k.mask, tensordict.batch_size)
 
+        tensordict = split_flat_batch(tensordict, self._network_in_keys())
         extended = extended_sequence(tensordict, self._network_in_keys())
         if extended is not None:  # one pass over T + 1 steps gives t and t + 1
             values = self._values_from_extended(tensordict, extended, mask)

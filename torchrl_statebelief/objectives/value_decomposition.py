@@ -11,6 +11,9 @@
   state): ``y = r + γ (1 − terminated) Q_tot,target(s', Q_i,target(τ'_i, a*_i))`` with ``a*_i`` the online
   legal argmax, the squared error averaged over valid steps.
 
+Batch layouts as in :class:`~torchrl_statebelief.objectives.lan.LANLoss`: ``[B, T]`` rows, or flat ``[B*T]``
+batches that mark their trajectory boundaries (``"is_init"``, ``("collector", "traj_ids")`` or done flags).
+
 TorchRL's own ``QMixerLoss`` has neither double-Q nor a padding mask
 ([TorchRL: torchrl/objectives/multiagent/qmixer.py]), hence this loss.
 """
@@ -38,6 +41,7 @@ from torchrl_statebelief.objectives._common import (
     next_step,
     per_step,
     require,
+    split_flat_batch,
     split_time,
     valid_mask,
 )
@@ -231,6 +235,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         in_keys = list(net.in_keys) + ([k.action_mask] if k.action_mask is not None else [])
         if self.has_mixer:
             in_keys += [key for key in self.mixer_network.in_keys if key != k.local_value]
+        tensordict = split_flat_batch(tensordict, in_keys)
         extended = extended_sequence(tensordict, in_keys)
         if extended is not None:  # one pass over T + 1 steps gives t and t + 1
             time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
