@@ -62,7 +62,7 @@ def save_checkpoint(path: str | os.PathLike[str], /, **state: Any) -> Path:
     payload = {
         "format_version": _FORMAT_VERSION,
         _STATE_ENTRY: {name: _capture(value) for name, value in state.items()},
-        _RNG_ENTRY: _global_rng_state(),
+        _RNG_ENTRY: global_rng_state(),
     }
     tmp_path = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
@@ -99,6 +99,8 @@ def load_checkpoint(
         **targets: objects to restore in place, by the name they were saved under:
             ``load_state_dict`` is called on stateful objects, ``set_state`` on
             ``torch.Generator`` and the state is assigned for ``numpy.random.Generator``.
+            A target with a true ``optional_in_checkpoint`` attribute may be missing from the
+            file (one written before it was saved): it is left as it is.
 
     Returns:
         Every saved entry by name (state dicts for stateful objects, values otherwise).
@@ -113,13 +115,19 @@ def load_checkpoint(
         raise FileNotFoundError(f"No checkpoint at {str(path)!r}.")
     payload = _read(path, allow_pickle=allow_pickle)
     saved = payload[_STATE_ENTRY]
-    missing = sorted(set(targets) - set(saved))
+    missing = sorted(
+        name
+        for name in set(targets) - set(saved)
+        if not getattr(targets[name], "optional_in_checkpoint", False)
+    )
     if missing:
         raise CheckpointError(f"Checkpoint {str(path)!r} has no entry {missing}; it holds {sorted(saved)}.")
     for name, target in targets.items():
+        if name not in saved:
+            continue
         _restore(target, saved[name], name=name, path=path)
     if restore_rng:
-        _set_global_rng_state(payload[_RNG_ENTRY])
+        set_global_rng_state(payload[_RNG_ENTRY])
     return dict(saved)
 
 
@@ -170,7 +178,7 @@ def _restore(target: Any, saved: Any, *, name: str, path: Path) -> None:
         )
 
 
-def _global_rng_state() -> dict[str, Any]:
+def global_rng_state() -> dict[str, Any]:
     algorithm, keys, position, has_gauss, cached_gaussian = np.random.get_state()
     state: dict[str, Any] = {
         "python": random.getstate(),
@@ -188,7 +196,7 @@ def _global_rng_state() -> dict[str, Any]:
     return state
 
 
-def _set_global_rng_state(state: Mapping[str, Any]) -> None:
+def set_global_rng_state(state: Mapping[str, Any]) -> None:
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
     numpy_state = state["numpy"]

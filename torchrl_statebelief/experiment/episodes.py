@@ -262,6 +262,26 @@ class EpisodeAssembler:
         """Drops the unfinished episodes (e.g. after the envs were reset outside the collector)."""
         self._partial = [[] for _ in range(self.num_envs)]
 
+    def state_dict(self) -> dict[str, Any]:
+        """The steps of the episodes still running, per env (a checkpoint resumes them mid-episode)."""
+        partial = {}
+        for env, parts in enumerate(self._partial):
+            if parts:
+                steps = torch.cat(parts)
+                partial[str(env)] = {"steps": steps.to_dict(), "length": steps.shape[0]}
+        return {"num_envs": self.num_envs, "partial": partial}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict` (from an assembler of the same ``num_envs``)."""
+        if state_dict["num_envs"] != self.num_envs:
+            raise ValueError(
+                f"EpisodeAssembler.load_state_dict: saved for num_envs={state_dict['num_envs']}, "
+                f"this assembler has num_envs={self.num_envs}."
+            )
+        self.reset()
+        for env, saved in state_dict["partial"].items():
+            self._partial[int(env)] = [TensorDict(saved["steps"], batch_size=[saved["length"]])]
+
     def extend(self, batch: TensorDictBase) -> TensorDict | None:
         """Adds a collector batch; returns the episodes it completed, stacked ``[K, max_steps + 1]``.
 

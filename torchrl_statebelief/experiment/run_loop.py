@@ -47,8 +47,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDict
 
-from torchrl_statebelief.experiment.checkpoint import save_checkpoint
+from torchrl_statebelief.experiment.checkpoint import global_rng_state, save_checkpoint, set_global_rng_state
 from torchrl_statebelief.experiment.config import CHECKPOINT_FILENAME
 from torchrl_statebelief.experiment.loggers import read_scalars
 from torchrl_statebelief.experiment.plots import plot_learning_curves
@@ -58,12 +59,14 @@ from torchrl_statebelief.experiment.run_summary import write_run_summary
 
 __all__ = [
     "CRASH_EXIT_CODE",
+    "InFlight",
     "PREEMPTION_SIGNALS",
     "RunLoop",
     "RunSchedule",
     "RunStart",
     "ScalarMeans",
     "finish_preempted_run",
+    "saves_episodes",
     "finish_run",
     "initial_counters",
     "plot_run_curves",
@@ -207,6 +210,87 @@ def restart_seed(seed: int, counters: Mapping[str, Any]) -> int:
     The episodes in flight at a checkpoint are not saved: a resumed run's envs start afresh.
     """
     return int(seed) + _RESTART_SEED_STRIDE * int(counters["starts"])
+
+
+class InFlight:
+    """The collection in flight at a checkpoint, so that a resumed run continues it step for step.
+
+    It holds the collector's carrier (the next step's input: observations, hidden states, previous
+    actions, ``is_init``), the collector's counters and trajectory ids, the base env's state (its
+    ``state_dict()``: the battles themselves, for an env that saves them, e.g. ``MicroBattleEnv``) and
+    the episodes an assembler is still putting together. Give it to the checkpoint like any target;
+    after a resume, build the collector and call :meth:`attach`, which applies the loaded state.
+    :meth:`attach` also puts back the global RNG streams as they were at the checkpoint (building a
+    collector draws from them). A checkpoint written before this state existed resumes as before
+    (``optional_in_checkpoint``): :meth:`attach` then returns ``False`` and the envs start afresh.
+
+    Args:
+        assembler: an :class:`~torchrl_statebelief.experiment.episodes.EpisodeAssembler` fed by the
+            collector, or ``None``.
+    """
+
+    optional_in_checkpoint = True
+
+    def __init__(self, assembler: Any | None = None) -> None:
+        self.assembler = assembler
+        self.collector: Any | None = None
+        self._loaded: dict[str, Any] | None = None
+
+    @property
+    def pending(self) -> bool:
+        """Whether a loaded state waits for :meth:`attach`."""
+        return self._loaded is not None
+
+    def state_dict(self) -> dict[str, Any]:
+        """The collection in flight; empty when the base env cannot save its episodes (they then restart)."""
+        if self.collector is None:
+            raise RuntimeError(
+                "InFlight.state_dict(): attach the collector first (InFlight.attach(collector))."
+            )
+        if not saves_episodes(_base_env(self.collector.env)):
+            return {}
+        carrier = self.collector._carrier  # TorchRL's persistent step input (no public accessor)
+        return {
+            "carrier": carrier.to_dict(),
+            "carrier_batch_size": list(carrier.batch_size),
+            "collector": self.collector.state_dict(),
+            "env": _base_env(self.collector.env).state_dict(),
+            "assembler": None if self.assembler is None else self.assembler.state_dict(),
+            "rng": global_rng_state(),
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Keeps the state until :meth:`attach` gives it a collector."""
+        self._loaded = state_dict or None
+
+    def attach(self, collector: Any) -> bool:
+        """Follows ``collector`` from now on and applies a loaded state to it; returns whether it did."""
+        self.collector = collector
+        state, self._loaded = self._loaded, None
+        if state is None:
+            return False
+        _base_env(collector.env).load_state_dict(state["env"])
+        collector.load_state_dict(state["collector"])
+        traj_pool = state["collector"].get("traj_pool")
+        if traj_pool is not None:  # the trajectory ids go on where they were (not in load_state_dict)
+            collector._traj_pool.load_state_dict(traj_pool)
+        saved = TensorDict(state["carrier"], batch_size=state["carrier_batch_size"])
+        collector._carrier.update(saved.to(collector._carrier.device))
+        if self.assembler is not None and state["assembler"] is not None:
+            self.assembler.load_state_dict(state["assembler"])
+        set_global_rng_state(state["rng"])  # building the collector drew from the global streams
+        return True
+
+
+def saves_episodes(env: Any) -> bool:
+    """Whether ``env``'s ``state_dict()`` holds its episodes in flight (it defines ``get_extra_state``)."""
+    return type(env).get_extra_state is not torch.nn.Module.get_extra_state
+
+
+def _base_env(env: Any) -> Any:
+    while hasattr(env, "base_env"):
+        env = env.base_env
+    return env
 
 
 @dataclass(frozen=True)
@@ -366,10 +450,10 @@ class RunLoop:
                     stopped_early = True
                     break
                 body_end = time.perf_counter()
-        self._shutdown_collector()
         if self.preempted_by is None:
             self.evaluate()
-        self.checkpoint()
+        self.checkpoint()  # before the shutdown: the checkpoint may hold the collection in flight
+        self._shutdown_collector()
         return stopped_early
 
     def _after_batch(self, bar: Any) -> None:

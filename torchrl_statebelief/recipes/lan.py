@@ -19,9 +19,12 @@ updates; greedy evaluation on ``eval.episodes`` episodes every ``eval.every`` fr
 ``eval/*`` and ``time/*`` (elapsed seconds, frames/s, and ``time/collect_ms``, the collection time per batch,
 which the shared :class:`~torchrl_statebelief.experiment.run_loop.RunLoop` measures for every recipe).
 
-Resuming restores the networks, targets, optimizer, replay buffer, ε, counters, logger and RNGs;
-the episodes that were running when the checkpoint was written are dropped and the battles start
-afresh (a collector's in-flight env state is not checkpointed). A run ends with ``summary.json``
+Resuming restores the networks, targets (and the target-copy counter), optimizer, replay buffer, ε,
+counters, logger and RNGs, and on MicroBattle the collection in flight
+(:class:`~torchrl_statebelief.experiment.run_loop.InFlight`: the battles, hidden states, the episodes
+being assembled) and the evaluation env: a run killed anywhere and resumed from its last checkpoint
+ends with the parameters of an uninterrupted run. Envs that cannot save their episodes (Checkers)
+restart theirs on a resume. A run ends with ``summary.json``
 (what the last line prints); a resume whose frame budget or time limit is already spent returns
 that summary and changes nothing. A resume takes the overrides the run was started with: one that
 would change any setting but the budget, time limit, threads, device, logging or checkpoint
@@ -55,6 +58,7 @@ from torchrl_statebelief.experiment.episodes import (
 )
 from torchrl_statebelief.experiment.evaluation import evaluate_greedy
 from torchrl_statebelief.experiment.run_loop import (
+    InFlight,
     RunLoop,
     RunSchedule,
     ScalarMeans,
@@ -212,9 +216,49 @@ class LANParts:
     optim: torch.optim.Optimizer
     target_updater: HardUpdate
 
+    in_flight: InFlight
+
     def checkpoint_state(self) -> dict[str, Any]:
         """What a checkpoint holds beside the counters and the logger."""
-        return {"loss": self.loss, "optim": self.optim, "buffer": self.buffer, "egreedy": self.egreedy}
+        return {
+            "loss": self.loss,
+            "optim": self.optim,
+            "buffer": self.buffer,
+            "egreedy": self.egreedy,
+            "in_flight": self.in_flight,
+            "target_updater": _UpdaterCounter(self.target_updater),
+            "eval_env": _EnvState(self.eval_env),
+        }
+
+
+class _UpdaterCounter:
+    """The step counter of TorchRL's ``HardUpdate`` (not in its state): when the next target copy is due."""
+
+    optional_in_checkpoint = True  # checkpoints before it: the count restarts
+
+    def __init__(self, updater: HardUpdate) -> None:
+        self.updater = updater
+
+    def state_dict(self) -> dict[str, int]:
+        return {"counter": int(self.updater.counter)}
+
+    def load_state_dict(self, state_dict: dict[str, int]) -> None:
+        self.updater.counter = int(state_dict["counter"])
+
+
+class _EnvState:
+    """The evaluation env's episodes and generators (so that evaluations after a resume are the same)."""
+
+    optional_in_checkpoint = True
+
+    def __init__(self, env: TransformedEnv) -> None:
+        self.env = env
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.env.base_env.state_dict()
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.env.base_env.load_state_dict(state_dict)
 
 
 def build(cfg: DictConfig) -> LANParts:
@@ -241,6 +285,7 @@ def build(cfg: DictConfig) -> LANParts:
     layout = EpisodeLayout.from_env(
         env, max_steps=info.episode_limit, exclude=[AGENT_HIDDEN, keys.LEGACY_BATTLE_WON]
     )
+    assembler = EpisodeAssembler(layout, num_envs=int(cfg.env.num_envs))
     return LANParts(
         info=info,
         agent=agent,
@@ -249,10 +294,11 @@ def build(cfg: DictConfig) -> LANParts:
         eval_env=eval_env,
         policy=policy,
         egreedy=egreedy,
-        assembler=EpisodeAssembler(layout, num_envs=int(cfg.env.num_envs)),
+        assembler=assembler,
         buffer=EpisodeReplayBuffer(layout, int(cfg.buffer.capacity), batch_size=int(cfg.buffer.batch_size)),
         optim=torch.optim.Adam(loss.parameters(), lr=float(cfg.optim.lr)),
         target_updater=HardUpdate(loss, value_network_update_interval=int(cfg.optim.target_update_interval)),
+        in_flight=InFlight(assembler),
     )
 
 
@@ -357,13 +403,14 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     if start.spent is not None:
         return start.spent
     run_dir = start.run_dir
-    if start.resumed:
+    if start.resumed and not parts.in_flight.pending:  # a checkpoint without the battles: they restart
         base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=restart_seed(cfg.seed, counters))
         parts.env = transformed(base, parts.agent)
     logger = make_logger(cfg, log_dir=run_dir, state=start.logger_state)
     collector = Collector(
         parts.env, parts.policy, frames_per_batch=int(cfg.collector.frames_per_batch), total_frames=-1
     )
+    parts.in_flight.attach(collector)
     desc = f"{cfg.algorithm} {cfg.env.name}" + (f" {cfg.env.map}" if cfg.env.name == "microbattle" else "")
     loop = RunLoop(
         collector,

@@ -78,6 +78,7 @@ def random_legal_actions(mask: torch.Tensor, generator: torch.Generator | None =
 
 
 _LEGACY_WARNED = False
+_GENERATORS = ("_generator", "_action_generator", "_ai_generator")
 
 
 def _warn_legacy_battle_won() -> None:
@@ -170,6 +171,43 @@ class MicroBattleEnv(EnvBase):
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self.set_seed(seed)
+
+    # ------------------------------------------------------------------ snapshots
+    def get_extra_state(self) -> dict[str, dict[str, torch.Tensor]]:
+        """The battles in flight: every unit's state, the observations and the random generators.
+
+        ``env.state_dict()`` holds it (``nn.Module``'s extra state), so a checkpoint of a collector's env
+        resumes its battles mid-episode, step for step, with ``env.load_state_dict(...)``.
+        """
+        return {
+            "sim": {
+                name: value.clone()
+                for name, value in vars(self._sim).items()
+                if isinstance(value, torch.Tensor)
+            },
+            "observed": {"obs": self._obs.clone(), "mask": self._mask.clone(), "state": self._state.clone()},
+            "generators": {name: getattr(self, name).get_state() for name in _GENERATORS},
+        }
+
+    def set_extra_state(self, state: dict[str, dict[str, torch.Tensor]]) -> None:
+        """Restores :meth:`get_extra_state` (from an env of the same map and ``num_envs``)."""
+        for name, value in state["sim"].items():
+            current = getattr(self._sim, name, None)
+            if not isinstance(current, torch.Tensor) or current.shape != value.shape:
+                raise ValueError(
+                    f"MicroBattleEnv.load_state_dict: the saved battles do not fit this env ({name!r}: saved "
+                    f"{tuple(value.shape)}, here {None if current is None else tuple(current.shape)}); build "
+                    "the env with the map and num_envs the state was saved from."
+                )
+            setattr(self._sim, name, value.clone().to(current.device))
+        observed = state["observed"]
+        self._obs, self._mask, self._state = (
+            observed["obs"].clone(),
+            observed["mask"].clone(),
+            observed["state"].clone(),
+        )
+        for name in _GENERATORS:
+            getattr(self, name).set_state(state["generators"][name])
 
     # ------------------------------------------------------------------ properties
     @property
