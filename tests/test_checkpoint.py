@@ -137,3 +137,26 @@ def test_pickled_objects_need_allow_pickle(tmp_path):
     with pytest.raises(CheckpointError, match="allow_pickle=True"):
         load_checkpoint(tmp_path / "ckpt.pt")
     assert load_checkpoint(tmp_path / "ckpt.pt", allow_pickle=True)["extra"].value == 5
+
+
+def test_optional_targets_may_be_missing_from_older_checkpoints(tmp_path):
+    class Optional:
+        optional_in_checkpoint = True
+        loaded = None
+
+        def state_dict(self):
+            return {"x": 1}
+
+        def load_state_dict(self, state):
+            self.loaded = state
+
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, net=torch.nn.Linear(2, 1))
+    late = Optional()
+    load_checkpoint(path, net=torch.nn.Linear(2, 1), late=late)  # written before "late" existed
+    assert late.loaded is None
+    with pytest.raises(CheckpointError, match="no entry"):
+        load_checkpoint(path, net=torch.nn.Linear(2, 1), other=torch.nn.Linear(2, 1))
+    save_checkpoint(path, net=torch.nn.Linear(2, 1), late=Optional())
+    load_checkpoint(path, net=torch.nn.Linear(2, 1), late=late)
+    assert late.loaded == {"x": 1}

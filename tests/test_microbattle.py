@@ -712,3 +712,38 @@ def test_the_battle_flag_sits_under_info_as_in_torchrl_and_the_root_key_is_depre
     assert rollout["next", "info", "battle_won"].dtype == torch.bool
     assert torch.equal(rollout["next", keys.BATTLE_WON], rollout["next", keys.LEGACY_BATTLE_WON])
     assert keys.BATTLE_WON in env.full_observation_spec.keys(True, True)
+
+
+def test_state_dict_holds_the_battles_in_flight_and_resumes_them_step_for_step():
+    import io
+
+    def legal_actions(td, generator):
+        mask = td[keys.AGENT_ACTION_MASK].float()
+        flat = torch.multinomial(mask.reshape(-1, mask.shape[-1]), 1, generator=generator)
+        return flat.reshape(mask.shape[:-1])
+
+    env = MicroBattleEnv("3s5z", num_envs=3, seed=0)
+    td, generator = env.reset(), torch.Generator().manual_seed(1)
+    for _ in range(7):  # mid-battle
+        td["agents", "action"] = legal_actions(td, generator)
+        td = env.step_and_maybe_reset(td)[1]
+    file = io.BytesIO()
+    torch.save(env.state_dict(), file)
+    file.seek(0)
+    saved, actions_state, start = torch.load(file, weights_only=True), generator.get_state(), td.clone()
+    states = []
+    for _ in range(30):  # through resets: finished battles restart
+        td["agents", "action"] = legal_actions(td, generator)
+        out, td = env.step_and_maybe_reset(td)
+        states.append(out["next", "state"])
+    other = MicroBattleEnv("3s5z", num_envs=3, seed=123)
+    other.reset()
+    other.load_state_dict(saved)
+    generator.set_state(actions_state)
+    td = start
+    for expected in states:
+        td["agents", "action"] = legal_actions(td, generator)
+        out, td = other.step_and_maybe_reset(td)
+        assert torch.equal(out["next", "state"], expected)
+    with pytest.raises(ValueError, match="num_envs the state was saved from"):
+        MicroBattleEnv("3s5z", num_envs=2, seed=0).load_state_dict(saved)
