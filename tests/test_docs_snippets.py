@@ -9,7 +9,7 @@ from conftest import REPO_ROOT
 
 # Pages whose snippets are run by the method tests (test_lan_trainer, test_wbu_trainer, test_state_request,
 # test_microbattle / test_spread / test_belief*, test_repository for the README).
-RUN_ELSEWHERE = {"lan.md", "wbu.md", "state_requests.md", "envs.md"}
+RUN_ELSEWHERE = {"lan.md", "wbu.md", "state_requests.md", "envs.md", "torchrl_integration.md"}
 PAGES = sorted(
     path.name
     for path in (REPO_ROOT / "docs").glob("*.md")

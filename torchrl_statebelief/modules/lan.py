@@ -267,6 +267,10 @@ class LocalAdvantageNetwork(TensorDictSequential):
         (torch.Size([2, 3, 4]), torch.Size([2, 3, 64]))
     """
 
+    # torchrl.modules.utils.get_primers_from_module takes this network's primer (hidden state and previous
+    # action) without descending into the GRU, whose primer it already holds
+    _owns_tensordict_primers = True
+
     def __init__(
         self,
         observation_size: int,

@@ -1,5 +1,6 @@
 """TorchRL env transforms: buy the privileged state (``StateRequest``), track the exact belief
-(``ExactBelief``), carry WBU's learned sub-belief through rollouts (``BeliefTransform``).
+(``ExactBelief``), carry WBU's learned sub-belief through rollouts (``BeliefTransform``), write the agents'
+previous action for stock TorchRL policies (``PreviousAction``).
 
 Examples:
     >>> import torch
@@ -19,6 +20,7 @@ Examples:
 
 from torchrl_statebelief.transforms.belief_transform import BeliefTransform
 from torchrl_statebelief.transforms.exact_belief import ExactBelief
+from torchrl_statebelief.transforms.previous_action import PreviousAction
 from torchrl_statebelief.transforms.state_request import StateRequest
 
-__all__ = ["BeliefTransform", "ExactBelief", "StateRequest"]
+__all__ = ["BeliefTransform", "ExactBelief", "PreviousAction", "StateRequest"]
