@@ -1,6 +1,11 @@
 from __future__ import annotations
 
+import os
 import random
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -160,3 +165,42 @@ def test_optional_targets_may_be_missing_from_older_checkpoints(tmp_path):
     save_checkpoint(path, net=torch.nn.Linear(2, 1), late=Optional())
     load_checkpoint(path, net=torch.nn.Linear(2, 1), late=late)
     assert late.loaded == {"x": 1}
+
+
+def test_a_full_disk_during_the_write_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    import errno
+
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, frames=1)
+
+    def full_disk(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        save_checkpoint(path, frames=2)
+    monkeypatch.undo()
+    assert load_checkpoint(path)["frames"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]  # no temporary left
+
+
+def test_a_writer_killed_mid_write_never_replaces_the_last_good_checkpoint(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, frames=0, blob=torch.zeros(1))
+    writer = (
+        "import sys, torch\n"
+        "from torchrl_statebelief.experiment import save_checkpoint\n"
+        "blob = torch.randn(8_000_000)\n"
+        "print('writing', flush=True)\n"
+        "for frames in range(1, 10_000):\n"
+        f"    save_checkpoint({str(path)!r}, frames=frames, blob=blob)\n"
+    )
+    job = subprocess.Popen([sys.executable, "-c", writer], stdout=subprocess.PIPE, text=True)
+    assert job.stdout.readline().strip() == "writing"
+    time.sleep(1.0)
+    job.send_signal(signal.SIGKILL)
+    job.wait(timeout=30)
+    saved = load_checkpoint(path)  # a whole checkpoint: the first one or a later complete one
+    assert saved["frames"] == 0 or saved["blob"].numel() == 8_000_000
+    save_checkpoint(path, frames=-1)  # the next write clears what the killed writer left behind
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt"]

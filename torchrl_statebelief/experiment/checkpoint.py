@@ -64,6 +64,7 @@ def save_checkpoint(path: str | os.PathLike[str], /, **state: Any) -> Path:
         _STATE_ENTRY: {name: _capture(value) for name, value in state.items()},
         _RNG_ENTRY: global_rng_state(),
     }
+    _remove_stale_temporaries(path)
     tmp_path = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         with open(tmp_path, "wb") as file:
@@ -212,6 +213,20 @@ def set_global_rng_state(state: Mapping[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Deletes the half-written temporaries of ``path`` left by processes that were killed while writing."""
+    for temporary in path.parent.glob(f".{path.name}.tmp-*"):
+        pid = temporary.name.rsplit("-", 1)[-1]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:  # the writer is gone: its file was never completed
+            temporary.unlink(missing_ok=True)
+        except OSError:  # alive, or not ours to probe: leave it
+            continue
 
 
 def _fsync_directory(directory: Path) -> None:
