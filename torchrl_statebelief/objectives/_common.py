@@ -26,7 +26,13 @@ from torchrl_statebelief.modules.common import TRAJ_IDS, sequence_starts
 __all__ = [
     "EpisodeTDLoss",
     "check_action_space",
+    "check_actions",
+    "check_batch_layout",
+    "check_finite",
+    "check_index_actions",
+    "check_legal_actions",
     "check_loss_function",
+    "check_step_entry",
     "chosen_values",
     "extended_sequence",
     "masked_argmax",
@@ -58,8 +64,14 @@ def check_loss_function(loss_function: str) -> str:
     return loss_function
 
 
-def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> torch.Tensor:
+def require(
+    tensordict: TensorDictBase, key: NestedKey, owner: str, field: str | None = None, *, hint: str = ""
+) -> torch.Tensor:
     """``tensordict[key]``, or a ``KeyError`` that names the key, the loss and the keys present.
+
+    ``field``: the ``set_keys`` name the key is configured by; the message then says
+    ``set_keys(field=...)``, and for the optional ``action_mask`` / ``mask`` also ``set_keys(field=None)``;
+    ``hint`` is appended (another way to fix it).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -72,11 +84,167 @@ def require(tensordict: TensorDictBase, key: NestedKey, owner: str) -> torch.Ten
     value = tensordict.get(key, None)
     if value is None:
         present = ", ".join(sorted(str(k) for k in tensordict.keys(True, True)))
+        if field is None:
+            fix = f"Rename it with {owner}.set_keys(...)."
+        else:
+            fix = f"Pass the entry, or point the loss at yours with {owner}.set_keys({field}=<your key>)."
+            if field in EpisodeTDLoss.OPTIONAL_KEYS:
+                fix += f" Data without one: {owner}.set_keys({field}=None)."
+        if hint:
+            fix += f" {hint}"
         raise KeyError(
-            f"{owner}: the input tensordict has no entry {key!r} (present: {present or 'none'}). "
-            f"Rename it with {owner}.set_keys(...)."
+            f"{owner}: the input tensordict has no entry {key!r} (present: {present or 'none'}). {fix}"
         )
     return value
+
+
+def _first_index(flags: torch.Tensor) -> list[int]:
+    return [int(i) for i in flags.nonzero()[0]]
+
+
+def check_batch_layout(tensordict: TensorDictBase, owner: str) -> None:
+    """A ``ValueError`` for a batch without batch dimensions (the TD losses need ``[*B, T]`` or ``[B*T]``)."""
+    if tensordict.batch_dims == 0:
+        raise ValueError(
+            f"{owner}: the input tensordict has no batch dimension (batch_size=[]). Pass a [B, T] batch of "
+            "sequences (time the last batch dimension), or a flat [B*T] batch that marks where its "
+            "trajectories start ('is_init', ('collector', 'traj_ids') or ('next', 'done') flags); one "
+            "sequence of T steps is td.unsqueeze(0) of a [T] batch."
+        )
+
+
+def check_finite(value: torch.Tensor, key: NestedKey, owner: str) -> None:
+    """A ``ValueError`` naming ``key`` and the first non-finite entry when ``value`` holds NaN or ±inf.
+
+    Examples:
+        >>> try:
+        ...     check_finite(torch.tensor([[1.0], [float("nan")]]), ("next", "reward"), "MyLoss")
+        ... except ValueError as err:
+        ...     print(str(err).split(";")[0])
+        MyLoss: ('next', 'reward') holds non-finite values (first at index [1, 0]: nan)
+    """
+    if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+        bad = ~torch.isfinite(value)
+        index = _first_index(bad)
+        raise ValueError(
+            f"{owner}: {key!r} holds non-finite values "
+            f"(first at index {index}: {value[tuple(index)].item()}); "
+            f"{int(bad.sum())} entries in all. The loss and every gradient would be NaN: fix or drop those "
+            "steps before the loss (padded steps too must hold finite values, e.g. zeros)."
+        )
+
+
+def check_step_entry(
+    value: torch.Tensor, key: NestedKey, owner: str, batch_shape: torch.Size, sizes: tuple[int, ...]
+) -> None:
+    """A ``ValueError`` unless the per-step ``value`` is ``[*B]`` or ``[*B, k]`` with ``k`` in ``sizes``."""
+    batch_shape = torch.Size(batch_shape)
+    shape = value.shape
+    ok = shape == batch_shape or (
+        len(shape) == len(batch_shape) + 1 and shape[:-1] == batch_shape and shape[-1] in sizes
+    )
+    if not ok:
+        layouts = " or ".join(
+            [f"{tuple(batch_shape)}", *(f"{(*batch_shape, k)}" for k in dict.fromkeys(sizes))]
+        )
+        raise ValueError(
+            f"{owner}: {key!r} has shape {tuple(shape)}; it must be {layouts} (one value per step"
+            f"{', or per agent' if len(set(sizes)) > 1 else ''}) for the batch shape {tuple(batch_shape)}."
+        )
+
+
+def check_actions(
+    action: torch.Tensor, key: NestedKey, owner: str, action_space: str, values: torch.Tensor
+) -> None:
+    """``ValueError`` unless ``action`` fits the per-agent ``values [*B, N, A]`` in ``action_space``.
+
+    Categorical actions must be integer indices ``[*B, N]`` (or ``[*B, N, 1]``) in ``[0, A)``; one-hot ones
+    ``[*B, N, A]``. A float index would be truncated silently by ``.long()``.
+    """
+    num_actions, expected = values.shape[-1], values.shape[:-1]
+    if action_space == "one_hot":
+        if action.shape != values.shape:
+            raise ValueError(
+                f"{owner}: {key!r} has shape {tuple(action.shape)}; action_space='one_hot' needs one-hot "
+                f"actions {tuple(values.shape)}. Integer indices need action_space='categorical'."
+            )
+        return
+    if action.is_floating_point() or action.dtype == torch.bool:
+        raise ValueError(
+            f"{owner}: {key!r} holds {action.dtype} values; action_space='categorical' needs integer action "
+            f"indices of shape {tuple(expected)}: cast them with .long(), or build the loss with "
+            "action_space='one_hot' for one-hot actions."
+        )
+    shape = action.shape[:-1] if action.ndim == values.ndim and action.shape[-1] == 1 else action.shape
+    if shape != expected:
+        raise ValueError(
+            f"{owner}: {key!r} has shape {tuple(action.shape)}; categorical actions must be indices of shape "
+            f"{tuple(expected)} (batch, agents), one per agent."
+        )
+    if action.numel():
+        low, high = torch.aminmax(action)
+        if int(low) < 0 or int(high) >= num_actions:
+            raise ValueError(
+                f"{owner}: {key!r} holds indices outside [0, {num_actions}) "
+                f"(min {int(low)}, max {int(high)}); the networks give {num_actions} actions per agent: "
+                "check the env's action spec and n_actions."
+            )
+
+
+def check_index_actions(
+    action: torch.Tensor, key: NestedKey, owner: str, batch_shape: torch.Size, num_actions: int
+) -> None:
+    """``ValueError`` for float actions that are not one-hot ``[*B, A]`` (indices stored as floats)."""
+    batch_shape = torch.Size(batch_shape)
+    if action.is_floating_point() and action.shape in (batch_shape, (*batch_shape, 1)):
+        raise ValueError(
+            f"{owner}: {key!r} holds {action.dtype} values of shape {tuple(action.shape)}; actions must be "
+            f"integer indices {tuple(batch_shape)} (cast them with .long()) or one-hot vectors "
+            f"{(*batch_shape, num_actions)}."
+        )
+    if not action.is_floating_point() and action.dtype != torch.bool and action.numel():
+        low, high = torch.aminmax(action)
+        if int(low) < 0 or int(high) >= num_actions:
+            raise ValueError(
+                f"{owner}: {key!r} holds indices outside [0, {num_actions}) "
+                f"(min {int(low)}, max {int(high)}); the model has {num_actions} actions: check the env's "
+                "action spec and num_actions."
+            )
+
+
+def check_legal_actions(
+    legal: torch.Tensor,
+    key: NestedKey,
+    owner: str,
+    terminated: torch.Tensor,
+    valid: torch.Tensor | None,
+) -> None:
+    """``ValueError`` when an agent has no legal action ``legal [*B, N, A]`` at a valid, non-terminal step.
+
+    The target's argmax over no legal action would silently pick action 0. Terminal steps are exempt (their
+    target does not bootstrap), so are padded ones (``valid`` false), and so is a step where no agent has a
+    legal action (what episode replay's zero padding looks like, marked or not), unless every step of the
+    batch is like that (then the action mask itself is wrong). An agent without a legal action beside one
+    with some is refused.
+    """
+    empty = ~legal.to(torch.bool).any(-1)  # [*B, N]
+    live = ~per_step(terminated, legal.ndim - 2).to(torch.bool).expand_as(empty)
+    if valid is not None:
+        live = live & valid.reshape(*valid.shape, 1)
+    empty &= live
+    if bool(empty.any()):
+        nobody = (~legal.to(torch.bool).any(-1)).all(-1, keepdim=True)  # [*B, 1]: a padding-like step
+        if not bool((nobody | ~live).all()):
+            empty &= ~nobody
+    if bool(empty.any()):
+        index = _first_index(empty)
+        raise ValueError(
+            f"{owner}: {key!r} allows no action at batch index {index[:-1]} for agent {index[-1]} "
+            f"({int(empty.sum())} such agent-steps), at a valid step that is not terminal: the target's "
+            "argmax needs a legal action. Give dead or finished agents a no-op action (as MicroBattleEnv "
+            "does), mark the step invalid with the padding mask, or set_keys(action_mask=None) when every "
+            "action is legal."
+        )
 
 
 def chosen_values(values: torch.Tensor, action: torch.Tensor, action_space: str) -> torch.Tensor:
@@ -115,7 +283,9 @@ def valid_mask(
         mask = mask.squeeze(-1)
     if mask.shape != batch_shape:
         raise ValueError(
-            f"The mask {key!r} has shape {tuple(mask.shape)}; expected the batch shape {tuple(batch_shape)}."
+            f"The padding mask {key!r} has shape {tuple(mask.shape)}; it must have the batch shape "
+            f"{tuple(batch_shape)} (or with a trailing 1): one flag per step, True where the step is real. "
+            "set_keys(mask=None) reads no mask (every step valid)."
         )
     return mask.to(torch.bool)
 

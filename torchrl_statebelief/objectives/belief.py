@@ -81,8 +81,8 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.modules.belief import BeliefUpdater
 from torchrl_statebelief.modules.common import as_features, sequence_starts
 from torchrl_statebelief.modules.wae_mdp import LipschitzCritic
-from torchrl_statebelief.objectives._common import require
-from torchrl_statebelief.objectives.wae_mdp import critic_terms, gradient_penalty
+from torchrl_statebelief.objectives._common import check_index_actions, require
+from torchrl_statebelief.objectives.wae_mdp import _INIT_HINT, critic_terms, gradient_penalty
 
 __all__ = ["BeliefLoss"]
 
@@ -344,7 +344,10 @@ class BeliefLoss(LossModule):
         td = td.reshape(-1)
         n = td.batch_size[0]
         if n == 0:
-            raise ValueError(f"{name} got an empty batch.")
+            raise ValueError(
+                f"{name} got an empty batch (batch_size {tuple(tensordict.batch_size)}): pass at least one "
+                "transition."
+            )
         batch = td.batch_size
         sub_belief, action, next_observation = self._step_inputs(td, tensordict, name)
 
@@ -361,10 +364,17 @@ class BeliefLoss(LossModule):
         first_sub_belief = None
         if self.initial_terms or self._regularized:
             observation = as_features(
-                require(td, k.observation, name), model.observation_dim, batch, name="observation"
+                require(td, k.observation, name, "observation"),
+                model.observation_dim,
+                batch,
+                name="observation",
             ).to(sub_belief.dtype)
         if self.initial_terms:
-            initial_rows = require(td, k.is_init, name).reshape(n, -1).any(-1)
+            initial_rows = (
+                require(td, k.is_init, name, "is_init", hint=_INIT_HINT.format(option="initial_terms"))
+                .reshape(n, -1)
+                .any(-1)
+            )
             if bool(initial_rows.any()):
                 count = int(initial_rows.sum())
                 first_sub_belief = updater.reset(observation[initial_rows], batch_shape=torch.Size([count]))
@@ -405,15 +415,18 @@ class BeliefLoss(LossModule):
         """``(sg(β_t), one-hot a_t, o_{t+1})`` of the flat batch ``td`` (of ``tensordict``), checked."""
         k, model, updater = self.tensor_keys, self.wae_mdp, self.updater
         n, batch = td.batch_size[0], td.batch_size
-        sub_belief = require(td, k.sub_belief, name).detach()
+        sub_belief = require(td, k.sub_belief, name, "sub_belief").detach()
         if sub_belief.shape != (n, updater.sub_belief_dim):
             raise ValueError(
-                f"{name}: {k.sub_belief!r} must have shape [*B, {updater.sub_belief_dim}], got "
-                f"{tuple(tensordict.get(k.sub_belief).shape)}."
+                f"{name}: {k.sub_belief!r} must have shape [*B, {updater.sub_belief_dim}] (the updater's "
+                f"sub_belief_dim), got {tuple(tensordict.get(k.sub_belief).shape)}: build the BeliefUpdater "
+                "with the size the data was collected with."
             )
-        action = model.one_hot(require(td, k.action, name), batch).to(sub_belief.dtype)
+        raw_action = require(td, k.action, name, "action")
+        check_index_actions(raw_action, k.action, name, batch, model.num_actions)
+        action = model.one_hot(raw_action, batch).to(sub_belief.dtype)
         next_observation = as_features(
-            require(td, keys.next_key(k.observation), name),
+            require(td, keys.next_key(k.observation), name, "observation"),
             model.observation_dim,
             batch,
             name="next observation",
@@ -487,9 +500,9 @@ class BeliefLoss(LossModule):
         """The reward and transition regularizers of the belief ``current`` against the encoded data."""
         k, model, updater, batch = self.tensor_keys, self.wae_mdp, self.updater, td.batch_size
         out = {}
-        state = as_features(require(td, k.state, name), model.state_dim, batch, name="state")
+        state = as_features(require(td, k.state, name, "state"), model.state_dim, batch, name="state")
         next_state = as_features(
-            require(td, keys.next_key(k.state), name), model.state_dim, batch, name="next state"
+            require(td, keys.next_key(k.state), name, "state"), model.state_dim, batch, name="next state"
         )
         with torch.no_grad():
             encoded = model.encode(state, observation, hard=False, batch_shape=batch)

@@ -41,7 +41,12 @@ from torchrl_statebelief.modules.multi_agent_gru import AGENT_HISTORY
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
     check_action_space,
+    check_actions,
+    check_batch_layout,
+    check_finite,
+    check_legal_actions,
     check_loss_function,
+    check_step_entry,
     chosen_values,
     extended_sequence,
     masked_argmax,
@@ -95,7 +100,9 @@ class LANLoss(EpisodeTDLoss):
 
     Raises:
         KeyError: an entry the loss needs is missing (the message names it).
-        ValueError: bad options or shapes.
+        ValueError: bad options or shapes, a batch without batch dimensions, float or out-of-range
+            categorical actions, non-finite rewards, or an agent with no legal next action at a valid,
+            non-terminal step (see ``tests/test_bad_inputs.py`` for every message).
 
     Examples:
         >>> import torch
@@ -264,9 +271,17 @@ class LANLoss(EpisodeTDLoss):
             ``loss_td`` and the diagnostics (see the class docstring).
         """
         name, k = type(self).__name__, self.tensor_keys
-        action = require(tensordict, k.action, name)
-        reward = require(tensordict, keys.next_key(k.reward), name)
-        terminated = require(tensordict, keys.next_key(k.terminated), name)
+        check_batch_layout(tensordict, name)
+        action = require(tensordict, k.action, name, "action")
+        reward = require(tensordict, keys.next_key(k.reward), name, "reward")
+        terminated = require(tensordict, keys.next_key(k.terminated), name, "terminated")
+        if k.action_mask is not None and keys.next_key(k.action_mask) not in tensordict.keys(True, True):
+            # read under "next"; the data has no mask at all: name the configured key
+            has_root = k.action_mask in tensordict.keys(True, True)
+            require(
+                tensordict, keys.next_key(k.action_mask) if has_root else k.action_mask, name, "action_mask"
+            )
+        check_finite(reward, keys.next_key(k.reward), name)
         batch_ndim = tensordict.batch_dims
         mask = valid_mask(tensordict, k.mask, tensordict.batch_size)
 
@@ -278,6 +293,12 @@ class LANLoss(EpisodeTDLoss):
             values = self._values_step_by_step(tensordict, mask)
         advantage, value, next_online_adv, next_target_adv, next_value, legal = values
 
+        check_actions(action, k.action, name, self.action_space, advantage)
+        n_agents = advantage.shape[-2]
+        for key, entry in ((k.reward, reward), (k.terminated, terminated)):
+            check_step_entry(entry, keys.next_key(key), name, tensordict.batch_size, (1, n_agents))
+        if legal is not None:
+            check_legal_actions(legal, keys.next_key(k.action_mask), name, terminated, mask)
         chosen = chosen_values(advantage, action, self.action_space)  # [*B, N]
         proxy = value + chosen  # Q̃_i = V + A_i(a_i)
         with torch.no_grad():

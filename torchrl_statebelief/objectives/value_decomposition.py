@@ -33,7 +33,12 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
     check_action_space,
+    check_actions,
+    check_batch_layout,
+    check_finite,
+    check_legal_actions,
     check_loss_function,
+    check_step_entry,
     chosen_values,
     extended_sequence,
     masked_argmax,
@@ -225,9 +230,17 @@ class ValueDecompositionLoss(EpisodeTDLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Computes the loss on a ``[*B, T]`` batch of sequences (or a flat batch)."""
         name, k = type(self).__name__, self.tensor_keys
-        action = require(tensordict, k.action, name)
-        reward = require(tensordict, keys.next_key(k.reward), name)
-        terminated = require(tensordict, keys.next_key(k.terminated), name)
+        check_batch_layout(tensordict, name)
+        action = require(tensordict, k.action, name, "action")
+        reward = require(tensordict, keys.next_key(k.reward), name, "reward")
+        terminated = require(tensordict, keys.next_key(k.terminated), name, "terminated")
+        if k.action_mask is not None and keys.next_key(k.action_mask) not in tensordict.keys(True, True):
+            # read under "next"; the data has no mask at all: name the configured key
+            has_root = k.action_mask in tensordict.keys(True, True)
+            require(
+                tensordict, keys.next_key(k.action_mask) if has_root else k.action_mask, name, "action_mask"
+            )
+        check_finite(reward, keys.next_key(k.reward), name)
         batch_ndim = tensordict.batch_dims
         mask = valid_mask(tensordict, k.mask, tensordict.batch_size)
         net = self.local_value_network
@@ -272,6 +285,12 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                         net(online_next)
                     next_online_q = require(online_next, k.action_value, name)
 
+        check_actions(action, k.action, name, self.action_space, q_values)
+        sizes = (1,) if self.has_mixer else (1, q_values.shape[-2])  # a mixer gives one team value
+        for key, entry in ((k.reward, reward), (k.terminated, terminated)):
+            check_step_entry(entry, keys.next_key(key), name, tensordict.batch_size, sizes)
+        if legal is not None:
+            check_legal_actions(legal, keys.next_key(k.action_mask), name, terminated, mask)
         chosen = chosen_values(q_values, action, self.action_space)  # [*B, N]
         prediction = self._mix(online, chosen, self.mixer_network_params) if self.has_mixer else chosen
         with torch.no_grad():

@@ -80,7 +80,7 @@ from torchrl.objectives import LossModule
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.common import as_features
 from torchrl_statebelief.modules.wae_mdp import WAEMDP, LipschitzCritic, call_with_detached_parameters
-from torchrl_statebelief.objectives._common import require
+from torchrl_statebelief.objectives._common import check_finite, check_index_actions, require
 
 if TYPE_CHECKING:
     from torchrl_statebelief.modules.relaxed_bernoulli import AutoregressiveRelaxedBernoulliDistribution
@@ -162,6 +162,12 @@ def _bits_used(latent: Tensor) -> Tensor:
     """
     hard = latent > 0.5
     return (hard.any(0) & ~hard.all(0)).sum().to(latent.dtype)
+
+
+_INIT_HINT = (
+    "It is InitTracker's first-step flag: collect through TransformedEnv(env, InitTracker()), or build the "
+    "loss with {option}=False."
+)
 
 
 class WAEMDPLoss(LossModule):
@@ -401,7 +407,10 @@ class WAEMDPLoss(LossModule):
         batch = td.batch_size
         n = batch[0]
         if n == 0:
-            raise ValueError(f"{name} got an empty batch.")
+            raise ValueError(
+                f"{name} got an empty batch (batch_size {tuple(tensordict.batch_size)}): pass at least one "
+                "transition."
+            )
         wae = self.wae_mdp
         state, observation, action, reward, next_state, next_observation = self._inputs(td, name)
 
@@ -463,17 +472,27 @@ class WAEMDPLoss(LossModule):
         """``(s, o, one-hot a, r, s', o')`` of a flat batch, as float features."""
         k, wae, batch = self.tensor_keys, self.wae_mdp, td.batch_size
         n = batch[0]
-        state = as_features(require(td, k.state, name), wae.state_dim, batch, name="state")
+        state = as_features(require(td, k.state, name, "state"), wae.state_dim, batch, name="state")
         observation = as_features(
-            require(td, k.observation, name), wae.observation_dim, batch, name="observation"
+            require(td, k.observation, name, "observation"), wae.observation_dim, batch, name="observation"
         )
-        action = wae.one_hot(require(td, k.action, name), batch)
-        reward = require(td, keys.next_key(k.reward), name).reshape(n).to(state.dtype)
+        raw_action = require(td, k.action, name, "action")
+        check_index_actions(raw_action, k.action, name, batch, wae.num_actions)
+        action = wae.one_hot(raw_action, batch)
+        reward_key = keys.next_key(k.reward)
+        reward = require(td, reward_key, name, "reward")
+        if reward.numel() != n:
+            raise ValueError(
+                f"{name}: {reward_key!r} has shape {tuple(reward.shape)}; it must hold one reward per "
+                f"transition, [*B] or [*B, 1] ({n} transitions in this batch)."
+            )
+        check_finite(reward, reward_key, name)
+        reward = reward.reshape(n).to(state.dtype)
         next_state = as_features(
-            require(td, keys.next_key(k.state), name), wae.state_dim, batch, name="next state"
+            require(td, keys.next_key(k.state), name, "state"), wae.state_dim, batch, name="next state"
         )
         next_observation = as_features(
-            require(td, keys.next_key(k.observation), name),
+            require(td, keys.next_key(k.observation), name, "observation"),
             wae.observation_dim,
             batch,
             name="next observation",
@@ -531,7 +550,11 @@ class WAEMDPLoss(LossModule):
         latents, actions, targets = z, action, z_next[..., :-1]
         inputs = [state, observation]
         if self.initial_transitions:
-            first = require(td, k.is_init, name).reshape(n, -1).any(-1)
+            first = (
+                require(td, k.is_init, name, "is_init", hint=_INIT_HINT.format(option="initial_transitions"))
+                .reshape(n, -1)
+                .any(-1)
+            )
             if bool(first.any()):
                 count = int(first.sum())
                 latents = torch.cat([latents, wae.reset_latent(torch.Size([count]), dtype=z.dtype)], 0)

@@ -298,10 +298,13 @@ def fib_sr(
     declining.
 
     Raises:
-        ValueError: ``cost <= 0``.
+        ValueError: ``cost`` is not a positive, finite number.
     """
-    if not cost > 0.0:
-        raise ValueError(f"The state-request cost must be positive, got {cost}.")
+    if not cost > 0.0 or not np.isfinite(cost):
+        raise ValueError(
+            f"fib_sr: cost (the state-request cost c) must be a positive, finite number, got {cost!r}: a "
+            "request is paid for, never rewarded."
+        )
     _require_unrestricted(pomdp, "fib_sr")
     alphas, iterations, residual = _fib_alphas(pomdp, float(cost), tol, max_iterations)
     actions = np.append(np.arange(pomdp.num_actions), REQUEST_VECTOR)

@@ -126,7 +126,10 @@ class StateActions:
 def check_cost(cost: float) -> float:
     """The request cost as a float; raises ``ValueError`` unless it is a positive finite number."""
     if isinstance(cost, bool) or not isinstance(cost, (int, float)) or not math.isfinite(cost) or cost <= 0:
-        raise ValueError(f"The state-request cost must be a positive, finite number, got {cost!r}.")
+        raise ValueError(
+            f"cost (the state-request cost c) must be a positive, finite number, got {cost!r}: a request "
+            "is paid for, never rewarded."
+        )
     return float(cost)
 
 

@@ -48,21 +48,28 @@ def _as_array(name: str, value: Any, ndim: int) -> np.ndarray:
     if array.ndim != ndim:
         raise ValueError(f"{name} must have {ndim} dimensions, got shape {tuple(array.shape)}.")
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} has non-finite entries.")
+        index = [int(i) for i in np.argwhere(~np.isfinite(array))[0]]
+        raise ValueError(
+            f"{name}{index} = {array[tuple(index)]} is non-finite; every entry of {name} must be a finite "
+            f"number ({int((~np.isfinite(array)).sum())} entries are not)."
+        )
     return array
 
 
 def _check_distribution(name: str, array: np.ndarray, layout: str, atol: float) -> None:
     negative = np.argwhere(array < 0)
     if len(negative):
-        raise ValueError(f"{name}{list(negative[0])} = {array[tuple(negative[0])]} is negative ({layout}).")
+        index = [int(i) for i in negative[0]]
+        raise ValueError(
+            f"{name}{index} = {array[tuple(index)]} is negative ({layout}): probabilities must be >= 0."
+        )
     sums = array.sum(-1)
     bad = np.argwhere(np.abs(sums - 1.0) > atol)
     if len(bad):
-        index = tuple(bad[0])
+        index = tuple(int(i) for i in bad[0])
         raise ValueError(
-            f"{name}{list(index)} sums to {sums[index]:.8f}, not 1 ({layout}); "
-            f"{len(bad)} row(s) are off by more than {atol}."
+            f"{name}{list(index) if index else ''} sums to {sums[index]:.8f}, not 1 ({layout}); "
+            f"{len(bad)} row(s) are off by more than atol={atol}: normalise each row (divide by its sum)."
         )
 
 
@@ -156,7 +163,7 @@ class TabularPOMDP:
             "observation", observation, "observation[a, s', :] must be a distribution over o", atol
         )
         _check_distribution(
-            "initial_belief", initial_belief[None], "initial_belief must be a distribution", atol
+            "initial_belief", initial_belief, "initial_belief must be a distribution over states", atol
         )
 
         terminal_mask = np.zeros(num_states, dtype=bool)
@@ -190,7 +197,11 @@ class TabularPOMDP:
                 )
             empty = np.flatnonzero(~legal.any(1))
             if len(empty):
-                raise ValueError(f"state {empty[0]} has no legal action.")
+                raise ValueError(
+                    f"legal_actions[{int(empty[0])}] is all False: state {int(empty[0])} has no legal action "
+                    f"({len(empty)} such states); every state needs at least one legal action (give terminal "
+                    "states a no-op one)."
+                )
 
         self._transition = transition
         self._observation = observation
@@ -278,7 +289,10 @@ class TabularPOMDP:
                 f"belief has {belief.shape[-1]} entries, the model has {self.num_states} states."
             )
         if np.any(belief < 0) or np.any(np.abs(belief.sum(-1) - 1.0) > _ATOL):
-            raise ValueError("belief must be a probability vector (non-negative, summing to 1).")
+            raise ValueError(
+                "belief must be a probability vector (non-negative, summing to 1); got min "
+                f"{float(belief.min()):.6g}, sum {float(belief.sum(-1)):.8f}."
+            )
 
     def belief_update(self, belief: Any, action: int, observation: int) -> tuple[torch.Tensor, float]:
         """Bayes filter: ``b'(s') ∝ O(o | s', a) Σ_s P(s' | s, a) b(s)``.
@@ -400,7 +414,10 @@ class StateRequestPOMDP(TabularPOMDP):
 
     def __init__(self, base: TabularPOMDP, cost: float) -> None:
         if not cost > 0.0 or not math.isfinite(cost):
-            raise ValueError(f"The state-request cost must be a positive number, got {cost}.")
+            raise ValueError(
+                f"cost (the state-request cost c) must be a positive, finite number, got {cost!r}: a request "
+                "is paid for, never rewarded."
+            )
         transition, observation, reward = base.arrays()
         num_states, num_actions, num_observations = base.num_states, base.num_actions, base.num_observations
         root_gamma = math.sqrt(base.discount)
