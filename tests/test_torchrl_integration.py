@@ -170,3 +170,73 @@ def test_random_policy_ignores_the_mask():
     with pytest.raises(ValueError, match="not available"):
         for _ in range(10):
             td = env.step_and_maybe_reset(policy(td))[1]
+
+
+def _priority_losses_and_data():
+    from torchrl.envs import Compose
+
+    from torchrl_statebelief.modules.lan import CentralizedValue
+    from torchrl_statebelief.objectives.lan import LANLoss
+    from torchrl_statebelief.objectives.value_decomposition import ValueDecompositionLoss, make_mixer
+
+    env = MicroBattleEnv("3m", num_envs=1, seed=0)
+    torch.manual_seed(0)
+    advantage = LocalAdvantageNetwork(env.obs_dim, env.n_actions, env.n_agents, hidden_size=8)
+    value = CentralizedValue(8, env.obs_dim, env.n_actions, env.n_agents, env.state_dim, hidden_size=8)
+    q_net = LocalAdvantageNetwork(
+        env.obs_dim, env.n_actions, env.n_agents, hidden_size=8, out_key=("agents", "action_value")
+    )
+    losses = [
+        LANLoss(advantage, value),
+        ValueDecompositionLoss(q_net, make_mixer("qmix", env.n_agents, env.state_dim, mixing_embed_dim=4)),
+    ]
+    for loss in losses:
+        loss.make_value_estimator(gamma=0.99)
+    transformed = TransformedEnv(env, Compose(InitTracker(), advantage.make_tensordict_primer()))
+    data = transformed.rollout(60, break_when_any_done=False).reshape(-1)
+    data.set(("collector", "traj_ids"), torch.zeros(60, dtype=torch.long))
+    return losses, data
+
+
+def _slice_buffer(data, sampler):
+    from torchrl.data import LazyTensorStorage, ReplayBuffer
+
+    buffer = ReplayBuffer(storage=LazyTensorStorage(100), sampler=sampler, batch_size=20)
+    buffer.extend(data)
+    return buffer
+
+
+def test_the_losses_write_per_step_priorities():
+    from torchrl.data import SliceSampler
+
+    losses, data = _priority_losses_and_data()
+    buffer = _slice_buffer(data, SliceSampler(slice_len=10, traj_key=("collector", "traj_ids")))
+    for loss in losses:
+        batch = buffer.sample()
+        out = loss(batch)
+        priority = batch["td_error"]  # TorchRL's priority key, per step
+        assert priority.shape == batch.shape and (priority >= 0).all() and priority.sum() > 0
+        assert torch.isclose(priority.mean(), out["td_error"], rtol=1e-5)  # the flat batch has no padding
+    losses[0].set_keys(priority=None)
+    batch = buffer.sample()
+    losses[0](batch)
+    assert "td_error" not in batch.keys()
+
+
+def test_a_prioritized_slice_sampler_takes_the_priorities():
+    from torchrl.data import PrioritizedSliceSampler
+
+    try:
+        sampler = PrioritizedSliceSampler(
+            max_capacity=100, alpha=0.7, beta=0.5, slice_len=10, traj_key=("collector", "traj_ids")
+        )
+    except RuntimeError as error:  # TorchRL built without its C++ segment trees
+        pytest.skip(f"PrioritizedSliceSampler unavailable here: {error}")
+    losses, data = _priority_losses_and_data()
+    buffer = _slice_buffer(data, sampler)
+    try:
+        batch, info = buffer.sample(return_info=True)
+    except RuntimeError as error:
+        pytest.skip(f"PrioritizedSliceSampler unavailable here: {error}")
+    losses[0](batch)
+    buffer.update_priority(info["index"], batch["td_error"])

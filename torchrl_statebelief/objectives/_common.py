@@ -311,6 +311,37 @@ def next_step(tensordict: TensorDictBase, owner: str) -> TensorDictBase:
     return nxt
 
 
+def write_priority(
+    tensordict: TensorDictBase,
+    key: NestedKey | None,
+    target: torch.Tensor,
+    prediction: torch.Tensor,
+    mask: torch.Tensor | None,
+) -> None:
+    """Writes each step's TD error ``|target - prediction|`` (mean over agents, 0 on padding) under ``key``.
+
+    The per-step priority TorchRL's prioritized samplers take, as its own losses write it:
+    ``buffer.update_priority(info["index"], batch[key])`` after the loss (``PrioritizedSliceSampler``
+    for flat batches). ``key=None`` writes nothing.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({}, [2, 3])
+        >>> target, prediction = torch.ones(2, 3, 2), torch.zeros(2, 3, 2)
+        >>> mask = torch.tensor([[True, True, True], [True, True, False]])
+        >>> write_priority(td, "td_error", target, prediction, mask)
+        >>> td["td_error"].tolist()
+        [[1.0, 1.0, 1.0], [1.0, 1.0, 0.0]]
+    """
+    if key is None:
+        return
+    with torch.no_grad():
+        error = (target - prediction).abs().mean(-1)
+        if mask is not None:
+            error = error * mask.to(error.dtype)
+    tensordict.set(key, error.detach())
+
+
 def split_flat_batch(tensordict: TensorDictBase, in_keys: list[NestedKey]) -> TensorDictBase:
     """A flat batch with every trajectory start made explicit for the recurrent networks.
 
@@ -452,11 +483,11 @@ class EpisodeTDLoss(LossModule):
     its discount set by :meth:`make_value_estimator`.
     """
 
-    OPTIONAL_KEYS = ("action_mask", "mask")
+    OPTIONAL_KEYS = ("action_mask", "mask", "priority")
     default_value_estimator = ValueEstimators.TD0
 
     def set_keys(self, **kwargs) -> None:
-        """As :meth:`LossModule.set_keys`; ``action_mask=None`` / ``mask=None`` stop reading that entry."""
+        """As :meth:`LossModule.set_keys`; ``action_mask``, ``mask`` or ``priority`` ``=None`` switch it off."""
         switched_off = [name for name in self.OPTIONAL_KEYS if name in kwargs and kwargs[name] is None]
         super().set_keys(**kwargs)
         for name in switched_off:

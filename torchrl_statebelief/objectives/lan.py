@@ -57,6 +57,7 @@ from torchrl_statebelief.objectives._common import (
     split_flat_batch,
     split_time,
     valid_mask,
+    write_priority,
 )
 
 __all__ = ["LANLoss"]
@@ -145,6 +146,9 @@ class LANLoss(EpisodeTDLoss):
             terminated: the termination flag, under ``"next"``. Defaults to ``"terminated"``.
             mask: the padding mask. Defaults to ``("collector", "mask")``; ``set_keys(mask=None)``: every step
                 is valid.
+            priority: where each step's TD error (mean over agents, 0 on padding) is written in the input
+                batch, for TorchRL's prioritized samplers. Defaults to ``"td_error"`` (TorchRL's name);
+                ``set_keys(priority=None)``: not written.
         """
 
         advantage: NestedKey = keys.AGENT_ADVANTAGE
@@ -155,6 +159,7 @@ class LANLoss(EpisodeTDLoss):
         reward: NestedKey = keys.REWARD
         terminated: NestedKey = keys.TERMINATED
         mask: NestedKey | None = keys.PADDING_MASK
+        priority: NestedKey | None = "td_error"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -272,6 +277,7 @@ class LANLoss(EpisodeTDLoss):
         """
         name, k = type(self).__name__, self.tensor_keys
         check_batch_layout(tensordict, name)
+        source = tensordict
         action = require(tensordict, k.action, name, "action")
         reward = require(tensordict, keys.next_key(k.reward), name, "reward")
         terminated = require(tensordict, keys.next_key(k.terminated), name, "terminated")
@@ -317,6 +323,7 @@ class LANLoss(EpisodeTDLoss):
                 "[*B, n_agents] (per agent)."
             )
         loss = distance_loss(proxy, target_value, self.loss_function)
+        write_priority(source, k.priority, target_value, proxy, mask)
         with torch.no_grad():
             diagnostics = {
                 "state_value": masked_mean(value, mask),

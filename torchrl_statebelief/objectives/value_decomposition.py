@@ -49,6 +49,7 @@ from torchrl_statebelief.objectives._common import (
     split_flat_batch,
     split_time,
     valid_mask,
+    write_priority,
 )
 
 __all__ = ["MIXERS", "ValueDecompositionLoss", "make_mixer"]
@@ -161,7 +162,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
             action_value: per-agent Q-values. Defaults to ``("agents", "action_value")``.
             local_value: the chosen Q_i the mixer reads. Defaults to ``("agents", "chosen_action_value")``.
             global_value: the mixer's output. Defaults to ``"chosen_action_value"``.
-            action, action_mask, reward, terminated, mask: as in ``LANLoss``.
+            action, action_mask, reward, terminated, mask, priority: as in ``LANLoss``.
         """
 
         action_value: NestedKey = AGENT_ACTION_VALUE
@@ -172,6 +173,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         reward: NestedKey = keys.REWARD
         terminated: NestedKey = keys.TERMINATED
         mask: NestedKey | None = keys.PADDING_MASK
+        priority: NestedKey | None = "td_error"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -231,6 +233,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         """Computes the loss on a ``[*B, T]`` batch of sequences (or a flat batch)."""
         name, k = type(self).__name__, self.tensor_keys
         check_batch_layout(tensordict, name)
+        source = tensordict
         action = require(tensordict, k.action, name, "action")
         reward = require(tensordict, keys.next_key(k.reward), name, "reward")
         terminated = require(tensordict, keys.next_key(k.terminated), name, "terminated")
@@ -309,6 +312,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                 f"{tuple(prediction.shape)}; the reward and terminated entries must be [*B, 1]."
             )
         loss = distance_loss(prediction, target_value, self.loss_function)
+        write_priority(source, k.priority, target_value, prediction, mask)
         with torch.no_grad():
             diagnostics = {
                 "chosen_action_value": masked_mean(prediction, mask),
