@@ -487,7 +487,7 @@ class EpisodeTDLoss(LossModule):
     default_value_estimator = ValueEstimators.TD0
 
     def set_keys(self, **kwargs) -> None:
-        """As :meth:`LossModule.set_keys`; ``action_mask``, ``mask`` or ``priority`` ``=None`` switch it off."""
+        """As :meth:`LossModule.set_keys`; ``=None`` switches ``action_mask``, ``mask``, ``priority`` off."""
         switched_off = [name for name in self.OPTIONAL_KEYS if name in kwargs and kwargs[name] is None]
         super().set_keys(**kwargs)
         for name in switched_off:
