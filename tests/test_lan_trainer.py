@@ -218,3 +218,15 @@ def test_a_run_killed_mid_episode_resumes_exactly(tmp_path):
         read_scalars(run_dir / "logs")["eval/return"]
         == read_scalars(tmp_path / "whole" / "logs")["eval/return"]
     )
+
+
+def test_a_resumed_run_continues_its_wandb_run(tmp_path, isolated_wandb):
+    _run(tmp_path, "logger=wandb", "crash_at_frames=160", expect_rc=3)
+    (run_dir,) = sorted((tmp_path / "runs" / "lan_smac_like").iterdir())
+    first = sorted((run_dir / "wandb").glob("offline-run-*/run-*.wandb"))
+    assert len(first) == 1
+    _run(tmp_path, "logger=wandb", f"resume={run_dir}")
+    runs = sorted((run_dir / "wandb").glob("offline-run-*/run-*.wandb"))
+    assert len(runs) == 2 and {path.name for path in runs} == {first[0].name}  # one W&B run id, this dir
+    for other in (tmp_path / "runs" / "lan_smac_like").iterdir():
+        assert other == run_dir or not (other / "wandb").exists()
