@@ -4,7 +4,7 @@
     python -m bench.aems_sr_tables --domains tag --episodes 0.1=100,0.5=20,1.0=10 --merge  # Tag's rows anew
     python -m bench.aems_sr_tables --variants aems+,aems_sr+ --keep-refinements --merge    # Table 4.2 anew
     python -m bench.aems_sr_tables --domains robot_delivery_3 --budgets 0.1 --episodes 0.1=2 \
-        --output /tmp/t.json
+        --output runs/aems_sr_tables_check.json
 
 RobotDelivery 3 / 5 / 7 with c = 0.1 and Tag with c = 1 (Tag's published protocol: the start
 belief is uniform, no first observation); budgets 0.1 / 0.5 / 1 s per decision; blind lower and

@@ -5,9 +5,9 @@
         --overrides time_limit_minutes=150                         # one more seed of a canonical experiment
     python -m bench.wbu_learning --report-only                     # tables and figure from the records
     python -m bench.wbu_learning --envs repeat_previous --overrides a2c.lr=1e-4 \\
-        --output /tmp/wbu_lr/wbu_learning.json                     # a variant, recorded apart
-    python -m bench.wbu_learning --overrides preset=smoke --runs /tmp/wbu_runs \\
-        --output /tmp/wbu_smoke/wbu_learning.json                  # wiring check (seconds)
+        --output runs/wbu_lr/wbu_learning.json                      # a variant, recorded apart
+    python -m bench.wbu_learning --overrides preset=smoke --runs runs/wbu_smoke \\
+        --output runs/wbu_smoke/wbu_learning.json                   # wiring check (seconds)
 
 **The canonical experiments.** Each env has one experiment, :data:`EXPERIMENTS`: the trainer overrides of its
 WBU run and of its R-A2C run (the settings the docs quote; ``preset=paper`` is the authors' 1M steps, 2M on

@@ -3,12 +3,8 @@ uninterrupted run ends; the Hydra wiring puts runs under runs/<trainer>/<timesta
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import torch
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, run_script
 
 from torchrl_statebelief.experiment import read_scalars
 
@@ -17,16 +13,7 @@ TOY_CONFIGS = REPO_ROOT / "tests" / "apps" / "configs"
 
 
 def _train(cwd, *overrides, expect_rc=0):
-    result = subprocess.run(
-        [sys.executable, str(TOY_TRAINER), f"--config-dir={TOY_CONFIGS}", *overrides],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "CI": "true"},
-        timeout=300,
-    )
-    assert result.returncode == expect_rc, result.stderr[-3000:]
-    return result
+    return run_script(TOY_TRAINER, cwd, f"--config-dir={TOY_CONFIGS}", *overrides, expect_rc=expect_rc)
 
 
 def _run_dirs(cwd):

@@ -216,7 +216,7 @@ class InFlight:
     """The collection in flight at a checkpoint, so that a resumed run continues it step for step.
 
     It holds the collector's carrier (the next step's input: observations, hidden states, previous
-    actions, ``is_init``), the collector's counters and trajectory ids, the base env's state (its
+    actions, ``is_init``), the collector's trajectory ids, the base env's state (its
     ``state_dict()``: the battles themselves, for an env that saves them, e.g. ``MicroBattleEnv``) and
     the episodes an assembler is still putting together. Give it to the checkpoint like any target;
     after a resume, build the collector and call :meth:`attach`, which applies the loaded state.
@@ -253,7 +253,7 @@ class InFlight:
         return {
             "carrier": carrier.to_dict(),
             "carrier_batch_size": list(carrier.batch_size),
-            "collector": self.collector.state_dict(),
+            "traj_pool": self.collector._traj_pool.state_dict() if self.collector.track_traj_ids else None,
             "env": _base_env(self.collector.env).state_dict(),
             "assembler": None if self.assembler is None else self.assembler.state_dict(),
             "rng": global_rng_state(),
@@ -270,10 +270,8 @@ class InFlight:
         if state is None:
             return False
         _base_env(collector.env).load_state_dict(state["env"])
-        collector.load_state_dict(state["collector"])
-        traj_pool = state["collector"].get("traj_pool")
-        if traj_pool is not None:  # the trajectory ids go on where they were (not in load_state_dict)
-            collector._traj_pool.load_state_dict(traj_pool)
+        if state["traj_pool"] is not None:  # the trajectory ids go on where they were
+            collector._traj_pool.load_state_dict(state["traj_pool"])
         saved = TensorDict(state["carrier"], batch_size=state["carrier_batch_size"])
         collector._carrier.update(saved.to(collector._carrier.device))
         if self.assembler is not None and state["assembler"] is not None:

@@ -181,14 +181,13 @@ def check_actions(
             f"{owner}: {key!r} has shape {tuple(action.shape)}; categorical actions must be indices of shape "
             f"{tuple(expected)} (batch, agents), one per agent."
         )
-    if action.numel():
-        low, high = torch.aminmax(action)
-        if int(low) < 0 or int(high) >= num_actions:
-            raise ValueError(
-                f"{owner}: {key!r} holds indices outside [0, {num_actions}) "
-                f"(min {int(low)}, max {int(high)}); the networks give {num_actions} actions per agent: "
-                "check the env's action spec and n_actions."
-            )
+    _check_index_range(
+        action,
+        key,
+        owner,
+        num_actions,
+        f"the networks give {num_actions} actions per agent: check the env's action spec and n_actions.",
+    )
 
 
 def check_index_actions(
@@ -202,14 +201,26 @@ def check_index_actions(
             f"integer indices {tuple(batch_shape)} (cast them with .long()) or one-hot vectors "
             f"{(*batch_shape, num_actions)}."
         )
-    if not action.is_floating_point() and action.dtype != torch.bool and action.numel():
-        low, high = torch.aminmax(action)
-        if int(low) < 0 or int(high) >= num_actions:
-            raise ValueError(
-                f"{owner}: {key!r} holds indices outside [0, {num_actions}) "
-                f"(min {int(low)}, max {int(high)}); the model has {num_actions} actions: check the env's "
-                "action spec and num_actions."
-            )
+    if not action.is_floating_point() and action.dtype != torch.bool:
+        _check_index_range(
+            action,
+            key,
+            owner,
+            num_actions,
+            f"the model has {num_actions} actions: check the env's action spec and num_actions.",
+        )
+
+
+def _check_index_range(action: torch.Tensor, key: NestedKey, owner: str, num_actions: int, fix: str) -> None:
+    """``ValueError`` for action indices outside ``[0, num_actions)``, ending with ``fix``."""
+    if not action.numel():
+        return
+    low, high = torch.aminmax(action)
+    if int(low) < 0 or int(high) >= num_actions:
+        raise ValueError(
+            f"{owner}: {key!r} holds indices outside [0, {num_actions}) "
+            f"(min {int(low)}, max {int(high)}); {fix}"
+        )
 
 
 def check_legal_actions(
