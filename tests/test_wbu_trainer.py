@@ -322,10 +322,17 @@ def _run(cwd, *overrides, expect_rc=0):
 
 
 @pytest.mark.parametrize("algorithm", ["wbu", "r_a2c"])
-def test_a_crashed_run_resumes_in_its_run_directory(tmp_path, algorithm):
+def test_a_run_killed_mid_episode_resumes_exactly_in_its_run_directory(tmp_path, algorithm):
+    """Killed right after its checkpoint at frame 240 (60 steps into RepeatPrevious's 103-step episodes),
+    resumed in a new process: the episodes of every copy, the beliefs or hidden states, the WAE-MDP buffer,
+    the evaluation env and the RNGs continue, so the run ends where an uninterrupted one does."""
+    uninterrupted = wbu.train(_config("preset=smoke", f"algorithm={algorithm}"), tmp_path / "whole")
     _run(tmp_path, f"algorithm={algorithm}", "crash_at_frames=240", expect_rc=3)
     (run_dir,) = sorted((tmp_path / "runs" / "wbu_popgym").iterdir())
     assert (run_dir / "checkpoint.pt").is_file() and not (run_dir / "final_model.pt").exists()
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=True)["state"]["in_flight"]
+    elapsed = saved["env"]["_extra_state"]["env"]["_elapsed"]["data"]
+    assert bool((elapsed > 0).all()), "the checkpoint is not mid-episode: pick another crash frame"
     before = read_scalars(run_dir / "logs")["eval/return"]
     result = _run(tmp_path, f"algorithm={algorithm}", f"resume={run_dir}")
     assert f"RUN_DIR={run_dir}" in result.stdout
@@ -341,7 +348,13 @@ def test_a_crashed_run_resumes_in_its_run_directory(tmp_path, algorithm):
         assert other == run_dir or not (other / "logs").exists()
     after = read_scalars(run_dir / "logs")["eval/return"]
     assert after[: len(before)] == before and after[-1][0] == 480
-    assert (run_dir / "final_model.pt").is_file() and (run_dir / "learning_curves.png").is_file()
+    assert after == read_scalars(tmp_path / "whole" / "logs")["eval/return"]
+    assert f"episodes={uninterrupted['episodes']} " in result.stdout
+    whole = torch.load(tmp_path / "whole" / "final_model.pt", weights_only=True)
+    cut = torch.load(run_dir / "final_model.pt", weights_only=True)
+    assert whole.keys() == cut.keys()
+    assert all(torch.equal(whole[m][k], cut[m][k]) for m in whole for k in whole[m])
+    assert (run_dir / "learning_curves.png").is_file()
 
 
 def test_wandb_offline_run_without_login(tmp_path, isolated_wandb):

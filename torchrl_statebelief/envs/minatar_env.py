@@ -108,6 +108,8 @@ class POMinAtarEnv(PrivilegedGymEnv):
         ValueError: a probability outside ``[0, 1]`` or a block outside the 10 × 10 screen.
     """
 
+    episode_attributes = (*PrivilegedGymEnv.episode_attributes, "_noise_rng")
+
     def __init__(
         self,
         *,

@@ -51,6 +51,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.envs.common import done_spec
+from torchrl_statebelief.envs.snapshot import restore, snapshot
 
 __all__ = ["PrivilegedGymEnv", "space_size", "space_features"]
 
@@ -138,6 +139,9 @@ class PrivilegedGymEnv(EnvBase):
     Keys: ``"observation"``, ``"state"`` (float32 ``[*B, dim]``), ``"action"``; under ``"next"``
     ``"reward"`` ``[*B, 1]``, ``"done"``, ``"terminated"``, ``"truncated"`` ``[*B, 1]``.
     """
+
+    episode_attributes: tuple[str, ...] = ("_observation", "_state", "_elapsed", "_pending_seeds")
+    """The env's own attributes that an episode in flight changes (saved by :meth:`get_extra_state`)."""
 
     def __init__(
         self,
@@ -271,6 +275,34 @@ class PrivilegedGymEnv(EnvBase):
                 keys.TRUNCATED: trunc_t,
             }
         )
+
+    # ---------------------------------------------------------------- snapshots
+    def get_extra_state(self) -> dict[str, Any]:
+        """The episodes in flight: every copy's attributes, the features last seen and the step counts.
+
+        ``env.state_dict()`` holds it (``nn.Module``'s extra state) as plain data (see
+        :mod:`torchrl_statebelief.envs.snapshot`), so a checkpoint of a collector's env resumes
+        its episodes mid-way, step for step, with ``env.load_state_dict(...)``.
+
+        Raises:
+            TypeError: a copy keeps its episode in something with no plain-data form (named).
+        """
+        return {
+            "copies": [snapshot(env) for env in self._envs],
+            "env": snapshot(self, attributes=self.episode_attributes),
+        }
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        """Restores :meth:`get_extra_state` (from an env built with the same arguments)."""
+        copies = state["copies"]
+        if len(copies) != self.num_envs:
+            raise ValueError(
+                f"{type(self).__name__}.load_state_dict: the state holds {len(copies)} copies, this env "
+                f"{self.num_envs}; build the env with the num_envs the state was saved from."
+            )
+        for env, saved in zip(self._envs, copies, strict=True):
+            restore(env, saved)
+        restore(self, state["env"])
 
     def __repr__(self) -> str:
         return (

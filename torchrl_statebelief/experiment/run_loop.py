@@ -59,6 +59,7 @@ from torchrl_statebelief.experiment.run_summary import write_run_summary
 
 __all__ = [
     "CRASH_EXIT_CODE",
+    "EnvState",
     "InFlight",
     "PREEMPTION_SIGNALS",
     "RunLoop",
@@ -268,6 +269,7 @@ class InFlight:
         self.collector = collector
         state, self._loaded = self._loaded, None
         if state is None:
+            self.state_dict()  # an env that cannot save its episodes says so now, not at the first checkpoint
             return False
         _base_env(collector.env).load_state_dict(state["env"])
         if state["traj_pool"] is not None:  # the trajectory ids go on where they were
@@ -278,6 +280,27 @@ class InFlight:
             self.assembler.load_state_dict(state["assembler"])
         set_global_rng_state(state["rng"])  # building the collector drew from the global streams
         return True
+
+
+class EnvState:
+    """A checkpoint target for an env outside the collector (the evaluation env): its episodes and generators.
+
+    Evaluations after a resume then see the same episodes as an uninterrupted run's. An env that cannot
+    save its episodes (see :func:`saves_episodes`) saves its state dict without them.
+    """
+
+    optional_in_checkpoint = True  # checkpoints before it: the env starts afresh
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+
+    def state_dict(self) -> dict[str, Any]:
+        """The base env's ``state_dict()``."""
+        return _base_env(self.env).state_dict()
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restores :meth:`state_dict` into the base env."""
+        _base_env(self.env).load_state_dict(state_dict)
 
 
 def saves_episodes(env: Any) -> bool:

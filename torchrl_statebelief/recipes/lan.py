@@ -58,6 +58,7 @@ from torchrl_statebelief.experiment.episodes import (
 )
 from torchrl_statebelief.experiment.evaluation import evaluate_greedy
 from torchrl_statebelief.experiment.run_loop import (
+    EnvState,
     InFlight,
     RunLoop,
     RunSchedule,
@@ -227,7 +228,7 @@ class LANParts:
             "egreedy": self.egreedy,
             "in_flight": self.in_flight,
             "target_updater": _UpdaterCounter(self.target_updater),
-            "eval_env": _EnvState(self.eval_env),
+            "eval_env": EnvState(self.eval_env),
         }
 
 
@@ -244,21 +245,6 @@ class _UpdaterCounter:
 
     def load_state_dict(self, state_dict: dict[str, int]) -> None:
         self.updater.counter = int(state_dict["counter"])
-
-
-class _EnvState:
-    """The evaluation env's episodes and generators (so that evaluations after a resume are the same)."""
-
-    optional_in_checkpoint = True
-
-    def __init__(self, env: TransformedEnv) -> None:
-        self.env = env
-
-    def state_dict(self) -> dict[str, Any]:
-        return self.env.base_env.state_dict()
-
-    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self.env.base_env.load_state_dict(state_dict)
 
 
 def build(cfg: DictConfig) -> LANParts:

@@ -49,9 +49,10 @@ Logged (CSV, and W&B with ``logger=wandb``): ``train/episode_return`` (the colle
 ``belief/*`` (``loss_belief``, ``belief_kl``, the regularizers) and ``wae/*`` (every WAE-MDP
 loss term and diagnostic), ``time/frames_per_s`` and where the time goes (``time/collect_ms`` per
 batch, ``time/wae_ms`` and ``time/update_ms`` per iteration). Checkpoints are atomic; resuming restores the
-networks, optimizers, the WAE-MDP replay buffer, counters, logger and RNGs; the episodes running
-at the checkpoint are dropped and the envs start afresh (a collector's in-flight env state is not
-checkpointed).
+networks, optimizers, the WAE-MDP replay buffer, counters, logger and RNGs, and the collection in
+flight (:class:`~torchrl_statebelief.experiment.run_loop.InFlight`: the episodes of every env copy,
+the beliefs or hidden states, the running returns) and the evaluation env: a run killed at any batch
+and resumed ends with the parameters of an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -78,6 +79,8 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import checked_resume_path, make_logger, run_directory, seed_everything
 from torchrl_statebelief.experiment.evaluation import evaluate_greedy
 from torchrl_statebelief.experiment.run_loop import (
+    EnvState,
+    InFlight,
     RunLoop,
     RunSchedule,
     ScalarMeans,
@@ -619,19 +622,21 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     counters = initial_counters(
         schedule, episodes=0, wae_iterations=0, a2c_updates=0, pretrained=False, recent_returns=[]
     )
+    eval_env = transformed(
+        make_base_env(cfg, num_envs=int(cfg.eval.num_envs), seed=int(cfg.seed) + 10_000), agent
+    )
+    in_flight = InFlight()
     state: dict[str, Any] = {**agent.modules(), **{f"optim_{k}": v for k, v in agent.optimizers.items()}}
     if buffer is not None:
         state["buffer"] = buffer
+    state.update(in_flight=in_flight, eval_env=EnvState(eval_env))
     start = start_or_resume(cfg, run_dir, checkpoint_path, counters, **state)
     if start.spent is not None:
         return start.spent
     run_dir = start.run_dir
-    if start.resumed:
+    if start.resumed and not in_flight.pending:  # a checkpoint without the episodes: they restart
         base = make_base_env(cfg, num_envs=num_envs, seed=restart_seed(cfg.seed, counters))
     env = transformed(base, agent)
-    eval_env = transformed(
-        make_base_env(cfg, num_envs=int(cfg.eval.num_envs), seed=int(cfg.seed) + 10_000), agent
-    )
     logger = make_logger(cfg, log_dir=run_dir, state=start.logger_state)
 
     policy = collection_policy(agent)
@@ -640,6 +645,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     collector = Collector(
         env, warmup, frames_per_batch=num_envs * int(cfg.collector.steps_per_batch), total_frames=-1
     )
+    in_flight.attach(collector)
     loop = RunLoop(
         collector,
         schedule=schedule,
@@ -671,8 +677,12 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     )
     torch.save(agent.policy_state_dict(), run_dir / POLICY_FILENAME)
     plot_run_curves(run_dir, CURVES, title=f"{cfg.algorithm} on {cfg.env.name} (seed {cfg.seed})")
-    elapsed = loop.elapsed()
-    summary = {
+    return finish_run(run_dir, logger, _summary(cfg, loop, stopped_early=stopped_early))
+
+
+def _summary(cfg: DictConfig, loop: RunLoop, *, stopped_early: bool) -> dict[str, Any]:
+    counters, elapsed = loop.counters, loop.elapsed()
+    return {
         "algorithm": cfg.algorithm,
         "env": cfg.env.name,
         "seed": int(cfg.seed),
@@ -685,6 +695,5 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         "stopped_early": stopped_early,
         "final_train_return": _mean(counters["recent_returns"]),
         **{f"final_{name}": value for name, value in loop.last_eval.items()},
-        "run_dir": str(run_dir),
+        "run_dir": str(loop.run_dir),
     }
-    return finish_run(run_dir, logger, summary)
