@@ -45,6 +45,10 @@ exploration:
 buffer:
   capacity: 5000               # episodes [Thesis Table 3.2]
   batch_size: 32               # episodes per update [Thesis Table 3.2]
+  prioritized: false           # sample episodes by TD error (proportional PER) instead of uniformly [PER]
+  priority_alpha: 0.6          # prioritization exponent [PER]
+  priority_beta: 0.4           # importance-sampling exponent at the start, annealed linearly to 1 [PER]
+  priority_eps: 1.0e-6         # added to every episode's mean TD error
 
 optim:
   lr: 5.0e-4                   # Adam [Thesis Table 3.2]

@@ -332,3 +332,19 @@ def test_belief_loss_links_the_rows_of_a_flat_batch_only_inside_a_trajectory():
         torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match=REFUSED):
         loss(rows.reshape(-1).exclude(("collector", "traj_ids")))
+
+
+@pytest.mark.parametrize("kind", sorted(LOSSES))
+def test_set_keys_done_names_the_flag_that_splits_a_flat_batch(kind):
+    """Like TorchRL's losses, ``set_keys(done=...)`` names the end flag under ``"next"``."""
+    loss = LOSSES[kind]()
+    rows = _rows()
+    expected = loss(rows)["loss_td"]
+    flat = _flat(rows, "done")
+    flat["next", "slice_end"] = flat["next", "done"]
+    del flat["next", "done"]
+    with pytest.raises(ValueError, match=REFUSED):
+        loss(flat)
+    loss.set_keys(done="slice_end")
+    torch.testing.assert_close(loss(flat)["loss_td"], expected, rtol=0, atol=1e-6)
+    assert ("next", "done") not in flat.keys(True)  # the input is left as it was

@@ -200,16 +200,22 @@ def test_the_policy_export_loads_into_a_fresh_agent_network(tmp_path):
     assert all(torch.equal(exported[name], value) for name, value in online.items())
 
 
-def test_a_run_killed_mid_episode_resumes_exactly(tmp_path):
+@pytest.mark.parametrize("replay", ["uniform", "prioritized"])
+def test_a_run_killed_mid_episode_resumes_exactly(tmp_path, replay):
     """Killed right after its checkpoint at frame 160 (batches of 32 frames on 4 battles: mid-episode),
     resumed in a new process: the battles in flight, the hidden states, the episodes being assembled, the
-    target-copy counter and the evaluation env continue, so the run ends where an uninterrupted one does."""
-    uninterrupted = lan.train(_config("preset=smoke"), tmp_path / "whole")
-    _run(tmp_path, "crash_at_frames=160", expect_rc=3)
+    target-copy counter, the replay priorities and the evaluation env continue, so the run ends where an
+    uninterrupted one does."""
+    options = ["buffer.prioritized=true"] if replay == "prioritized" else []
+    uninterrupted = lan.train(_config("preset=smoke", *options), tmp_path / "whole")
+    _run(tmp_path, "crash_at_frames=160", *options, expect_rc=3)
     (run_dir,) = sorted((tmp_path / "runs" / "lan_smac_like").iterdir())
-    saved = torch.load(run_dir / "checkpoint.pt", weights_only=True)["state"]["in_flight"]
-    assert saved["assembler"]["partial"], "the checkpoint is not mid-episode: pick another crash frame"
-    resumed = _run(tmp_path, f"resume={run_dir}")
+    checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)["state"]
+    assert checkpoint["in_flight"]["assembler"]["partial"], "not mid-episode: pick another crash frame"
+    if replay == "prioritized":
+        priorities = checkpoint["buffer"]["priorities"]["priorities"]
+        assert len(set(priorities[priorities > 0].tolist())) > 1, "no priority updated before the crash"
+    resumed = _run(tmp_path, f"resume={run_dir}", *options)
     assert re.search(rf"episodes={uninterrupted['episodes']} ", resumed.stdout)
     whole = torch.load(tmp_path / "whole" / "final_model.pt", weights_only=True)
     cut = torch.load(run_dir / "final_model.pt", weights_only=True)

@@ -39,6 +39,12 @@ IS_INIT = "is_init"
 """Written by TorchRL's ``InitTracker``; recurrent modules reset their hidden state on it."""
 PADDING_MASK = ("collector", "mask")
 """Validity mask of padded episode batches: ``True`` on real steps, ``False`` on padding (TorchRL's name)."""
+TD_ERROR = "td_error"
+"""Each step's TD error, which the losses write into their input batch: the priority of prioritized replay."""
+PRIORITY_WEIGHT = "priority_weight"
+"""A prioritized sample's importance-sampling weights (TorchRL's name); the losses weigh their terms by it."""
+SAMPLE_INDEX = "index"
+"""The storage slots a sample was drawn from (TorchRL's name), for the priority update."""
 
 AGENTS = "agents"
 """The group of per-agent entries in multi-agent envs."""

@@ -47,7 +47,8 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase
 
 from torchrl_statebelief import keys
-from torchrl_statebelief.keys import PADDING_MASK
+from torchrl_statebelief.experiment.priorities import ProportionalPriorities
+from torchrl_statebelief.keys import PADDING_MASK, PRIORITY_WEIGHT, SAMPLE_INDEX, TD_ERROR
 
 __all__ = ["EpisodeAssembler", "EpisodeLayout", "EpisodeReplayBuffer", "episode_statistics"]
 
@@ -349,6 +350,16 @@ class EpisodeReplayBuffer:
         trim: cut sampled batches to their longest episode (default ``True``).
         mask_key: where the validity mask goes. Defaults to ``("collector", "mask")``.
         device: the storage device.
+        prioritized: sample episodes by their TD error (proportional prioritized replay [PER], see
+            :class:`~torchrl_statebelief.experiment.priorities.ProportionalPriorities`) instead of
+            uniformly. A sample then carries each episode's slot under ``"index"`` and its
+            importance-sampling weight under ``"priority_weight"`` (``[batch, T]``, the episode's
+            value at every step; the losses read the weight); :meth:`update_priority` takes the TD
+            errors the loss wrote. Defaults to ``False``.
+        alpha: the prioritization exponent. Defaults to 0.6.
+        beta: the importance-sampling exponent of :meth:`sample` (anneal it towards 1 by setting
+            ``buffer.beta``). Defaults to 0.4.
+        priority_eps: added to every episode's TD error. Defaults to 1e-6.
 
     Examples:
         >>> layout = EpisodeLayout(("obs",), ("action",), ("reward",), max_steps=4)
@@ -370,6 +381,10 @@ class EpisodeReplayBuffer:
         trim: bool = True,
         mask_key: NestedKey = PADDING_MASK,
         device: torch.device | str = "cpu",
+        prioritized: bool = False,
+        alpha: float = 0.6,
+        beta: float = 0.4,
+        priority_eps: float = 1e-6,
     ) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be a positive integer; got {capacity!r}.")
@@ -380,6 +395,10 @@ class EpisodeReplayBuffer:
         self.buffer = ReplayBuffer(
             storage=LazyTensorStorage(capacity, device=device), batch_size=self.batch_size
         )
+        self.priorities = (
+            ProportionalPriorities(capacity, alpha=alpha, eps=priority_eps) if prioritized else None
+        )
+        self.beta = float(beta)
 
     def __len__(self) -> int:
         return len(self.buffer)
@@ -388,14 +407,46 @@ class EpisodeReplayBuffer:
         """Stores compact episodes ``[K, max_steps + 1]`` (``None`` is ignored)."""
         if episodes is None or episodes.shape[0] == 0:
             return
-        self.buffer.extend(episodes)
+        index = self.buffer.extend(episodes)
+        if self.priorities is not None:
+            self.priorities.add(torch.as_tensor(index))
 
     def sample(self, batch_size: int | None = None) -> TensorDict:
-        """Samples episodes uniformly and returns them expanded, ``[batch, T]``."""
+        """Samples episodes (uniformly, or by priority) and returns them expanded, ``[batch, T]``."""
         if len(self) == 0:
             raise RuntimeError("EpisodeReplayBuffer.sample(): the buffer is empty.")
-        records = self.buffer.sample(batch_size or self.batch_size)
-        return self.layout.expand(records, trim=self.trim, mask_key=self.mask_key)
+        n = batch_size or self.batch_size
+        if self.priorities is None:
+            return self.layout.expand(self.buffer.sample(n), trim=self.trim, mask_key=self.mask_key)
+        index, weight = self.priorities.sample(n, size=len(self), beta=self.beta)
+        batch = self.layout.expand(self.buffer.storage[index], trim=self.trim, mask_key=self.mask_key)
+        steps = batch.shape[1]  # one entry per step, as every batch entry: the episode's, repeated
+        batch.set(SAMPLE_INDEX, index.unsqueeze(1).expand(-1, steps).to(batch.device))
+        batch.set(PRIORITY_WEIGHT, weight.unsqueeze(1).expand(-1, steps).to(batch.device))
+        return batch
+
+    def update_priority(self, batch: TensorDictBase, *, key: NestedKey = TD_ERROR) -> None:
+        """Gives the episodes of a prioritized ``batch`` the mean TD error the loss wrote under ``key``.
+
+        Raises:
+            KeyError: the batch lacks ``"index"`` (not sampled by a prioritized buffer) or ``key`` (the
+                loss was told ``set_keys(priority=None)``).
+        """
+        if self.priorities is None:
+            raise RuntimeError(
+                "update_priority: this buffer samples uniformly; build it with prioritized=True."
+            )
+        for needed in (SAMPLE_INDEX, key):
+            if needed not in batch.keys(True, True):
+                raise KeyError(
+                    f"update_priority: the batch has no {needed!r}; pass the batch sample() returned, after "
+                    "the loss wrote each step's TD error into it (its priority key)."
+                )
+        error = batch.get(key).detach().reshape(*batch.shape[:2], -1).mean(-1)
+        mask = batch.get(self.mask_key, None)
+        valid = torch.ones_like(error) if mask is None else mask.reshape(error.shape).to(error.dtype)
+        per_episode = (error * valid).sum(-1) / valid.sum(-1).clamp_min(1)
+        self.priorities.update(batch.get(SAMPLE_INDEX)[:, 0], per_episode)
 
     def state_dict(self) -> dict:
         """TorchRL's replay-buffer state (write cursor, counters) with the stored episodes only.
@@ -406,14 +457,27 @@ class EpisodeReplayBuffer:
         """
         state = self.buffer.state_dict()
         n = len(self)
-        return _with_storage_rows(state, lambda rows: _compressed(rows[:n]))
+        state = _with_storage_rows(state, lambda rows: _compressed(rows[:n]))
+        if self.priorities is not None:
+            state["priorities"] = self.priorities.state_dict()
+        return state
 
     def load_state_dict(self, state_dict: dict) -> None:
         """Restores a :meth:`state_dict` (or the full TorchRL replay-buffer state older checkpoints hold)."""
         capacity = self.buffer.storage.max_size
+        state_dict = dict(state_dict)
+        priorities = state_dict.pop("priorities", None)
+        if (priorities is None) != (self.priorities is None):
+            raise ValueError(
+                "EpisodeReplayBuffer.load_state_dict: the state was saved by a "
+                f"{'uniform' if priorities is None else 'prioritized'} buffer; build this one with "
+                f"prioritized={priorities is not None}."
+            )
         self.buffer.load_state_dict(
             _with_storage_rows(state_dict, lambda rows: _padded(_decompressed(rows), capacity))
         )
+        if self.priorities is not None:
+            self.priorities.load_state_dict(priorities)
 
 
 def _with_storage_rows(state: dict, change: Callable[[Any], Any]) -> dict:

@@ -37,6 +37,9 @@ __all__ = [
     "extended_sequence",
     "masked_argmax",
     "masked_mean",
+    "priority_weights",
+    "weighted_masked_mean",
+    "with_boundary_keys",
     "next_step",
     "per_step",
     "require",
@@ -309,6 +312,64 @@ def masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor
     return torch.where(weight, values, torch.zeros_like(values)).sum() / weight.sum().clamp_min(1)
 
 
+def weighted_masked_mean(
+    values: torch.Tensor, mask: torch.Tensor | None, weights: torch.Tensor | None
+) -> torch.Tensor:
+    """:func:`masked_mean` with each batch position's term multiplied by ``weights`` (``None``: 1)."""
+    if weights is None:
+        return masked_mean(values, mask)
+    weights = weights.reshape(*weights.shape, *([1] * (values.ndim - weights.ndim)))
+    return masked_mean(values * weights.to(values.dtype), mask)
+
+
+def priority_weights(tensordict: TensorDictBase, key: NestedKey | None, owner: str) -> torch.Tensor | None:
+    """The importance-sampling weights of a prioritized sample, ``[*B]``, or ``None`` when absent.
+
+    A prioritized sampler writes one weight per batch item under ``key`` (TorchRL's
+    ``"priority_weight"``; a sequence's weight repeated at each of its steps for ``[B, T]`` batches).
+    The weight multiplies each step's loss term.
+
+    Raises:
+        ValueError: a weight is negative or not finite.
+    """
+    if key is None:
+        return None
+    weights = tensordict.get(key, None)
+    if weights is None:
+        return None
+    weights = weights.reshape(tensordict.batch_size)
+    if not bool(torch.isfinite(weights).all()) or bool((weights < 0).any()):
+        raise ValueError(
+            f"{owner}: the priority weights {key!r} must be finite and non-negative; "
+            "set_keys(priority_weight=None) to ignore them."
+        )
+    return weights
+
+
+def with_boundary_keys(tensordict: TensorDictBase, done: NestedKey, truncated: NestedKey) -> TensorDictBase:
+    """``tensordict`` with its trajectory-end flags under the names the recurrent networks read.
+
+    A loss configured with ``set_keys(done=..., truncated=...)`` reads its batch's ends from
+    ``("next", done)`` and ``("next", truncated)``; the networks split flat batches on
+    ``("next", "done")`` and ``("next", "truncated")``. The result is a shallow copy carrying the
+    configured flags under those names (``tensordict`` itself when the keys are the defaults).
+    """
+    renamed = [(key, name) for key, name in ((done, keys.DONE), (truncated, keys.TRUNCATED)) if key != name]
+    nxt = tensordict.get(keys.NEXT, None)
+    if not renamed or nxt is None:
+        return tensordict
+    nxt = nxt.copy()
+    for key, name in renamed:
+        flag = nxt.get(key, None)
+        if flag is not None:
+            nxt.set(name, flag)
+        elif name in nxt.keys():
+            nxt.del_(name)  # the batch's own default-named flag is not the one the loss was told to read
+    out = tensordict.copy()
+    out.set(keys.NEXT, nxt)
+    return out
+
+
 def next_step(tensordict: TensorDictBase, owner: str) -> TensorDictBase:
     """A shallow copy of ``tensordict["next"]`` to run networks on without touching the input."""
     nxt = tensordict.get(keys.NEXT, None)
@@ -494,11 +555,11 @@ class EpisodeTDLoss(LossModule):
     its discount set by :meth:`make_value_estimator`.
     """
 
-    OPTIONAL_KEYS = ("action_mask", "mask", "priority")
+    OPTIONAL_KEYS = ("action_mask", "mask", "priority", "priority_weight")
     default_value_estimator = ValueEstimators.TD0
 
     def set_keys(self, **kwargs) -> None:
-        """As :meth:`LossModule.set_keys`; ``=None`` switches ``action_mask``, ``mask``, ``priority`` off."""
+        """As :meth:`LossModule.set_keys`; ``=None`` switches an optional key off (``OPTIONAL_KEYS``)."""
         switched_off = [name for name in self.OPTIONAL_KEYS if name in kwargs and kwargs[name] is None]
         super().set_keys(**kwargs)
         for name in switched_off:

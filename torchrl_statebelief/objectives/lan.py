@@ -53,10 +53,13 @@ from torchrl_statebelief.objectives._common import (
     masked_mean,
     next_step,
     per_step,
+    priority_weights,
     require,
     split_flat_batch,
     split_time,
     valid_mask,
+    weighted_masked_mean,
+    with_boundary_keys,
     write_priority,
 )
 
@@ -149,6 +152,12 @@ class LANLoss(EpisodeTDLoss):
             priority: where each step's TD error (mean over agents, 0 on padding) is written in the input
                 batch, for TorchRL's prioritized samplers. Defaults to ``"td_error"`` (TorchRL's name);
                 ``set_keys(priority=None)``: not written.
+            priority_weight: a prioritized sample's importance-sampling weights (``[*B]``, or one per
+                sequence ``[B]``), multiplying each step's loss term. Defaults to ``"priority_weight"``
+                (TorchRL's); absent from the batch: every weight is 1; ``None``: never read.
+            done, truncated: the trajectory-end flags, under ``"next"``, that split a flat batch into its
+                trajectories (with ``"is_init"`` and ``("collector", "traj_ids")``). Default to ``"done"``
+                and ``"truncated"``. Bootstrapping reads ``terminated`` only.
         """
 
         advantage: NestedKey = keys.AGENT_ADVANTAGE
@@ -159,7 +168,10 @@ class LANLoss(EpisodeTDLoss):
         reward: NestedKey = keys.REWARD
         terminated: NestedKey = keys.TERMINATED
         mask: NestedKey | None = keys.PADDING_MASK
-        priority: NestedKey | None = "td_error"
+        priority: NestedKey | None = keys.TD_ERROR
+        priority_weight: NestedKey | None = keys.PRIORITY_WEIGHT
+        done: NestedKey = keys.DONE
+        truncated: NestedKey = keys.TRUNCATED
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -291,6 +303,7 @@ class LANLoss(EpisodeTDLoss):
         batch_ndim = tensordict.batch_dims
         mask = valid_mask(tensordict, k.mask, tensordict.batch_size)
 
+        tensordict = with_boundary_keys(tensordict, k.done, k.truncated)
         tensordict = split_flat_batch(tensordict, self._network_in_keys())
         extended = extended_sequence(tensordict, self._network_in_keys())
         if extended is not None:  # one pass over T + 1 steps gives t and t + 1
@@ -331,7 +344,10 @@ class LANLoss(EpisodeTDLoss):
                 "target_value": masked_mean(target_value, mask),
                 "td_error": masked_mean((target_value - proxy).abs(), mask),
             }
-        return TensorDict({"loss_td": masked_mean(loss, mask), **diagnostics}, batch_size=[])
+        weights = priority_weights(source, k.priority_weight, name)
+        return TensorDict(
+            {"loss_td": weighted_masked_mean(loss, mask, weights), **diagnostics}, batch_size=[]
+        )
 
     def _values_from_extended(
         self, tensordict: TensorDictBase, extended: TensorDictBase, mask: torch.Tensor | None

@@ -45,10 +45,13 @@ from torchrl_statebelief.objectives._common import (
     masked_mean,
     next_step,
     per_step,
+    priority_weights,
     require,
     split_flat_batch,
     split_time,
     valid_mask,
+    weighted_masked_mean,
+    with_boundary_keys,
     write_priority,
 )
 
@@ -162,7 +165,8 @@ class ValueDecompositionLoss(EpisodeTDLoss):
             action_value: per-agent Q-values. Defaults to ``("agents", "action_value")``.
             local_value: the chosen Q_i the mixer reads. Defaults to ``("agents", "chosen_action_value")``.
             global_value: the mixer's output. Defaults to ``"chosen_action_value"``.
-            action, action_mask, reward, terminated, mask, priority: as in ``LANLoss``.
+            action, action_mask, reward, terminated, mask, priority, priority_weight, done, truncated: as in
+                ``LANLoss``.
         """
 
         action_value: NestedKey = AGENT_ACTION_VALUE
@@ -173,7 +177,10 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         reward: NestedKey = keys.REWARD
         terminated: NestedKey = keys.TERMINATED
         mask: NestedKey | None = keys.PADDING_MASK
-        priority: NestedKey | None = "td_error"
+        priority: NestedKey | None = keys.TD_ERROR
+        priority_weight: NestedKey | None = keys.PRIORITY_WEIGHT
+        done: NestedKey = keys.DONE
+        truncated: NestedKey = keys.TRUNCATED
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -251,6 +258,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         in_keys = list(net.in_keys) + ([k.action_mask] if k.action_mask is not None else [])
         if self.has_mixer:
             in_keys += [key for key in self.mixer_network.in_keys if key != k.local_value]
+        tensordict = with_boundary_keys(tensordict, k.done, k.truncated)
         tensordict = split_flat_batch(tensordict, in_keys)
         extended = extended_sequence(tensordict, in_keys)
         if extended is not None:  # one pass over T + 1 steps gives t and t + 1
@@ -319,4 +327,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                 "target_value": masked_mean(target_value, mask),
                 "td_error": masked_mean((target_value - prediction).abs(), mask),
             }
-        return TensorDict({"loss_td": masked_mean(loss, mask), **diagnostics}, batch_size=[])
+        weights = priority_weights(source, k.priority_weight, name)
+        return TensorDict(
+            {"loss_td": weighted_masked_mean(loss, mask, weights), **diagnostics}, batch_size=[]
+        )

@@ -281,10 +281,34 @@ def build(cfg: DictConfig) -> LANParts:
         policy=policy,
         egreedy=egreedy,
         assembler=assembler,
-        buffer=EpisodeReplayBuffer(layout, int(cfg.buffer.capacity), batch_size=int(cfg.buffer.batch_size)),
+        buffer=make_buffer(cfg, layout),
         optim=torch.optim.Adam(loss.parameters(), lr=float(cfg.optim.lr)),
         target_updater=HardUpdate(loss, value_network_update_interval=int(cfg.optim.target_update_interval)),
         in_flight=InFlight(assembler),
+    )
+
+
+def make_buffer(cfg: DictConfig, layout: EpisodeLayout) -> EpisodeReplayBuffer:
+    """The episode replay of ``cfg.buffer``: uniform, or prioritized by TD error (``buffer.prioritized``).
+
+    Raises:
+        ValueError: ``buffer.prioritized`` is not a bool, or an exponent lies outside ``[0, 1]``.
+    """
+    buffer = cfg.buffer
+    prioritized = buffer.get("prioritized", False)
+    if not isinstance(prioritized, bool):
+        raise ValueError(f"buffer.prioritized must be true or false, got {prioritized!r}.")
+    beta = float(buffer.get("priority_beta", 0.4))
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError(f"buffer.priority_beta must lie in [0, 1], got {beta!r}.")
+    return EpisodeReplayBuffer(
+        layout,
+        int(buffer.capacity),
+        batch_size=int(buffer.batch_size),
+        prioritized=prioritized,
+        alpha=float(buffer.get("priority_alpha", 0.6)),
+        beta=beta,
+        priority_eps=float(buffer.get("priority_eps", 1e-6)),
     )
 
 
@@ -302,6 +326,8 @@ class EpisodeUpdates:
         self.updates_per_episode = float(cfg.optim.updates_per_episode)
         self.max_grad_norm = float(cfg.optim.max_grad_norm)
         self.params = [p for group in parts.optim.param_groups for p in group["params"]]
+        self.total_frames = int(cfg.collector.total_frames)
+        self.initial_beta = parts.buffer.beta
 
     def __call__(self, batch: TensorDictBase, scalars: ScalarMeans) -> None:
         parts, counters = self.parts, self.counters
@@ -323,15 +349,21 @@ class EpisodeUpdates:
             self._update(scalars)
 
     def _update(self, scalars: ScalarMeans) -> None:
-        parts = self.parts
+        parts, buffer = self.parts, self.parts.buffer
+        if buffer.priorities is not None:  # β from its initial value to 1 over the frame budget [PER]
+            progress = min(1.0, self.counters["frames"] / max(self.total_frames, 1))
+            buffer.beta = self.initial_beta + (1.0 - self.initial_beta) * progress
+        batch = buffer.sample()
         out, grad_norm = td_update(
             parts.loss,
             parts.optim,
             parts.target_updater,
             self.params,
-            parts.buffer.sample(),
+            batch,
             max_grad_norm=self.max_grad_norm,
         )
+        if buffer.priorities is not None:
+            buffer.update_priority(batch, key=parts.loss.tensor_keys.priority)
         self.counters["updates"] += 1
         for name, value in out.items():
             scalars.add(f"train/{name}", value.item())
