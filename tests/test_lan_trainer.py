@@ -212,6 +212,8 @@ def test_a_run_killed_mid_episode_resumes_exactly(tmp_path, replay):
     (run_dir,) = sorted((tmp_path / "runs" / "lan_smac_like").iterdir())
     checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)["state"]
     assert checkpoint["in_flight"]["assembler"]["partial"], "not mid-episode: pick another crash frame"
+    listed = {chunk["name"] for chunk in checkpoint["buffer"]["chunks"]["chunks"]}
+    assert listed and listed == {path.name for path in (run_dir / "replay").glob("chunk-*.pt")}
     if replay == "prioritized":
         priorities = checkpoint["buffer"]["priorities"]["priorities"]
         assert len(set(priorities[priorities > 0].tolist())) > 1, "no priority updated before the crash"

@@ -15,6 +15,7 @@ Examples:
 from torchrl_statebelief.experiment.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_statebelief.experiment.config import (
     CHECKPOINT_FILENAME,
+    REPLAY_DIR,
     config_to_dict,
     resolve_resume_path,
     run_directory,
@@ -36,6 +37,7 @@ from torchrl_statebelief.experiment.seeding import seed_everything
 
 __all__ = [
     "CHECKPOINT_FILENAME",
+    "REPLAY_DIR",
     "CSV_SUBDIR",
     "CheckpointError",
     "RESUME_MAY_CHANGE",

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["CheckpointError", "load_checkpoint", "save_checkpoint"]
+__all__ = ["CheckpointError", "load_checkpoint", "save_checkpoint", "write_atomically"]
 
 _FORMAT_VERSION = 1
 _RNG_ENTRY = "rng"
@@ -45,6 +45,7 @@ def save_checkpoint(path: str | os.PathLike[str], /, **state: Any) -> Path:
         path: destination file. Parent directories are created.
         **state: what to save, by name. Objects with ``state_dict()`` are saved as
             their state dict, random generators as their state, other values as they are.
+            An object with a ``checkpoint_committed()`` method is told once the file is in place.
 
     Returns:
         The path written.
@@ -64,6 +65,21 @@ def save_checkpoint(path: str | os.PathLike[str], /, **state: Any) -> Path:
         _STATE_ENTRY: {name: _capture(value) for name, value in state.items()},
         _RNG_ENTRY: global_rng_state(),
     }
+    write_atomically(path, payload)
+    for value in state.values():  # e.g. a buffer saved in chunks deletes those no checkpoint lists now
+        committed = getattr(value, "checkpoint_committed", None)
+        if callable(committed):
+            committed()
+    return path
+
+
+def write_atomically(path: str | os.PathLike[str], payload: Any) -> None:
+    """``torch.save(payload)`` to ``path`` through a synced temporary and ``os.replace``.
+
+    A crash or a full disk mid-write leaves the previous file at ``path`` untouched; the temporaries
+    of writers that were killed are removed by the next write.
+    """
+    path = Path(path)
     _remove_stale_temporaries(path)
     tmp_path = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
@@ -75,7 +91,6 @@ def save_checkpoint(path: str | os.PathLike[str], /, **state: Any) -> Path:
     finally:
         tmp_path.unlink(missing_ok=True)
     _fsync_directory(path.parent)
-    return path
 
 
 def load_checkpoint(

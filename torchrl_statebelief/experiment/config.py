@@ -30,10 +30,19 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["CHECKPOINT_FILENAME", "config_to_dict", "resolve_resume_path", "run_directory", "save_config"]
+__all__ = [
+    "CHECKPOINT_FILENAME",
+    "REPLAY_DIR",
+    "config_to_dict",
+    "resolve_resume_path",
+    "run_directory",
+    "save_config",
+]
 
 CHECKPOINT_FILENAME = "checkpoint.pt"
 """Name of the checkpoint file trainers keep in their run directory."""
+REPLAY_DIR = "replay"
+"""The directory beside the checkpoint where a replay buffer saved incrementally keeps its chunk files."""
 
 
 def run_directory(trainer: str | None = None, *, root: str | os.PathLike[str] = "runs") -> Path:

@@ -35,7 +35,7 @@ Examples:
 from __future__ import annotations
 
 import copy
-import zlib
+import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -48,6 +48,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.experiment.priorities import ProportionalPriorities
+from torchrl_statebelief.experiment.replay_store import ChunkStore, compressed, decompressed
 from torchrl_statebelief.keys import PADDING_MASK, PRIORITY_WEIGHT, SAMPLE_INDEX, TD_ERROR
 
 __all__ = ["EpisodeAssembler", "EpisodeLayout", "EpisodeReplayBuffer", "episode_statistics"]
@@ -399,6 +400,22 @@ class EpisodeReplayBuffer:
             ProportionalPriorities(capacity, alpha=alpha, eps=priority_eps) if prioritized else None
         )
         self.beta = float(beta)
+        self.store: ChunkStore | None = None
+        self._changed = torch.zeros(capacity, dtype=torch.bool)  # slots written since the last state_dict()
+
+    def save_incrementally(self, directory: str | os.PathLike[str]) -> None:
+        """From now on :meth:`state_dict` writes the episodes stored since its last call to chunk files in
+        ``directory`` and holds only their list: a periodic checkpoint adds what is new, not the whole
+        buffer (see :mod:`~torchrl_statebelief.experiment.replay_store`). Call it before loading a
+        state saved this way, with the directory it was saved to.
+        """
+        self.store = ChunkStore(directory)
+        self._changed[: len(self)] = True
+
+    def checkpoint_committed(self) -> None:
+        """A checkpoint holding the last :meth:`state_dict` is in place: chunks it no longer lists go."""
+        if self.store is not None:
+            self.store.committed()
 
     def __len__(self) -> int:
         return len(self.buffer)
@@ -408,6 +425,7 @@ class EpisodeReplayBuffer:
         if episodes is None or episodes.shape[0] == 0:
             return
         index = self.buffer.extend(episodes)
+        self._changed[torch.as_tensor(index)] = True
         if self.priorities is not None:
             self.priorities.add(torch.as_tensor(index))
 
@@ -457,7 +475,15 @@ class EpisodeReplayBuffer:
         """
         state = self.buffer.state_dict()
         n = len(self)
-        state = _with_storage_rows(state, lambda rows: _compressed(rows[:n]))
+        if self.store is None:
+            state = _with_storage_rows(state, lambda rows: compressed(rows[:n]))
+        else:
+            changed = self._changed[:n].nonzero().squeeze(-1)
+            if changed.numel():
+                self.store.write(changed, self.buffer.storage.get(changed))
+            self._changed.zero_()
+            state = _with_storage_rows(state, lambda rows: _row_layout(rows, n))
+            state["chunks"] = self.store.manifest()
         if self.priorities is not None:
             state["priorities"] = self.priorities.state_dict()
         return state
@@ -467,6 +493,12 @@ class EpisodeReplayBuffer:
         capacity = self.buffer.storage.max_size
         state_dict = dict(state_dict)
         priorities = state_dict.pop("priorities", None)
+        chunks = state_dict.pop("chunks", None)
+        if chunks is not None and self.store is None:
+            raise ValueError(
+                "EpisodeReplayBuffer.load_state_dict: the episodes were saved in chunk files; call "
+                "save_incrementally(<the replay directory beside the checkpoint>) before loading."
+            )
         if (priorities is None) != (self.priorities is None):
             raise ValueError(
                 "EpisodeReplayBuffer.load_state_dict: the state was saved by a "
@@ -474,8 +506,15 @@ class EpisodeReplayBuffer:
                 f"prioritized={priorities is not None}."
             )
         self.buffer.load_state_dict(
-            _with_storage_rows(state_dict, lambda rows: _padded(_decompressed(rows), capacity))
+            _with_storage_rows(state_dict, lambda rows: _padded(decompressed(rows), capacity))
         )
+        self._changed.zero_()
+        if chunks is not None:
+            self.store.load(
+                chunks, self.buffer.storage._storage
+            )  # the rows; storage.set() would reset its length
+        elif self.store is not None:  # saved whole: the next state_dict() writes every stored episode
+            self._changed[: len(self)] = True
         if self.priorities is not None:
             self.priorities.load_state_dict(priorities)
 
@@ -494,20 +533,9 @@ def _with_storage_rows(state: dict, change: Callable[[Any], Any]) -> dict:
     return {**state, "_storage": {**state["_storage"], "_storage": changed}}
 
 
-def _compressed(rows: torch.Tensor) -> dict:
-    """``rows`` as zlib-compressed bytes with their dtype and shape (what a ``weights_only`` load accepts)."""
-    data = rows.contiguous().cpu().numpy().tobytes()
-    return {"zlib": zlib.compress(data, 1), "dtype": rows.dtype, "shape": tuple(rows.shape)}
-
-
-def _decompressed(rows: torch.Tensor | dict) -> torch.Tensor:
-    """The tensor of :func:`_compressed` (a tensor, as older checkpoints store them, is returned as it is)."""
-    if isinstance(rows, torch.Tensor):
-        return rows
-    data = bytearray(zlib.decompress(rows["zlib"]))
-    if not data:
-        return torch.empty(rows["shape"], dtype=rows["dtype"])
-    return torch.frombuffer(data, dtype=rows["dtype"]).reshape(rows["shape"])
+def _row_layout(rows: torch.Tensor, n: int) -> dict:
+    """The dtype and shape of ``rows[:n]`` with no data: zeros on load, which the chunks then fill."""
+    return compressed(rows[:n].new_zeros((0, *rows.shape[1:]))) | {"shape": (n, *rows.shape[1:])}
 
 
 def _padded(rows: torch.Tensor, capacity: int) -> torch.Tensor:

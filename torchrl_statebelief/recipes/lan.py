@@ -49,7 +49,13 @@ from torchrl.modules import EGreedyModule
 from torchrl.objectives import HardUpdate
 
 from torchrl_statebelief import keys
-from torchrl_statebelief.experiment import checked_resume_path, make_logger, run_directory, seed_everything
+from torchrl_statebelief.experiment import (
+    REPLAY_DIR,
+    checked_resume_path,
+    make_logger,
+    run_directory,
+    seed_everything,
+)
 from torchrl_statebelief.experiment.episodes import (
     EpisodeAssembler,
     EpisodeLayout,
@@ -417,6 +423,9 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     parts = build(cfg)
     schedule = RunSchedule.from_config(cfg)
     counters = initial_counters(schedule, updates=0, episodes=0, credit=0.0)
+    parts.buffer.save_incrementally(
+        (run_dir if checkpoint_path is None else checkpoint_path.parent) / REPLAY_DIR
+    )
     start = start_or_resume(cfg, run_dir, checkpoint_path, counters, **parts.checkpoint_state())
     if start.spent is not None:
         return start.spent
