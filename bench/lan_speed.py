@@ -6,9 +6,11 @@
   updater) on 32 episodes of 5m_vs_6m length (70 steps, 5 agents, MicroBattle's 5m_vs_6m
   observation / state / action sizes), drawn from the trainer's episode replay (real MicroBattle
   episodes padded to the episode limit, ``trim=False``). Target: ≤ 100 ms with
-  ``torch.set_num_threads(1)``. The same step for QMIX (and IQL, VDN) gives the ratio. LAN's
-  centralized value runs on the real steps only, so the fraction of real steps is reported and
-  LAN and QMIX are also timed with every step marked valid (the worst case).
+  ``torch.set_num_threads(1)``. The same step for QMIX, VDN and IQL gives the ratios. Then the
+  same losses on mixed episode lengths at 25 %, 50 % and 100 % real steps (one episode of all 70
+  steps in each batch), packed (the default: the real steps only) and, for LAN and QMIX, padded
+  (``pack_sequences=False``: every step computed, as before packing). Targets: 25 %-real ≤ 0.4×
+  all-real; LAN ≤ 1.1× QMIX.
 * **Collection**: env steps per second of the trainer's TorchRL collector (LAN's recurrent policy,
   ε-greedy over the legal actions, 16 battles of 3m) and of the bare env with random legal actions.
 
@@ -46,6 +48,8 @@ from torchrl_statebelief.objectives.value_decomposition import ValueDecompositio
 from torchrl_statebelief.recipes.lan import reuse_freed_memory, td_update
 
 UPDATE_TARGET_MS = 100.0
+LOSSES = ("lan", "qmix", "vdn", "iql")
+REAL_FRACTIONS = (0.25, 0.5, 1.0)
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).parent / "results"
 
@@ -100,15 +104,46 @@ def _time_updates(losses: dict[str, object], batch, repeats: int) -> dict[str, d
     return stats
 
 
-def _losses(base) -> dict[str, object]:
+def _losses(base, *, pack: bool = True, kinds: tuple[str, ...] = LOSSES) -> dict[str, object]:
     n, o, a, s = base.n_agents, base.obs_dim, base.n_actions, base.state_dim
     out = {}
-    adv = LocalAdvantageNetwork(o, a, n)
-    out["lan"] = LANLoss(adv, CentralizedValue(adv.hidden_size, o, a, n, s))
-    for kind in ("qmix", "vdn", "iql"):
-        agent = LocalAdvantageNetwork(o, a, n, out_key=("agents", "action_value"))
-        out[kind] = ValueDecompositionLoss(agent, make_mixer(kind, n, s))
+    for kind in kinds:
+        if kind == "lan":
+            adv = LocalAdvantageNetwork(o, a, n)
+            out[kind] = LANLoss(adv, CentralizedValue(adv.hidden_size, o, a, n, s), pack_sequences=pack)
+        else:
+            agent = LocalAdvantageNetwork(o, a, n, out_key=("agents", "action_value"))
+            out[kind] = ValueDecompositionLoss(agent, make_mixer(kind, n, s), pack_sequences=pack)
     return out
+
+
+def _with_real_fraction(batch, fraction: float):
+    """``batch`` with mixed episode lengths whose real steps are ``fraction`` of all: one episode of the full
+    ``T`` steps (which trimming could not cut) and the others evenly spread from 1 step up."""
+    episodes, steps = batch.shape
+    if fraction >= 1.0:
+        lengths = torch.full((episodes,), steps)
+    else:
+        rest = fraction * episodes * steps - steps
+        highest = 2 * rest / (episodes - 1) - 1
+        lengths = torch.cat([torch.tensor([steps]), torch.linspace(1, highest, episodes - 1).round().long()])
+    out = batch.copy()  # shallow: the episodes keep their shared root / "next" memory
+    out.set(PADDING_MASK, torch.arange(steps) < lengths.clamp(1, steps).unsqueeze(-1))
+    return out
+
+
+def _real_fraction_study(base, batch, repeats: int) -> dict:
+    """ms/update of every loss (packed) and of LAN and QMIX computing every padded step, at each fraction."""
+    packed, padded = _losses(base), _losses(base, pack=False, kinds=("lan", "qmix"))
+    study = {}
+    for fraction in REAL_FRACTIONS:
+        sized = _with_real_fraction(batch, fraction)
+        timed = _time_updates({**packed, **{f"{k}_padded": v for k, v in padded.items()}}, sized, repeats)
+        study[f"{fraction:.2f}"] = {
+            "real_step_fraction": sized.get(PADDING_MASK).float().mean().item(),
+            "update_ms": timed,
+        }
+    return study
 
 
 def _collection_speed(frames: int, num_envs: int = 16) -> dict[str, float]:
@@ -163,9 +198,33 @@ def _update_table(title: str, updates: dict[str, dict[str, float]]) -> list[str]
     ]
 
 
+def _fraction_table(result: dict) -> list[str]:
+    study = result["real_step_fractions"]
+    names = list(next(iter(study.values()))["update_ms"])
+    lines = [
+        "",
+        "Mixed episode lengths at a given fraction of real steps (one episode of all 70 steps, the others",
+        "spread from 1 step up), wall ms (median); `*_padded`: the same loss computing every padded step",
+        "(`pack_sequences=False`, the computation before packing):",
+        "",
+        "| real steps | " + " | ".join(names) + " | LAN / QMIX |",
+        "|---|" + "---|" * (len(names) + 1),
+    ]
+    for fraction, row in study.items():
+        cells = " | ".join(f"{row['update_ms'][name]['wall_ms_median']:.1f}" for name in names)
+        lines.append(
+            f"| {100 * row['real_step_fraction']:.0f}% | {cells} | {result['lan_over_qmix'][fraction]:.2f} |"
+        )
+    ratios = result["quarter_real_over_all_real"]
+    lines += [
+        "",
+        "25%-real / all-real: " + ", ".join(f"{name} {ratio:.2f}" for name, ratio in ratios.items()) + ".",
+    ]
+    return lines
+
+
 def _markdown(result: dict) -> str:
     machine, batch, collection = result["machine"], result["update_batch"], result["collection"]
-    every_step = result["update_ms_every_step_valid"]
     lines = [
         "# LAN speed",
         "",
@@ -190,17 +249,13 @@ def _markdown(result: dict) -> str:
         "Without the trainer's allocator setting (`reuse_freed_memory`, default glibc malloc):",
         result["update_ms_without_reuse_freed_memory"],
     )
-    lines += _update_table(
-        "The same update with every step marked valid (the worst case: 32 episodes that all last 70 steps):",
-        every_step,
-    )
+    lines += _fraction_table(result)
     met = "met" if result["lan_update_meets_target"] else "NOT met"
-    met_every_step = "met" if result["lan_update_every_step_valid_meets_target"] else "NOT met"
     lines += [
         "",
-        f"LAN / QMIX: {result['lan_over_qmix_wall']:.2f} (wall), {result['lan_over_qmix_cpu']:.2f} (CPU). "
-        f"Target ≤ {result['update_target_ms']:.0f} ms: {met} on these episodes, {met_every_step} with "
-        f"every step valid ({every_step['lan']['wall_ms_median']:.1f} ms).",
+        f"On the random-policy episodes LAN / QMIX is {result['lan_over_qmix_wall']:.2f} (wall), "
+        f"{result['lan_over_qmix_cpu']:.2f} (CPU); target ≤ {result['update_target_ms']:.0f} ms per LAN "
+        f"update: {met}.",
         "",
         f"Collection on 3m, {collection['num_envs']} battles: "
         f"{collection['collector_with_lan_policy_frames_per_s']:.0f} frames/s through the trainer's "
@@ -235,13 +290,9 @@ def main() -> None:
         args.updates_only.write_text(json.dumps(updates))
         return
     reference = _reference_updates(args)
-    # the worst case: every one of the 70 steps valid (LAN's value skips padded steps)
-    all_valid = batch.copy()  # shallow: the episodes keep their shared root / "next" memory
-    all_valid.set(PADDING_MASK, torch.ones_like(batch.get(PADDING_MASK)))
-    updates_all_valid = _time_updates(
-        {name: losses[name] for name in ("lan", "qmix")}, all_valid, args.repeats
-    )
+    study = _real_fraction_study(base, batch, args.repeats)
     collection = _collection_speed(args.frames)
+    quarter, full = study[f"{REAL_FRACTIONS[0]:.2f}"]["update_ms"], study["1.00"]["update_ms"]
 
     lan, qmix = updates["lan"], updates["qmix"]
     result = {
@@ -268,13 +319,18 @@ def main() -> None:
         "reuse_freed_memory": tuned,
         "update_ms": updates,
         "update_ms_without_reuse_freed_memory": reference,
-        "update_ms_every_step_valid": updates_all_valid,
+        "real_step_fractions": study,
+        "quarter_real_over_all_real": {
+            name: quarter[name]["wall_ms_median"] / full[name]["wall_ms_median"] for name in quarter
+        },
+        "lan_over_qmix": {
+            fraction: row["update_ms"]["lan"]["wall_ms_median"] / row["update_ms"]["qmix"]["wall_ms_median"]
+            for fraction, row in study.items()
+        },
         "lan_over_qmix_wall": lan["wall_ms_median"] / qmix["wall_ms_median"],
         "lan_over_qmix_cpu": lan["cpu_ms_median"] / qmix["cpu_ms_median"],
         "update_target_ms": UPDATE_TARGET_MS,
         "lan_update_meets_target": lan["wall_ms_median"] <= UPDATE_TARGET_MS,
-        "lan_update_every_step_valid_meets_target": updates_all_valid["lan"]["wall_ms_median"]
-        <= UPDATE_TARGET_MS,
         "collection": collection,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -268,7 +268,7 @@ def test_the_value_network_runs_on_valid_steps_only_with_the_same_loss_and_gradi
     OBS, S = 5, 6
     adv = LocalAdvantageNetwork(OBS, A, N, hidden_size=8)
     value = CentralizedValue(8, OBS, A, N, S, hidden_size=16)
-    loss = LANLoss(adv, value)
+    loss = LANLoss(adv, value, pack_sequences=False)  # the padded computation (packed: test_packed_updates)
     td = _random_sequences(OBS, S, batch=4, steps=6)
     mask = torch.ones(4, 6, dtype=torch.bool)
     mask[0, 4:], mask[2, 1:] = False, False

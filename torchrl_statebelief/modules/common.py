@@ -10,6 +10,7 @@ Examples:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -22,12 +23,14 @@ from torchrl_statebelief import keys
 __all__ = [
     "BOUNDARY_DONE_KEYS",
     "EMPTY_SHAPE",
+    "PackedLayout",
     "TRAJ_IDS",
     "as_features",
     "as_one_hot",
     "mlp",
     "positive_int",
     "sequence_starts",
+    "packed_layout",
     "segment_layout",
 ]
 
@@ -255,3 +258,36 @@ def segment_layout(starts: Tensor) -> tuple[Tensor, Tensor, int, int]:
     position = torch.arange(starts.numel(), device=starts.device) - first[segment]
     lengths = torch.diff(first, append=first.new_tensor([starts.numel()]))
     return segment, position, int(first.numel()), int(lengths.max())
+
+
+class PackedLayout(NamedTuple):
+    """Where the steps of a flat sequence go in a :class:`~torch.nn.utils.rnn.PackedSequence` (see
+    :func:`packed_layout`)."""
+
+    index: Tensor
+    """``[T]``: the row of step ``t`` in the packed data (time-major, the longest trajectory first)."""
+    batch_sizes: Tensor
+    """``[L]`` (CPU int64): how many trajectories are still running at each time step."""
+    sorted_indices: Tensor
+    """``[S]``: the trajectories from the longest to the shortest (``PackedSequence``'s field)."""
+
+
+def packed_layout(starts: Tensor) -> PackedLayout:
+    """How a flat sequence ``[T]`` with trajectory ``starts`` lays out as a ``PackedSequence``.
+
+    A recurrent pass over the packed data (:func:`~torchrl_statebelief.modules.packed_gru.packed_gru`)
+    computes each trajectory's real steps only, not padding to the longest one.
+
+    Examples:
+        >>> layout = packed_layout(torch.tensor([True, False, True, False, False]))
+        >>> layout.index.tolist(), layout.batch_sizes.tolist(), layout.sorted_indices.tolist()
+        ([1, 3, 0, 2, 4], [2, 2, 1], [1, 0])
+    """
+    segment, position, _, steps = segment_layout(starts)
+    lengths = torch.bincount(segment)
+    order = torch.sort(lengths, descending=True, stable=True)
+    rank = torch.empty_like(order.indices)
+    rank[order.indices] = torch.arange(order.indices.numel(), device=starts.device)
+    batch_sizes = (order.values.unsqueeze(0) > torch.arange(steps, device=starts.device).unsqueeze(1)).sum(1)
+    offsets = torch.cumsum(batch_sizes, 0) - batch_sizes
+    return PackedLayout(offsets[position] + rank[segment], batch_sizes.cpu(), order.indices)

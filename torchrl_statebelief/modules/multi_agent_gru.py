@@ -38,7 +38,8 @@ from torchrl.data import Composite, Unbounded
 from torchrl.modules.tensordict_module.rnn import recurrent_mode
 
 from torchrl_statebelief import keys
-from torchrl_statebelief.modules.common import positive_int, segment_layout, sequence_starts
+from torchrl_statebelief.modules.common import packed_layout, positive_int, segment_layout, sequence_starts
+from torchrl_statebelief.modules.packed_gru import packed_gru
 
 __all__ = ["AGENT_HIDDEN", "AGENT_HISTORY", "MultiAgentGRU", "agent_primer", "set_with_groups"]
 
@@ -46,6 +47,9 @@ AGENT_HIDDEN = (keys.AGENTS, "hidden")
 """Default key of the carried recurrent state ``[*B, n_agents, hidden_size]``."""
 AGENT_HISTORY = (keys.AGENTS, "history")
 """Default key of the GRU output τ_i^t (the hidden state after reading step ``t``)."""
+PADDED_ABOVE = 0.75
+"""A flat batch whose trajectories fill at least this share of the padded ``[S, L]`` layout runs padded
+(``nn.GRU`` per step is faster than the packed recurrence when there is little padding to skip)."""
 
 
 def set_with_groups(tensordict: TensorDictBase, key: NestedKey, value: torch.Tensor) -> None:
@@ -314,15 +318,16 @@ class MultiAgentGRU(TensorDictModuleBase):
     ) -> torch.Tensor:
         """The sequence pass over a flat batch ``x [T, N, F]`` holding several trajectories (``starts [T]``).
 
-        The trajectories are packed into a padded ``[S, L]`` batch and run at once, each from its stored
-        hidden state at its first step (zeros where ``is_init`` is set there or none is stored): the
-        numbers of the same trajectories laid out as ``[S, L]`` rows.
+        Each starts from its stored hidden state at its first step (zeros where ``is_init`` is set there or
+        none is stored): the numbers of the same trajectories laid out as ``[S, L]`` rows. Trajectories of
+        unequal lengths run packed (:func:`~torchrl_statebelief.modules.packed_gru.packed_gru`: their real
+        steps only); when they fill at least ``PADDED_ABOVE`` of the padded ``[S, L]`` layout, padded
+        (``nn.GRU``'s own recurrence is faster per step).
         """
         N, H = self.n_agents, self.hidden_size
         T = x.shape[0]
-        segment, position, S, L = segment_layout(starts)
         first = starts.nonzero().squeeze(-1)
-        padded = x.new_zeros(S, L, N, x.shape[-1]).index_put((segment, position), x)
+        S = first.numel()
         if hidden is None:
             h0 = x.new_zeros(S, N, H)
         else:
@@ -330,7 +335,23 @@ class MultiAgentGRU(TensorDictModuleBase):
             if is_init is not None:
                 reset = is_init.reshape(T).to(torch.bool)[first]
                 h0 = torch.where(reset[:, None, None], torch.zeros_like(h0), h0)
-        return self._run(padded, h0)[segment, position]
+        segment, position, S, L = segment_layout(starts)
+        if T >= PADDED_ABOVE * S * L:
+            padded = x.new_zeros(S, L, N, x.shape[-1]).index_put((segment, position), x)
+            return self._run(padded, h0)[segment, position]
+        layout = packed_layout(starts)
+        data = x.new_empty(x.shape).index_copy_(0, layout.index, x)  # [T, N, F] in packed order
+        h0 = h0[layout.sorted_indices]
+        if self.share_params:  # the agents of a trajectory are N consecutive sequences
+            out = packed_gru(
+                self.grus[0], data.reshape(T * N, -1), h0.reshape(S * N, H), (layout.batch_sizes * N).tolist()
+            ).view(T, N, H)
+        else:
+            sizes = layout.batch_sizes.tolist()
+            out = torch.stack(
+                [packed_gru(self.grus[i], data[:, i], h0[:, i], sizes) for i in range(N)], dim=1
+            )
+        return out[layout.index]
 
     def __repr__(self) -> str:
         return (

@@ -40,6 +40,7 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.modules.multi_agent_gru import AGENT_HISTORY
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
+    RealSteps,
     check_action_space,
     check_actions,
     check_batch_layout,
@@ -52,8 +53,10 @@ from torchrl_statebelief.objectives._common import (
     masked_argmax,
     masked_mean,
     next_step,
+    packed_extended,
     per_step,
     priority_weights,
+    real_steps,
     require,
     split_flat_batch,
     split_time,
@@ -91,6 +94,12 @@ class LANLoss(EpisodeTDLoss):
         delay_value: keep target copies of both networks (default ``True``), updated by TorchRL's
             :class:`~torchrl.objectives.HardUpdate` / :class:`~torchrl.objectives.SoftUpdate`.
             ``False`` bootstraps from the online networks (no gradient).
+        pack_sequences: on padded episode batches (``[B, T]``, each row's real steps first, as episode
+            replay samples them), compute the real steps only: each episode's ``L + 1`` steps run as
+            one ``PackedSequence`` and every head, value and loss term on the ``R`` real steps, so an
+            update costs what its real steps cost whatever the padding. Same loss and gradients as the
+            padded computation (to float rounding). Defaults to ``True``; ``False`` computes every
+            padded step (the masked computation).
 
     Keys (``set_keys``): ``advantage``, ``state_value``, ``agent_features`` (τ_i, detached with
     ``detach_agent_features``), ``action``, ``action_mask`` (legal actions, read under ``"next"`` for
@@ -195,8 +204,10 @@ class LANLoss(EpisodeTDLoss):
         detach_agent_features: bool = False,
         loss_function: str = "l2",
         delay_value: bool = True,
+        pack_sequences: bool = True,
     ) -> None:
         super().__init__()
+        self.pack_sequences = bool(pack_sequences)
         for name, network in (("advantage_network", advantage_network), ("value_network", value_network)):
             if not isinstance(network, TensorDictModuleBase):
                 raise TypeError(f"LANLoss: {name} must be a TensorDictModule; got {type(network).__name__}.")
@@ -306,16 +317,25 @@ class LANLoss(EpisodeTDLoss):
         tensordict = with_boundary_keys(tensordict, k.done, k.truncated)
         tensordict = split_flat_batch(tensordict, self._network_in_keys())
         extended = extended_sequence(tensordict, self._network_in_keys())
-        if extended is not None:  # one pass over T + 1 steps gives t and t + 1
+        packed = real_steps(mask, batch_ndim) if self.pack_sequences and extended is not None else None
+        if packed is not None:  # the real steps only: one packed pass over each episode's T + 1 steps
+            values = self._values_packed(extended, packed)
+        elif extended is not None:  # one pass over T + 1 steps gives t and t + 1
             values = self._values_from_extended(tensordict, extended, mask)
         else:  # sequence pass, then one step from each t's hidden state to t + 1
             values = self._values_step_by_step(tensordict, mask)
         advantage, value, next_online_adv, next_target_adv, next_value, legal = values
 
-        check_actions(action, k.action, name, self.action_space, advantage)
         n_agents = advantage.shape[-2]
         for key, entry in ((k.reward, reward), (k.terminated, terminated)):
             check_step_entry(entry, keys.next_key(key), name, tensordict.batch_size, (1, n_agents))
+        weights = priority_weights(source, k.priority_weight, name)
+        rows = None if packed is None else packed.mask
+        if rows is not None:  # the batch's entries at its real steps, in the networks' order
+            action, reward, terminated = action[rows], reward[rows], terminated[rows]
+            weights = None if weights is None else weights[rows]
+            mask, batch_ndim = None, 1
+        check_actions(action, k.action, name, self.action_space, advantage)
         if legal is not None:
             check_legal_actions(legal, keys.next_key(k.action_mask), name, terminated, mask)
         chosen = chosen_values(advantage, action, self.action_space)  # [*B, N]
@@ -336,7 +356,7 @@ class LANLoss(EpisodeTDLoss):
                 "[*B, n_agents] (per agent)."
             )
         loss = distance_loss(proxy, target_value, self.loss_function)
-        write_priority(source, k.priority, target_value, proxy, mask)
+        write_priority(source, k.priority, target_value, proxy, mask, rows=rows)
         with torch.no_grad():
             diagnostics = {
                 "state_value": masked_mean(value, mask),
@@ -344,7 +364,6 @@ class LANLoss(EpisodeTDLoss):
                 "target_value": masked_mean(target_value, mask),
                 "td_error": masked_mean((target_value - proxy).abs(), mask),
             }
-        weights = priority_weights(source, k.priority_weight, name)
         return TensorDict(
             {"loss_td": weighted_masked_mean(loss, mask, weights), **diagnostics}, batch_size=[]
         )
@@ -387,6 +406,41 @@ class LANLoss(EpisodeTDLoss):
             if k.action_mask is not None:
                 legal = split_time(require(extended, k.action_mask, name), time_dim, steps)[1]
         return advantage, value, next_online_adv, next_target_adv, next_value, legal
+
+    def _values_packed(self, extended: TensorDictBase, steps: RealSteps) -> tuple[torch.Tensor | None, ...]:
+        """:meth:`_values_from_extended` on the real steps only: each episode's ``L + 1`` steps packed.
+
+        The networks run on the flat batch of :func:`packed_extended` (the recurrent pass as a
+        ``PackedSequence``), the value at the real steps ``t`` (online) and ``t + 1`` (target); every
+        output is ``[R, ...]`` in the order of ``batch[mask]``.
+        """
+        name, k = type(self).__name__, self.tensor_keys
+        flat = packed_extended(extended, steps)
+        online = flat.copy()
+        with self.advantage_network_params.to_module(self.advantage_network):
+            self.advantage_network(online)
+        if self.detach_agent_features:
+            features = k.agent_features
+            online.set(features, require(online, features, name).detach())
+        value = self._value_at(online, steps.now, self.value_network_params)
+        advantages = self._advantages(online)
+        advantage, next_online_adv = advantages[steps.now], advantages[steps.following]
+        with torch.no_grad():
+            target = flat.copy()
+            with self.target_advantage_network_params.to_module(self.advantage_network):
+                self.advantage_network(target)
+            next_value = self._value_at(target, steps.following, self.target_value_network_params)
+            next_target_adv = self._advantages(target)[steps.following]
+            legal = None if k.action_mask is None else require(flat, k.action_mask, name)[steps.following]
+        return advantage, value, next_online_adv, next_target_adv, next_value, legal
+
+    def _value_at(
+        self, tensordict: TensorDictBase, rows: torch.Tensor, params: TensorDictBase
+    ) -> torch.Tensor:
+        """The value network on ``rows`` of a flat batch the advantage network has run on."""
+        inputs = tensordict.select(*self.value_network.in_keys, strict=False)[rows]
+        with params.to_module(self.value_network):
+            return self._value(self.value_network(inputs))
 
     def _values_step_by_step(
         self, tensordict: TensorDictBase, mask: torch.Tensor | None

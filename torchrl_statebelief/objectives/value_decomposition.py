@@ -32,6 +32,7 @@ from torchrl.objectives.utils import distance_loss
 from torchrl_statebelief import keys
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
+    RealSteps,
     check_action_space,
     check_actions,
     check_batch_layout,
@@ -44,8 +45,10 @@ from torchrl_statebelief.objectives._common import (
     masked_argmax,
     masked_mean,
     next_step,
+    packed_extended,
     per_step,
     priority_weights,
+    real_steps,
     require,
     split_flat_batch,
     split_time,
@@ -125,6 +128,8 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         double_q: online argmax, target evaluation (default ``True``).
         loss_function: ``"l2"`` (default), ``"l1"`` or ``"smooth_l1"``.
         delay_value: keep target networks for ``HardUpdate`` / ``SoftUpdate`` (default ``True``).
+        pack_sequences: on padded episode batches compute the real steps only (as ``LANLoss``).
+            Defaults to ``True``.
 
     Keys (``set_keys``): ``action_value``, ``local_value``, ``global_value``, ``action``,
     ``action_mask``, ``reward``, ``terminated``, ``mask`` — as in
@@ -202,6 +207,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         double_q: bool = True,
         loss_function: str = "l2",
         delay_value: bool = True,
+        pack_sequences: bool = True,
     ) -> None:
         super().__init__()
         if not isinstance(local_value_network, TensorDictModuleBase):
@@ -212,6 +218,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         self.loss_function = check_loss_function(loss_function)
         self.double_q = bool(double_q)
         self.delay_value = bool(delay_value)
+        self.pack_sequences = bool(pack_sequences)
         self.has_mixer = mixer_network is not None
         self.convert_to_functional(
             local_value_network, "local_value_network", create_target_params=self.delay_value
@@ -234,6 +241,33 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         with params.to_module(self.mixer_network):
             self.mixer_network(tensordict)
         return require(tensordict, self.tensor_keys.global_value, type(self).__name__)
+
+    def _values_packed(self, extended: TensorDictBase, steps: RealSteps) -> tuple[torch.Tensor | None, ...]:
+        """The Q-values at the real steps ``t`` and ``t + 1`` from one packed pass over each episode's
+        ``L + 1`` steps (see ``LANLoss``), and the mixer's inputs there; every output is ``[R, ...]``.
+
+        Returns:
+            ``(Q_t, online Q_{t+1}, target Q_{t+1}, legal actions at t + 1, mixer inputs at t, at t + 1)``.
+        """
+        name, k, net = type(self).__name__, self.tensor_keys, self.local_value_network
+        flat = packed_extended(extended, steps)
+        mixer_keys = (
+            [key for key in self.mixer_network.in_keys if key != k.local_value] if self.has_mixer else []
+        )
+        online = flat.copy()
+        with self.local_value_network_params.to_module(net):
+            net(online)
+        q_all = require(online, k.action_value, name)
+        q_values, next_online_q = q_all[steps.now], q_all[steps.following]
+        at_t = flat.select(*mixer_keys)[steps.now]
+        with torch.no_grad():
+            target = flat.copy()
+            with self.target_local_value_network_params.to_module(net):
+                net(target)
+            next_target_q = require(target, k.action_value, name)[steps.following]
+            at_next = flat.select(*mixer_keys)[steps.following]
+            legal = None if k.action_mask is None else require(flat, k.action_mask, name)[steps.following]
+        return q_values, next_online_q, next_target_q, legal, at_t, at_next
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
@@ -261,7 +295,12 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         tensordict = with_boundary_keys(tensordict, k.done, k.truncated)
         tensordict = split_flat_batch(tensordict, in_keys)
         extended = extended_sequence(tensordict, in_keys)
-        if extended is not None:  # one pass over T + 1 steps gives t and t + 1
+        packed = real_steps(mask, batch_ndim) if self.pack_sequences and extended is not None else None
+        if packed is not None:  # the real steps only: one packed pass over each episode's T + 1 steps
+            q_values, next_online_q, next_target_q, legal, online, target_next = self._values_packed(
+                extended, packed
+            )
+        elif extended is not None:  # one pass over T + 1 steps gives t and t + 1
             time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
             online = extended.copy()
             with self.local_value_network_params.to_module(net):
@@ -296,10 +335,16 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                         net(online_next)
                     next_online_q = require(online_next, k.action_value, name)
 
-        check_actions(action, k.action, name, self.action_space, q_values)
         sizes = (1,) if self.has_mixer else (1, q_values.shape[-2])  # a mixer gives one team value
         for key, entry in ((k.reward, reward), (k.terminated, terminated)):
             check_step_entry(entry, keys.next_key(key), name, tensordict.batch_size, sizes)
+        weights = priority_weights(source, k.priority_weight, name)
+        rows = None if packed is None else packed.mask
+        if rows is not None:  # the batch's entries at its real steps, in the networks' order
+            action, reward, terminated = action[rows], reward[rows], terminated[rows]
+            weights = None if weights is None else weights[rows]
+            mask, batch_ndim = None, 1
+        check_actions(action, k.action, name, self.action_space, q_values)
         if legal is not None:
             check_legal_actions(legal, keys.next_key(k.action_mask), name, terminated, mask)
         chosen = chosen_values(q_values, action, self.action_space)  # [*B, N]
@@ -320,14 +365,13 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                 f"{tuple(prediction.shape)}; the reward and terminated entries must be [*B, 1]."
             )
         loss = distance_loss(prediction, target_value, self.loss_function)
-        write_priority(source, k.priority, target_value, prediction, mask)
+        write_priority(source, k.priority, target_value, prediction, mask, rows=rows)
         with torch.no_grad():
             diagnostics = {
                 "chosen_action_value": masked_mean(prediction, mask),
                 "target_value": masked_mean(target_value, mask),
                 "td_error": masked_mean((target_value - prediction).abs(), mask),
             }
-        weights = priority_weights(source, k.priority_weight, name)
         return TensorDict(
             {"loss_td": weighted_masked_mean(loss, mask, weights), **diagnostics}, batch_size=[]
         )
