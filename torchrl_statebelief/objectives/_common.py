@@ -28,6 +28,7 @@ from torchrl_statebelief.modules.multi_agent_gru import PADDED_ABOVE
 
 __all__ = [
     "EpisodeTDLoss",
+    "at_rows",
     "check_action_space",
     "check_actions",
     "check_batch_layout",
@@ -51,6 +52,7 @@ __all__ = [
     "require",
     "split_flat_batch",
     "split_time",
+    "td_entries",
     "valid_mask",
 ]
 
@@ -601,6 +603,32 @@ def packed_extended(extended: TensorDictBase, steps: RealSteps) -> TensorDictBas
     rows = torch.arange(steps.extended.shape[0], device=steps.extended.device)
     flat.set(TRAJ_IDS, rows.unsqueeze(-1).expand_as(steps.extended)[steps.extended])
     return flat
+
+
+def td_entries(
+    tensordict: TensorDictBase, k: object, owner: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """A TD loss's checked inputs: ``(action, next reward, next terminated, padding mask or None)``.
+
+    Raises:
+        KeyError: an entry is missing (named, with the ``set_keys`` fix), the action mask included.
+        ValueError: a flat batch without boundaries, a non-finite reward or a badly shaped mask.
+    """
+    check_batch_layout(tensordict, owner)
+    action = require(tensordict, k.action, owner, "action")
+    reward = require(tensordict, keys.next_key(k.reward), owner, "reward")
+    terminated = require(tensordict, keys.next_key(k.terminated), owner, "terminated")
+    if k.action_mask is not None and keys.next_key(k.action_mask) not in tensordict.keys(True, True):
+        # read under "next"; the data has no mask at all: name the configured key
+        has_root = k.action_mask in tensordict.keys(True, True)
+        require(tensordict, keys.next_key(k.action_mask) if has_root else k.action_mask, owner, "action_mask")
+    check_finite(reward, keys.next_key(k.reward), owner)
+    return action, reward, terminated, valid_mask(tensordict, k.mask, tensordict.batch_size)
+
+
+def at_rows(rows: torch.Tensor, *values: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
+    """Each of ``values`` (``[B, T, ...]`` or ``None``) at the real steps ``rows`` of a packed update."""
+    return tuple(None if value is None else value[rows] for value in values)
 
 
 def split_time(value: torch.Tensor, time_dim: int, steps: int) -> tuple[torch.Tensor, torch.Tensor]:

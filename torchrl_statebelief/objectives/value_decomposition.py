@@ -33,10 +33,9 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
     RealSteps,
+    at_rows,
     check_action_space,
     check_actions,
-    check_batch_layout,
-    check_finite,
     check_legal_actions,
     check_loss_function,
     check_step_entry,
@@ -52,7 +51,7 @@ from torchrl_statebelief.objectives._common import (
     require,
     split_flat_batch,
     split_time,
-    valid_mask,
+    td_entries,
     weighted_masked_mean,
     with_boundary_keys,
     write_priority,
@@ -273,20 +272,9 @@ class ValueDecompositionLoss(EpisodeTDLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Computes the loss on a ``[*B, T]`` batch of sequences (or a flat batch)."""
         name, k = type(self).__name__, self.tensor_keys
-        check_batch_layout(tensordict, name)
         source = tensordict
-        action = require(tensordict, k.action, name, "action")
-        reward = require(tensordict, keys.next_key(k.reward), name, "reward")
-        terminated = require(tensordict, keys.next_key(k.terminated), name, "terminated")
-        if k.action_mask is not None and keys.next_key(k.action_mask) not in tensordict.keys(True, True):
-            # read under "next"; the data has no mask at all: name the configured key
-            has_root = k.action_mask in tensordict.keys(True, True)
-            require(
-                tensordict, keys.next_key(k.action_mask) if has_root else k.action_mask, name, "action_mask"
-            )
-        check_finite(reward, keys.next_key(k.reward), name)
+        action, reward, terminated, mask = td_entries(tensordict, k, name)
         batch_ndim = tensordict.batch_dims
-        mask = valid_mask(tensordict, k.mask, tensordict.batch_size)
         net = self.local_value_network
 
         in_keys = list(net.in_keys) + ([k.action_mask] if k.action_mask is not None else [])
@@ -341,8 +329,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         weights = priority_weights(source, k.priority_weight, name)
         rows = None if packed is None else packed.mask
         if rows is not None:  # the batch's entries at its real steps, in the networks' order
-            action, reward, terminated = action[rows], reward[rows], terminated[rows]
-            weights = None if weights is None else weights[rows]
+            action, reward, terminated, weights = at_rows(rows, action, reward, terminated, weights)
             mask, batch_ndim = None, 1
         check_actions(action, k.action, name, self.action_space, q_values)
         if legal is not None:
