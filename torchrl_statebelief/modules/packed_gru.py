@@ -79,28 +79,26 @@ class _Recurrence(torch.autograd.Function):
         H = h0.shape[-1]
         total = gates_in.shape[0]
         out = gates_in.new_empty(total, H)
+        gates_h = gates_in.new_empty(total, 3 * H)  # W_hh h + b_hh
         reset_update = gates_in.new_empty(total, 2 * H)
         candidate = gates_in.new_empty(total, H)
-        hidden_part = gates_in.new_empty(total, H)  # W_hn h + b_hn
-        previous = gates_in.new_empty(total, H)
         w_t = w_hh.t()
         h, start = h0, 0
         for b in batch_sizes:
             rows = slice(start, start + b)
             h_prev = h[:b]
-            previous[rows] = h_prev
-            gates_h = torch.addmm(b_hh, h_prev, w_t)
-            rz = torch.add(gates_in[rows, : 2 * H], gates_h[:, : 2 * H], out=reset_update[rows]).sigmoid_()
-            hidden_part[rows] = gates_h[:, 2 * H :]
-            n = torch.addcmul(gates_in[rows, 2 * H :], rz[:, :H], gates_h[:, 2 * H :], out=candidate[rows])
+            gh = torch.addmm(b_hh, h_prev, w_t, out=gates_h[rows])
+            rz = torch.add(gates_in[rows, : 2 * H], gh[:, : 2 * H], out=reset_update[rows]).sigmoid_()
+            n = torch.addcmul(gates_in[rows, 2 * H :], rz[:, :H], gh[:, 2 * H :], out=candidate[rows])
             n.tanh_()
             h = torch.addcmul(n, rz[:, H:], h_prev - n, out=out[rows])
             start += b
+        previous = torch.cat([h0, out])[_previous_rows(batch_sizes, h0.device)]
         r, z = reset_update[:, :H], reset_update[:, H:]
         # the local derivatives, for every step at once
         d_candidate = (1 - z) * (1 - candidate * candidate)  # ∂h'/∂(n's pre-activation)
         d_update = (previous - candidate) * z * (1 - z)  # ∂h'/∂(z's pre-activation)
-        d_reset = hidden_part * r * (1 - r)  # ∂(n's pre-activation)/∂(r's pre-activation)
+        d_reset = gates_h[:, 2 * H :] * r * (1 - r)  # ∂(n's pre-activation)/∂(r's pre-activation)
         ctx.save_for_backward(w_hh, r, z, d_candidate, d_update, d_reset, previous)
         ctx.batch_sizes, ctx.sequences = batch_sizes, h0.shape[0]
         return out
@@ -112,7 +110,9 @@ class _Recurrence(torch.autograd.Function):
         total = grad_out.shape[0]
         grad_gates_h = grad_out.new_empty(total, 3 * H)  # ∂L/∂(W_hh h + b_hh): r, z, n parts
         grad_candidate = grad_out.new_empty(total, H)  # ∂L/∂(n's pre-activation)
-        grad_h = grad_out.new_zeros(ctx.sequences, H)
+        # ∂L/∂h of the step after, in two buffers taking turns; going back in time the running sequences
+        # only grow, so the rows a step reads beyond the ones written since are still zero
+        grad_h, spare = grad_out.new_zeros(ctx.sequences, H), grad_out.new_zeros(ctx.sequences, H)
         end = total
         for b in reversed(ctx.batch_sizes):
             rows = slice(end - b, end)
@@ -122,6 +122,17 @@ class _Recurrence(torch.autograd.Function):
             torch.mul(grad, d_update[rows], out=grad_gates_h[rows, H : 2 * H])
             torch.mul(grad_n, d_reset[rows], out=grad_gates_h[rows, :H])
             torch.mul(grad_n, r[rows], out=grad_gates_h[rows, 2 * H :])
-            grad_h[:b] = torch.addmm(grad * z[rows], grad_gates_h[rows], w_hh)
+            torch.addmm(grad * z[rows], grad_gates_h[rows], w_hh, out=spare[:b])
+            grad_h, spare = spare, grad_h
         grad_gates_in = torch.cat([grad_gates_h[:, : 2 * H], grad_candidate], dim=1)
         return grad_gates_in, grad_h, grad_gates_h.t() @ previous, grad_gates_h.sum(0), None
+
+
+def _previous_rows(batch_sizes: tuple[int, ...], device: torch.device) -> Tensor:
+    """For each packed row, its hidden state's row one step earlier in ``cat([h0, out])``."""
+    sizes = torch.tensor(batch_sizes, device=device)
+    offsets = torch.cumsum(sizes, 0) - sizes
+    step = torch.repeat_interleave(torch.arange(sizes.numel(), device=device), sizes)
+    position = torch.arange(int(sizes.sum()), device=device) - offsets[step]
+    earlier = torch.cat([offsets.new_zeros(1), offsets[:-1]])[step] + sizes[0]  # out's rows follow h0's
+    return torch.where(step == 0, position, earlier + position)
