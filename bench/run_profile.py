@@ -1,0 +1,231 @@
+"""Where the wall-clock time of a LAN run goes, and what a 2M-step run would take.
+
+    python -m bench.run_profile [--map 5m_vs_6m] [--frames 40000] [--overrides ...]
+
+Runs the LAN trainer in this process at the thesis's hyper-parameters (``preset=paper``: one battle,
+8-frame batches, 2 updates per episode, 32-episode batches, evaluation every 10k steps; checkpoints
+as the preset writes them) for ``--frames`` frames and times, by wrapping them, what each part of the
+run costs: the env's steps and resets, the policy's inference, storing episodes (assembly and
+buffer), sampling batches, the updates, the evaluations, logging and checkpoints; the rest is the
+collector's and the loop's own work. Each timed call counts once, for its innermost part (an
+evaluation's env steps count as evaluation).
+
+The projection to 2M steps scales each part by what it is proportional to in the profiled segment:
+env, inference, storage and the loop per frame, sampling and updates per update (the protocol's
+2 per episode, so the episode length matters: random-policy episodes early in a run are short), an
+evaluation per 10k frames, a checkpoint per 100k. The profiled segment is the start of a run;
+later episodes are longer (fewer updates per frame), so the projection is an upper bound on the
+update share. Writes ``bench/results/run_profile.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from hydra import compose, initialize_config_dir
+
+from bench.report import machine_description, write_report
+from torchrl_statebelief.envs.microbattle import MicroBattleEnv
+from torchrl_statebelief.experiment.episodes import EpisodeAssembler, EpisodeReplayBuffer
+from torchrl_statebelief.experiment.run_loop import RunLoop
+from torchrl_statebelief.recipes import CONFIG_DIR, lan
+
+OUTPUT = Path(__file__).resolve().parent / "results" / "run_profile.json"
+TARGET_FRAMES = 2_000_000
+TARGET_MINUTES = 35.0
+
+
+class Clock:
+    """Exclusive wall time per part: a timed call nested in another counts for the inner part only, except
+    inside an ``absorbing`` part (an evaluation's env steps and inference count as evaluation)."""
+
+    def __init__(self, absorbing: tuple[str, ...] = ("evaluation", "checkpoint")) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self.absorbing = absorbing
+        self._stack: list[list[Any]] = []
+
+    @contextmanager
+    def part(self, name: str):
+        if self._stack and self._stack[-1][0] in self.absorbing:
+            yield
+            return
+        entry = [name, time.perf_counter(), 0.0]  # name, start, time of the parts inside
+        self._stack.append(entry)
+        try:
+            yield
+        finally:
+            self._stack.pop()
+            spent = time.perf_counter() - entry[1]
+            self.seconds[name] += spent - entry[2]
+            self.calls[name] += 1
+            if self._stack:
+                self._stack[-1][2] += spent
+
+    def wrap(self, owner: Any, attribute: str, name: str) -> None:
+        original: Callable = getattr(owner, attribute)
+
+        def timed(*args, **kwargs):
+            with self.part(name):
+                return original(*args, **kwargs)
+
+        setattr(owner, attribute, timed)
+
+
+_ORIGINALS: list[tuple[Any, str, Any]] = []
+
+
+def _instrument(clock: Clock) -> None:
+    """Wraps the timed parts (undone by :func:`_uninstrument`)."""
+    targets = [
+        (MicroBattleEnv, "_step", "env"),
+        (MicroBattleEnv, "_reset", "env"),
+        (EpisodeAssembler, "extend", "storage"),
+        (EpisodeReplayBuffer, "extend", "storage"),
+        (EpisodeReplayBuffer, "sample", "sampling"),
+        (lan, "td_update", "update"),
+        (RunLoop, "evaluate", "evaluation"),
+        (RunLoop, "_log_row", "logging"),
+        (RunLoop, "checkpoint", "checkpoint"),
+    ]
+    for owner, attribute, name in targets:
+        _ORIGINALS.append((owner, attribute, getattr(owner, attribute)))
+        clock.wrap(owner, attribute, name)
+    build = lan.build
+    _ORIGINALS.append((lan, "build", build))
+
+    def build_with_timed_policy(cfg):
+        parts = build(cfg)
+        forward = parts.policy.forward
+
+        def timed_forward(*args, **kwargs):
+            with clock.part("inference"):
+                return forward(*args, **kwargs)
+
+        parts.policy.forward = timed_forward
+        return parts
+
+    lan.build = build_with_timed_policy
+
+
+def _uninstrument() -> None:
+    while _ORIGINALS:
+        owner, attribute, original = _ORIGINALS.pop()
+        setattr(owner, attribute, original)
+
+
+def _projection(clock: Clock, summary: dict, total_s: float, cfg: Any) -> dict[str, float]:
+    frames, updates = summary["frames"], summary["updates"]
+    per_frame = {name: clock.seconds[name] / frames for name in ("env", "inference", "storage")}
+    per_frame["loop and collector"] = max(total_s - sum(clock.seconds.values()), 0.0) / frames
+    per_update = {name: clock.seconds[name] / max(updates, 1) for name in ("sampling", "update")}
+    updates_per_frame = updates / frames
+    evaluations = max(clock.calls["evaluation"], 1)
+    checkpoints = max(clock.calls["checkpoint"], 1)
+    projected = {name: cost * TARGET_FRAMES for name, cost in per_frame.items()}
+    projected.update({name: cost * updates_per_frame * TARGET_FRAMES for name, cost in per_update.items()})
+    projected["evaluation"] = clock.seconds["evaluation"] / evaluations * TARGET_FRAMES / int(cfg.eval.every)
+    projected["checkpoint"] = (
+        clock.seconds["checkpoint"] / checkpoints * TARGET_FRAMES / int(cfg.checkpoint_every)
+    )
+    projected["logging"] = clock.seconds["logging"] / frames * TARGET_FRAMES
+    return {name: seconds / 60 for name, seconds in projected.items()}
+
+
+SETTINGS = {
+    "paper (1 battle, PyMARL's runner)": [],
+    "paper with 64 battles collected together": ["env.num_envs=64", "collector.frames_per_batch=512"],
+}
+"""The profiled settings: the thesis's protocol as PyMARL runs it, and with collection batched over battles
+(same updates per episode, buffer, batch, target and evaluation cadence)."""
+
+
+def _profile(cfg: Any) -> dict[str, Any]:
+    clock = Clock()
+    _instrument(clock)
+    try:
+        with tempfile.TemporaryDirectory() as run_dir:
+            start = time.perf_counter()
+            summary = lan.train(cfg, Path(run_dir))
+            total_s = time.perf_counter() - start
+    finally:
+        _uninstrument()
+    projected = _projection(clock, summary, total_s, cfg)
+    return {
+        "summary": {k: summary[k] for k in ("frames", "updates", "episodes", "elapsed_s")},
+        "wall_s": total_s,
+        "parts_s": {**clock.seconds, "loop and collector": max(total_s - sum(clock.seconds.values()), 0.0)},
+        "calls": dict(clock.calls),
+        "projected_minutes": projected,
+        "projected_total_minutes": sum(projected.values()),
+    }
+
+
+def _table(name: str, overrides: list[str], run: dict[str, Any]) -> list[str]:
+    summary, total_s = run["summary"], run["wall_s"]
+    lines = [
+        "",
+        f"## {name}",
+        "",
+        f"Overrides `{' '.join(overrides)}`: {summary['frames']:,} frames, {summary['updates']:,} updates, "
+        f"{summary['episodes']:,} episodes ({summary['frames'] / max(summary['episodes'], 1):.1f} steps "
+        "each).",
+        "",
+        "| part | wall s | share | calls | projected to 2M steps (min) |",
+        "|---|---|---|---|---|",
+    ]
+    for part, seconds in sorted(run["parts_s"].items(), key=lambda item: -item[1]):
+        calls = f"{run['calls'][part]:,}" if part in run["calls"] else ""
+        share = 100 * seconds / total_s
+        lines.append(
+            f"| {part} | {seconds:.1f} | {share:.0f}% | {calls} | {run['projected_minutes'][part]:.1f} |"
+        )
+    total = run["projected_total_minutes"]
+    verdict = "met" if total <= TARGET_MINUTES else "NOT met"
+    lines += [
+        f"| **total** | {total_s:.1f} | 100% | | **{total:.0f}** |",
+        "",
+        f"Projected 2M-step run: {total:.0f} min (target ≤ {TARGET_MINUTES:.0f} min: {verdict}), at this "
+        f"segment's {summary['updates'] / summary['frames']:.3f} updates per frame.",
+    ]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--map", default="5m_vs_6m")
+    parser.add_argument("--frames", type=int, default=40_000)
+    parser.add_argument("--output", type=Path, default=OUTPUT)
+    args = parser.parse_args(argv)
+    base = [
+        "preset=paper",
+        f"env.map={args.map}",
+        f"collector.total_frames={args.frames}",
+        "progress.interval_s=600",
+    ]
+    command = f"python -m bench.run_profile --map {args.map} --frames {args.frames}"
+    lines = [
+        "# Where a LAN run's time goes",
+        "",
+        f"`{command}`: the LAN trainer at `preset=paper` on MicroBattle {args.map}, from the start of a run; "
+        f"{machine_description()}. Each part's wall time is exclusive (see the bench's docstring).",
+    ]
+    runs = {}
+    for name, extra in SETTINGS.items():
+        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+            cfg = compose("lan_smac_like", overrides=[*base, *extra])
+        runs[name] = _profile(cfg)
+        lines += _table(name, [*base, *extra], runs[name])
+    report = {"command": command, "machine": machine_description(), "settings": SETTINGS, "runs": runs}
+    print(write_report(args.output, report, lines))
+
+
+if __name__ == "__main__":
+    main()
