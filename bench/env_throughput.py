@@ -1,6 +1,6 @@
 """MicroBattleEnv throughput: env steps per second (battles × steps / s) with random legal actions.
 
-    python -m bench.env_throughput [--maps 3m 5m_vs_6m 27m_vs_30m] [--num-envs 1 8 64 256 1024]
+    python -m bench.env_throughput [--maps 3m 5m_vs_6m 3s5z_vs_3s6z 27m_vs_30m] [--num-envs 1 8 64 256 1024]
                                    [--seconds 1.5] [--threads 1]
 
 Each (map, num_envs) runs in a fresh interpreter with ``torch.set_num_threads(1)`` (one CPU core),
@@ -13,7 +13,10 @@ so its peak resident memory is its own. Two loops are timed:
 
 Both loops alternate in short repetitions (``--repeats``) and the medians are reported, so that
 other processes on a shared machine disturb both alike; their ratio is TorchRL's overhead.
-Prints a table and writes ``bench/results/env_throughput.json``.
+With ``jaxmarl`` installed (``pip install -e ".[smax]"``), JaxMARL's SMAX runs in the same run on
+3m, 5m_vs_6m and 3s5z_vs_3s6z at 64 and 1,024 battles (:func:`smax_worker`), each in a fresh
+interpreter on one XLA thread, and the MicroBattle / SMAX ratio is reported (targets: ≥ 1 at 64
+battles, ≥ 3 at 1,024). Prints a table and writes ``bench/results/env_throughput.json``.
 The target of the task: ≥ 20,000 env steps/s at 64 battles on 5m_vs_6m on one core.
 """
 
@@ -29,9 +32,12 @@ import sys
 import time
 from pathlib import Path
 
-MAPS = ("3m", "5m_vs_6m", "27m_vs_30m")
+MAPS = ("3m", "5m_vs_6m", "3s5z_vs_3s6z", "27m_vs_30m")
 NUM_ENVS = (1, 8, 64, 256, 1024)
 TARGET = {"map": "5m_vs_6m", "num_envs": 64, "env_steps_per_s": 20_000}
+SMAX_MAPS = ("3m", "5m_vs_6m", "3s5z_vs_3s6z")
+SMAX_NUM_ENVS = (64, 1024)
+"""The SMAX comparison (with the ``smax`` extra): MicroBattle ≥ SMAX at 64 battles, ≥ 3× at 1,024."""
 
 
 def _peak_rss_mb() -> float:
@@ -114,6 +120,86 @@ def worker(map_name: str, num_envs: int, seconds: float, threads: int, repeats: 
     }
 
 
+def smax_worker(map_name: str, num_envs: int, seconds: float, repeats: int) -> dict:
+    """JaxMARL's SMAX (``HeuristicEnemySMAX``, its scripted enemies, as MicroBattle's) on one CPU thread:
+    ``num_envs`` battles stepped by one jitted, vmapped function (random legal actions drawn inside it,
+    auto-reset as JaxMARL does). Compile time is measured apart from the steps."""
+    os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    import jax
+    import jax.numpy as jnp
+    from jaxmarl.environments.smax import HeuristicEnemySMAX, map_name_to_scenario
+
+    env = HeuristicEnemySMAX(scenario=map_name_to_scenario(map_name))
+    key = jax.random.PRNGKey(0)
+    _, state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+    def tick(key, state):
+        key, act_key, step_key = jax.random.split(key, 3)
+        avail = jax.vmap(env.get_avail_actions)(state)
+        agent_keys = jax.random.split(act_key, len(env.agents))
+        actions = {
+            agent: jax.random.categorical(k, jnp.log(avail[agent].astype(jnp.float32)))
+            for agent, k in zip(env.agents, agent_keys, strict=True)
+        }
+        _, state, _, _, _ = jax.vmap(env.step)(jax.random.split(step_key, num_envs), state, actions)
+        return key, state
+
+    step = jax.jit(tick)
+    start = time.perf_counter()
+    key, state = step(key, state)
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - start
+    box = {"key": key, "state": state}
+
+    def loop(n: int) -> None:
+        key, state = box["key"], box["state"]
+        for _ in range(n):
+            key, state = step(key, state)
+        jax.block_until_ready(state)
+        box["key"], box["state"] = key, state
+
+    chunk = max(2, min(50, 20_000 // (num_envs * len(env.agents))))
+    loop(3)
+    rates = []
+    for _ in range(repeats):
+        steps, elapsed = _timed(loop, seconds / repeats, chunk)
+        rates.append(steps * num_envs / elapsed)
+    return {
+        "map": map_name,
+        "num_envs": num_envs,
+        "smax_steps_per_s": round(_median(rates), 1),
+        "smax_compile_s": round(compile_s, 2),
+        "jax": jax.__version__,
+    }
+
+
+def _smax_rows(args: argparse.Namespace, rows: list[dict], environment: dict, root: Path) -> list[dict]:
+    """SMAX beside MicroBattle on the comparison maps and battle counts, with the ratio."""
+    compared = []
+    for map_name in SMAX_MAPS:
+        for num_envs in SMAX_NUM_ENVS:
+            ours = next((r for r in rows if r["map"] == map_name and r["num_envs"] == num_envs), None)
+            if ours is None:
+                continue
+            command = [sys.executable, "-m", "bench.env_throughput", "--smax-worker", map_name, str(num_envs)]
+            command += ["--seconds", str(args.seconds), "--repeats", str(args.repeats)]
+            output = subprocess.run(
+                command, capture_output=True, text=True, check=True, env=environment, cwd=root
+            ).stdout
+            row = json.loads(output.strip().splitlines()[-1])
+            row["microbattle_steps_per_s"] = ours["env_steps_per_s"]
+            row["microbattle_over_smax"] = round(ours["env_steps_per_s"] / row["smax_steps_per_s"], 2)
+            compared.append(row)
+            print(
+                f"SMAX {map_name:12s} {num_envs:5d} {row['smax_steps_per_s']:12,.0f} steps/s "
+                f"(compile {row['smax_compile_s']:.1f} s); "
+                f"MicroBattle / SMAX {row['microbattle_over_smax']:.2f}",
+                flush=True,
+            )
+    return compared
+
+
 def _measure(args: argparse.Namespace) -> list[dict]:
     """One row per (map, num_envs), each measured by a worker in a fresh interpreter; printed as they come."""
     root = Path(__file__).resolve().parents[1]
@@ -160,8 +246,14 @@ def main() -> None:
         "--output", type=Path, default=Path(__file__).parent / "results" / "env_throughput.json"
     )
     parser.add_argument("--worker", nargs=2, metavar=("MAP", "NUM_ENVS"), help=argparse.SUPPRESS)
+    parser.add_argument("--smax-worker", nargs=2, metavar=("MAP", "NUM_ENVS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
 
+    if args.smax_worker:
+        print(
+            json.dumps(smax_worker(args.smax_worker[0], int(args.smax_worker[1]), args.seconds, args.repeats))
+        )
+        return
     if args.worker:
         print(
             json.dumps(worker(args.worker[0], int(args.worker[1]), args.seconds, args.threads, args.repeats))
@@ -183,10 +275,16 @@ def main() -> None:
             f"{TARGET['map']}: {target_row['env_steps_per_s']:,.0f} -> {'met' if met else 'NOT met'}"
         )
     has_jaxmarl = importlib.util.find_spec("jaxmarl") is not None
+    smax = []
+    if has_jaxmarl:
+        root = Path(__file__).resolve().parents[1]
+        environment = dict(os.environ)
+        environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), environment.get("PYTHONPATH")]))
+        smax = _smax_rows(args, rows, environment, root)
     jaxmarl_note = (
-        "jaxmarl is installed but SMAX is not benchmarked by this script"
+        "SMAX (jaxmarl's HeuristicEnemySMAX, jitted and vmapped, one XLA thread) measured in the same run"
         if has_jaxmarl
-        else "jaxmarl is not installed: no SMAX measurement on this machine"
+        else "jaxmarl is not installed (the smax extra): no SMAX measurement on this machine"
     )
     print(jaxmarl_note)
     print(
@@ -207,6 +305,7 @@ def main() -> None:
         "target": {**TARGET, "met": met},
         "jaxmarl": jaxmarl_note,
         "results": rows,
+        "smax_comparison": smax,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps(report, indent=2) + "\n")
