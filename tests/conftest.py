@@ -55,3 +55,27 @@ def isolated_wandb(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_DATA_DIR", str(home / "wandb-data"))
     monkeypatch.setenv("WANDB_SILENT", "true")
     return home
+
+
+def numbered_episodes(lengths, *, first: int = 0, max_steps: int = 5):
+    """An ``EpisodeLayout`` and compact episodes of the given ``lengths``; episode ``j``'s observations are
+    all ``first + j`` (which episode a sampled row is), its rewards 1."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_statebelief.experiment.episodes import EpisodeLayout
+
+    layout = EpisodeLayout(("obs",), ("action",), ("reward",), max_steps=max_steps)
+    episodes = []
+    for j, length in enumerate(lengths):
+        value = float(first + j)
+        steps = TensorDict(
+            {
+                "obs": torch.full((length,), value),
+                "action": torch.zeros(length),
+                "next": {"obs": torch.full((length,), value), "reward": torch.ones(length)},
+            },
+            [length],
+        )
+        episodes.append(layout.compact(steps))
+    return layout, torch.stack(episodes)

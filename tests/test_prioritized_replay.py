@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-from tensordict import TensorDict
+from conftest import numbered_episodes
 from test_flat_batches import _lan_loss, _qmix_loss, _rows
 
-from torchrl_statebelief.experiment.episodes import EpisodeLayout, EpisodeReplayBuffer
+from torchrl_statebelief.experiment.episodes import EpisodeReplayBuffer
 from torchrl_statebelief.experiment.priorities import ProportionalPriorities
 
 pytestmark = pytest.mark.filterwarnings("ignore:No target network updater")
@@ -68,24 +68,8 @@ def test_bad_priority_inputs_are_refused(call, match):
         call()
 
 
-def _episodes(lengths, max_steps=5):
-    layout = EpisodeLayout(("obs",), ("action",), ("reward",), max_steps=max_steps)
-    episodes = []
-    for i, length in enumerate(lengths):
-        steps = TensorDict(
-            {
-                "obs": torch.full((length,), float(i)),
-                "action": torch.zeros(length),
-                "next": {"obs": torch.full((length,), float(i)), "reward": torch.ones(length)},
-            },
-            [length],
-        )
-        episodes.append(layout.compact(steps))
-    return layout, torch.stack(episodes)
-
-
 def test_a_prioritized_buffer_samples_by_priority_and_takes_the_losss_td_errors():
-    layout, episodes = _episodes([2, 5, 3])
+    layout, episodes = numbered_episodes([2, 5, 3])
     buffer = EpisodeReplayBuffer(layout, 10, batch_size=4, prioritized=True, alpha=1.0, priority_eps=0.0)
     buffer.extend(episodes)
     batch = buffer.sample()

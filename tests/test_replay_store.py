@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import numbered_episodes
 from tensordict import TensorDict
 
 from torchrl_statebelief.experiment import load_checkpoint, save_checkpoint
-from torchrl_statebelief.experiment.episodes import EpisodeLayout, EpisodeReplayBuffer
+from torchrl_statebelief.experiment.episodes import EpisodeReplayBuffer
 from torchrl_statebelief.experiment.replay_store import ChunkStore
 
 
@@ -54,20 +55,7 @@ def test_loading_removes_chunks_of_a_checkpoint_that_never_landed_and_names_a_mi
 
 
 def _layout_and_episodes(count, start=0):
-    layout = EpisodeLayout(("obs",), ("action",), ("reward",), max_steps=4)
-    episodes = []
-    for i in range(start, start + count):
-        length = 1 + i % 4
-        steps = TensorDict(
-            {
-                "obs": torch.full((length,), float(i)),
-                "action": torch.zeros(length),
-                "next": {"obs": torch.full((length,), float(i)), "reward": torch.ones(length)},
-            },
-            [length],
-        )
-        episodes.append(layout.compact(steps))
-    return layout, torch.stack(episodes)
+    return numbered_episodes([1 + i % 4 for i in range(start, start + count)], first=start, max_steps=4)
 
 
 def test_periodic_checkpoints_of_an_incremental_buffer_write_only_new_episodes_and_resume_it(tmp_path):

@@ -28,7 +28,6 @@ from torchrl_statebelief.modules.multi_agent_gru import PADDED_ABOVE
 
 __all__ = [
     "EpisodeTDLoss",
-    "at_rows",
     "check_action_space",
     "check_actions",
     "check_batch_layout",
@@ -52,6 +51,7 @@ __all__ = [
     "require",
     "split_flat_batch",
     "split_time",
+    "step_entries",
     "td_entries",
     "valid_mask",
 ]
@@ -626,9 +626,30 @@ def td_entries(
     return action, reward, terminated, valid_mask(tensordict, k.mask, tensordict.batch_size)
 
 
-def at_rows(rows: torch.Tensor, *values: torch.Tensor | None) -> tuple[torch.Tensor | None, ...]:
-    """Each of ``values`` (``[B, T, ...]`` or ``None``) at the real steps ``rows`` of a packed update."""
-    return tuple(None if value is None else value[rows] for value in values)
+def step_entries(
+    source: TensorDictBase,
+    k: object,
+    owner: str,
+    entries: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    sizes: tuple[int, ...],
+    packed: RealSteps | None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """``(action, reward, terminated)`` checked against the batch, and its priority weights and real-step
+    rows; for a packed update all four at the real steps (``[R, ...]``, the networks' order).
+
+    Raises:
+        ValueError: a reward or termination flag that is not ``[*B]`` or ``[*B, k]`` with ``k`` in ``sizes``,
+            or bad priority weights.
+    """
+    action, reward, terminated = entries
+    for key, entry in ((k.reward, reward), (k.terminated, terminated)):
+        check_step_entry(entry, keys.next_key(key), owner, source.batch_size, sizes)
+    weights = priority_weights(source, k.priority_weight, owner)
+    if packed is None:
+        return action, reward, terminated, weights, None
+    rows = packed.mask
+    action, reward, terminated = action[rows], reward[rows], terminated[rows]
+    return action, reward, terminated, None if weights is None else weights[rows], rows
 
 
 def split_time(value: torch.Tensor, time_dim: int, steps: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -41,12 +41,10 @@ from torchrl_statebelief.modules.multi_agent_gru import AGENT_HISTORY
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
     RealSteps,
-    at_rows,
     check_action_space,
     check_actions,
     check_legal_actions,
     check_loss_function,
-    check_step_entry,
     chosen_values,
     extended_sequence,
     masked_argmax,
@@ -54,11 +52,11 @@ from torchrl_statebelief.objectives._common import (
     next_step,
     packed_extended,
     per_step,
-    priority_weights,
     real_steps,
     require,
     split_flat_batch,
     split_time,
+    step_entries,
     td_entries,
     weighted_masked_mean,
     with_boundary_keys,
@@ -315,12 +313,10 @@ class LANLoss(EpisodeTDLoss):
         advantage, value, next_online_adv, next_target_adv, next_value, legal = values
 
         n_agents = advantage.shape[-2]
-        for key, entry in ((k.reward, reward), (k.terminated, terminated)):
-            check_step_entry(entry, keys.next_key(key), name, tensordict.batch_size, (1, n_agents))
-        weights = priority_weights(source, k.priority_weight, name)
-        rows = None if packed is None else packed.mask
-        if rows is not None:  # the batch's entries at its real steps, in the networks' order
-            action, reward, terminated, weights = at_rows(rows, action, reward, terminated, weights)
+        action, reward, terminated, weights, rows = step_entries(
+            source, k, name, (action, reward, terminated), (1, n_agents), packed
+        )
+        if rows is not None:  # computed on the real steps only
             mask, batch_ndim = None, 1
         check_actions(action, k.action, name, self.action_space, advantage)
         if legal is not None:

@@ -33,12 +33,10 @@ from torchrl_statebelief import keys
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
     RealSteps,
-    at_rows,
     check_action_space,
     check_actions,
     check_legal_actions,
     check_loss_function,
-    check_step_entry,
     chosen_values,
     extended_sequence,
     masked_argmax,
@@ -46,11 +44,11 @@ from torchrl_statebelief.objectives._common import (
     next_step,
     packed_extended,
     per_step,
-    priority_weights,
     real_steps,
     require,
     split_flat_batch,
     split_time,
+    step_entries,
     td_entries,
     weighted_masked_mean,
     with_boundary_keys,
@@ -324,12 +322,10 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                     next_online_q = require(online_next, k.action_value, name)
 
         sizes = (1,) if self.has_mixer else (1, q_values.shape[-2])  # a mixer gives one team value
-        for key, entry in ((k.reward, reward), (k.terminated, terminated)):
-            check_step_entry(entry, keys.next_key(key), name, tensordict.batch_size, sizes)
-        weights = priority_weights(source, k.priority_weight, name)
-        rows = None if packed is None else packed.mask
-        if rows is not None:  # the batch's entries at its real steps, in the networks' order
-            action, reward, terminated, weights = at_rows(rows, action, reward, terminated, weights)
+        action, reward, terminated, weights, rows = step_entries(
+            source, k, name, (action, reward, terminated), sizes, packed
+        )
+        if rows is not None:  # computed on the real steps only
             mask, batch_ndim = None, 1
         check_actions(action, k.action, name, self.action_space, q_values)
         if legal is not None:
