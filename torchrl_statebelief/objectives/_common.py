@@ -14,8 +14,6 @@ Examples:
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -24,7 +22,7 @@ from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.common import TRAJ_IDS, sequence_starts
-from torchrl_statebelief.modules.multi_agent_gru import PADDED_ABOVE
+from torchrl_statebelief.objectives._packing import RealSteps
 
 __all__ = [
     "EpisodeTDLoss",
@@ -40,10 +38,7 @@ __all__ = [
     "extended_sequence",
     "masked_argmax",
     "masked_mean",
-    "packed_extended",
     "priority_weights",
-    "real_steps",
-    "RealSteps",
     "weighted_masked_mean",
     "with_boundary_keys",
     "next_step",
@@ -551,58 +546,6 @@ def _shifted_view(root: torch.Tensor, following: torch.Tensor, time_dim: int) ->
     shape = list(root.shape)
     shape[time_dim] += 1
     return root.as_strided(shape, root.stride(), root.storage_offset())
-
-
-class RealSteps(NamedTuple):
-    """The real steps of a padded ``[B, T]`` batch and where they are in its packed extended sequence."""
-
-    mask: torch.Tensor
-    """``[B, T]``: the real steps (each row's first ``L_b``)."""
-    extended: torch.Tensor
-    """``[B, T + 1]``: the steps of the extended sequence they read (``t ≤ L_b`` of rows with ``L_b > 0``)."""
-    now: torch.Tensor
-    """``[R]``: the row of ``packed_extended`` holding real step ``(b, t)`` (in ``batch[mask]`` order)."""
-    following: torch.Tensor
-    """``[R]``: the row holding ``(b, t + 1)``, the step the target bootstraps from."""
-
-
-def real_steps(mask: torch.Tensor | None, batch_ndim: int) -> RealSteps | None:
-    """The :class:`RealSteps` of a ``[B, T]`` padding ``mask`` whose rows are real, then padding.
-
-    ``None`` when packing does not apply or does not pay: no mask, not ``[B, T]``, a row with padding
-    before a real step (not an episode-replay layout), or real steps filling at least
-    ``PADDED_ABOVE`` of the batch (little padding to skip: the padded computation is faster).
-
-    Examples:
-        >>> steps = real_steps(torch.tensor([[True, True, False], [True, False, False]]), 2)
-        >>> steps.now.tolist(), steps.following.tolist()
-        ([0, 1, 3], [1, 2, 4])
-    """
-    if mask is None or batch_ndim != 2:
-        return None
-    lengths = mask.sum(-1)
-    if int(lengths.sum()) >= PADDED_ABOVE * mask.numel():
-        return None
-    columns = torch.arange(mask.shape[-1] + 1, device=mask.device)
-    if not torch.equal(columns[:-1] < lengths.unsqueeze(-1), mask):
-        return None
-    extended_lengths = torch.where(lengths > 0, lengths + 1, 0)
-    row_start = torch.cumsum(extended_lengths, 0) - extended_lengths
-    row, column = mask.nonzero(as_tuple=True)
-    now = row_start[row] + column
-    return RealSteps(mask, columns < extended_lengths.unsqueeze(-1), now, now + 1)
-
-
-def packed_extended(extended: TensorDictBase, steps: RealSteps) -> TensorDictBase:
-    """The steps of the ``[B, T + 1]`` ``extended`` sequence that real steps read, as one flat batch.
-
-    Each row is one trajectory, numbered in ``("collector", "traj_ids")``, so the recurrent networks
-    unroll each from its own first step (a ``PackedSequence``: the real steps only).
-    """
-    flat = extended[steps.extended]
-    rows = torch.arange(steps.extended.shape[0], device=steps.extended.device)
-    flat.set(TRAJ_IDS, rows.unsqueeze(-1).expand_as(steps.extended)[steps.extended])
-    return flat
 
 
 def td_entries(

@@ -32,7 +32,6 @@ from torchrl.objectives.utils import distance_loss
 from torchrl_statebelief import keys
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
-    RealSteps,
     check_action_space,
     check_actions,
     check_legal_actions,
@@ -42,9 +41,7 @@ from torchrl_statebelief.objectives._common import (
     masked_argmax,
     masked_mean,
     next_step,
-    packed_extended,
     per_step,
-    real_steps,
     require,
     split_flat_batch,
     split_time,
@@ -54,6 +51,7 @@ from torchrl_statebelief.objectives._common import (
     with_boundary_keys,
     write_priority,
 )
+from torchrl_statebelief.objectives._packing import RealSteps, packed_extended, real_steps
 
 __all__ = ["MIXERS", "ValueDecompositionLoss", "make_mixer"]
 
