@@ -200,11 +200,17 @@ def _smax_rows(args: argparse.Namespace, rows: list[dict], environment: dict, ro
     return compared
 
 
-def _measure(args: argparse.Namespace) -> list[dict]:
-    """One row per (map, num_envs), each measured by a worker in a fresh interpreter; printed as they come."""
+def _worker_environment() -> tuple[Path, dict[str, str]]:
+    """The repository root and the environment the workers run in (the repository on their path)."""
     root = Path(__file__).resolve().parents[1]
     environment = dict(os.environ)
     environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), environment.get("PYTHONPATH")]))
+    return root, environment
+
+
+def _measure(args: argparse.Namespace) -> list[dict]:
+    """One row per (map, num_envs), each measured by a worker in a fresh interpreter; printed as they come."""
+    root, environment = _worker_environment()
     print(
         f"{'map':12s} {'envs':>5s} {'env steps/s':>12s} {'ms/step':>9s} {'raw steps/s':>12s} {'raw ms':>9s} "
         f"{'TorchRL':>8s} {'best':>10s} {'peak MB':>8s} {'+MB':>7s} {'load':>5s}"
@@ -277,9 +283,7 @@ def main() -> None:
     has_jaxmarl = importlib.util.find_spec("jaxmarl") is not None
     smax = []
     if has_jaxmarl:
-        root = Path(__file__).resolve().parents[1]
-        environment = dict(os.environ)
-        environment["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), environment.get("PYTHONPATH")]))
+        root, environment = _worker_environment()
         smax = _smax_rows(args, rows, environment, root)
     jaxmarl_note = (
         "SMAX (jaxmarl's HeuristicEnemySMAX, jitted and vmapped, one XLA thread) measured in the same run"

@@ -126,10 +126,10 @@ def _restored(current: Any, value: Any, path: str) -> Any:
         return np.dtype(value["dtype"])
     if kind == "array":
         data = value["data"].numpy()
-        if isinstance(current, np.ndarray) and current.flags.writeable and current.shape == data.shape:
-            if current.dtype == data.dtype:
-                current[...] = data
-                return current
+        fits = isinstance(current, np.ndarray) and current.flags.writeable
+        if fits and current.shape == data.shape and current.dtype == data.dtype:
+            current[...] = data  # in place: other holders of the array see it too
+            return current
         return data.copy()
     if kind == "text_array":
         return np.array(value["data"], dtype=value["dtype"])

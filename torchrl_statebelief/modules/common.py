@@ -272,18 +272,19 @@ class PackedLayout(NamedTuple):
     """``[S]``: the trajectories from the longest to the shortest (``PackedSequence``'s field)."""
 
 
-def packed_layout(starts: Tensor) -> PackedLayout:
+def packed_layout(starts: Tensor, *, segments: tuple[Tensor, Tensor, int, int] | None = None) -> PackedLayout:
     """How a flat sequence ``[T]`` with trajectory ``starts`` lays out as a ``PackedSequence``.
 
     A recurrent pass over the packed data (:func:`~torchrl_statebelief.modules.packed_gru.packed_gru`)
-    computes each trajectory's real steps only, not padding to the longest one.
+    computes each trajectory's real steps only, not padding to the longest one. ``segments``: the
+    :func:`segment_layout` of ``starts`` when the caller has it already.
 
     Examples:
         >>> layout = packed_layout(torch.tensor([True, False, True, False, False]))
         >>> layout.index.tolist(), layout.batch_sizes.tolist(), layout.sorted_indices.tolist()
         ([1, 3, 0, 2, 4], [2, 2, 1], [1, 0])
     """
-    segment, position, _, steps = segment_layout(starts)
+    segment, position, _, steps = segment_layout(starts) if segments is None else segments
     lengths = torch.bincount(segment)
     order = torch.sort(lengths, descending=True, stable=True)
     rank = torch.empty_like(order.indices)

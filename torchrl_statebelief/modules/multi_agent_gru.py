@@ -335,11 +335,12 @@ class MultiAgentGRU(TensorDictModuleBase):
             if is_init is not None:
                 reset = is_init.reshape(T).to(torch.bool)[first]
                 h0 = torch.where(reset[:, None, None], torch.zeros_like(h0), h0)
-        segment, position, S, L = segment_layout(starts)
+        segments = segment_layout(starts)
+        segment, position, S, L = segments
         if T >= PADDED_ABOVE * S * L:
             padded = x.new_zeros(S, L, N, x.shape[-1]).index_put((segment, position), x)
             return self._run(padded, h0)[segment, position]
-        layout = packed_layout(starts)
+        layout = packed_layout(starts, segments=segments)
         data = x.new_empty(x.shape).index_copy_(0, layout.index, x)  # [T, N, F] in packed order
         h0 = h0[layout.sorted_indices]
         if self.share_params:  # the agents of a trajectory are N consecutive sequences

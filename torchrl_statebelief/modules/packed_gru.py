@@ -51,24 +51,32 @@ def packed_gru(gru: nn.GRU, data: Tensor, h0: Tensor, batch_sizes: Sequence[int]
         t.requires_grad for t in (gates_in, h0, gru.weight_hh_l0, gru.bias_hh_l0)
     )
     if not needs_grad:  # a target network's pass: nothing to keep for a backward
-        return _steps(gates_in, h0, gru.weight_hh_l0, gru.bias_hh_l0, sizes)
+        return _steps(gates_in, h0, gru.weight_hh_l0, gru.bias_hh_l0, sizes)[0]
     return _Recurrence.apply(gates_in, h0, gru.weight_hh_l0, gru.bias_hh_l0, sizes)
 
 
-def _steps(gates_in: Tensor, h0: Tensor, w_hh: Tensor, b_hh: Tensor, batch_sizes: tuple[int, ...]) -> Tensor:
-    """The forward recurrence alone (no gradient is needed)."""
+def _steps(
+    gates_in: Tensor, h0: Tensor, w_hh: Tensor, b_hh: Tensor, batch_sizes: tuple[int, ...]
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The forward recurrence: the outputs and, for a backward, ``W_hh h + b_hh``, ``[r, z]`` and ``n``."""
     H = h0.shape[-1]
-    out = gates_in.new_empty(gates_in.shape[0], H)
+    total = gates_in.shape[0]
+    out = gates_in.new_empty(total, H)
+    gates_h = gates_in.new_empty(total, 3 * H)
+    reset_update = gates_in.new_empty(total, 2 * H)
+    candidate = gates_in.new_empty(total, H)
     w_t = w_hh.t()
     h, start = h0, 0
     for b in batch_sizes:
-        h_prev, gates = h[:b], gates_in[start : start + b]
-        gates_h = torch.addmm(b_hh, h_prev, w_t)
-        rz = torch.add(gates[:, : 2 * H], gates_h[:, : 2 * H]).sigmoid_()
-        n = torch.addcmul(gates[:, 2 * H :], rz[:, :H], gates_h[:, 2 * H :]).tanh_()
-        h = torch.addcmul(n, rz[:, H:], h_prev - n, out=out[start : start + b])
+        rows = slice(start, start + b)
+        h_prev = h[:b]
+        gh = torch.addmm(b_hh, h_prev, w_t, out=gates_h[rows])
+        rz = torch.add(gates_in[rows, : 2 * H], gh[:, : 2 * H], out=reset_update[rows]).sigmoid_()
+        n = torch.addcmul(gates_in[rows, 2 * H :], rz[:, :H], gh[:, 2 * H :], out=candidate[rows])
+        n.tanh_()
+        h = torch.addcmul(n, rz[:, H:], h_prev - n, out=out[rows])
         start += b
-    return out
+    return out, gates_h, reset_update, candidate
 
 
 class _Recurrence(torch.autograd.Function):
@@ -77,22 +85,7 @@ class _Recurrence(torch.autograd.Function):
     @staticmethod
     def forward(ctx, gates_in: Tensor, h0: Tensor, w_hh: Tensor, b_hh: Tensor, batch_sizes: tuple[int, ...]):
         H = h0.shape[-1]
-        total = gates_in.shape[0]
-        out = gates_in.new_empty(total, H)
-        gates_h = gates_in.new_empty(total, 3 * H)  # W_hh h + b_hh
-        reset_update = gates_in.new_empty(total, 2 * H)
-        candidate = gates_in.new_empty(total, H)
-        w_t = w_hh.t()
-        h, start = h0, 0
-        for b in batch_sizes:
-            rows = slice(start, start + b)
-            h_prev = h[:b]
-            gh = torch.addmm(b_hh, h_prev, w_t, out=gates_h[rows])
-            rz = torch.add(gates_in[rows, : 2 * H], gh[:, : 2 * H], out=reset_update[rows]).sigmoid_()
-            n = torch.addcmul(gates_in[rows, 2 * H :], rz[:, :H], gh[:, 2 * H :], out=candidate[rows])
-            n.tanh_()
-            h = torch.addcmul(n, rz[:, H:], h_prev - n, out=out[rows])
-            start += b
+        out, gates_h, reset_update, candidate = _steps(gates_in, h0, w_hh, b_hh, batch_sizes)
         previous = torch.cat([h0, out])[_previous_rows(batch_sizes, h0.device)]
         r, z = reset_update[:, :H], reset_update[:, H:]
         # the local derivatives, for every step at once
