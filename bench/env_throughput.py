@@ -1,22 +1,24 @@
 """MicroBattleEnv throughput: env steps per second (battles × steps / s) with random legal actions.
 
     python -m bench.env_throughput [--maps 3m 5m_vs_6m 3s5z_vs_3s6z 27m_vs_30m] [--num-envs 1 8 64 256 1024]
-                                   [--seconds 1.5] [--threads 1]
+                                   [--seconds 1.5] [--threads 1] [--no-compiled]
 
 Each (map, num_envs) runs in a fresh interpreter with ``torch.set_num_threads(1)`` (one CPU core),
-so its peak resident memory is its own. Two loops are timed:
+so its peak resident memory is its own. Two loops are timed, for the eager env and (unless
+``--no-compiled``) for ``MicroBattleEnv(compile_battles=True)`` (its compile time reported apart):
 
 * ``env``: what a collector does — ``env.rand_action(td)`` (uniform over the action mask) then
   ``env.step_and_maybe_reset(td)`` (TorchRL's ``step``, ``step_mdp`` and partial ``_reset``);
 * ``raw``: the same work without TorchRL's wrapper — ``env.rand_action`` then ``env._step`` and,
   when a battle ended, ``env._reset`` on the ``"_reset"`` mask.
 
-Both loops alternate in short repetitions (``--repeats``) and the medians are reported, so that
+All loops alternate in short repetitions (``--repeats``) and the medians are reported, so that
 other processes on a shared machine disturb both alike; their ratio is TorchRL's overhead.
 With ``jaxmarl`` installed (``pip install -e ".[smax]"``), JaxMARL's SMAX runs in the same run on
 3m, 5m_vs_6m and 3s5z_vs_3s6z at 64 and 1,024 battles (:func:`smax_worker`), each in a fresh
-interpreter on one XLA thread, and the MicroBattle / SMAX ratio is reported (targets: ≥ 1 at 64
-battles, ≥ 3 at 1,024). Prints a table and writes ``bench/results/env_throughput.json``.
+interpreter on one XLA thread, and the MicroBattle / SMAX ratios are reported (eager, compiled, and
+compiled without TorchRL's wrapper, as SMAX's timed function has none; targets, on the faster env
+loop: ≥ 1 at 64 battles, ≥ 3 at 1,024). Prints a table and writes ``bench/results/env_throughput.json``.
 The target of the task: ≥ 20,000 env steps/s at 64 battles on 5m_vs_6m on one core.
 """
 
@@ -37,6 +39,7 @@ NUM_ENVS = (1, 8, 64, 256, 1024)
 TARGET = {"map": "5m_vs_6m", "num_envs": 64, "env_steps_per_s": 20_000}
 SMAX_MAPS = ("3m", "5m_vs_6m", "3s5z_vs_3s6z")
 SMAX_NUM_ENVS = (64, 1024)
+SMAX_TARGET = {64: 1.0, 1024: 3.0}
 """The SMAX comparison (with the ``smax`` extra): MicroBattle ≥ SMAX at 64 battles, ≥ 3× at 1,024."""
 
 
@@ -62,14 +65,8 @@ def _median(values: list[float]) -> float:
     return ordered[middle] if len(ordered) % 2 else 0.5 * (ordered[middle - 1] + ordered[middle])
 
 
-def worker(map_name: str, num_envs: int, seconds: float, threads: int, repeats: int) -> dict:
-    import torch
-
-    torch.set_num_threads(threads)
-    from torchrl_statebelief.envs.microbattle import MicroBattleEnv
-
-    baseline_rss = _peak_rss_mb()
-    env = MicroBattleEnv(map_name, num_envs=num_envs, seed=0)
+def _loops(env):
+    """The ``env`` loop (what a collector does) and the ``raw`` loop (the same without TorchRL's wrapper)."""
     state = {"td": env.reset()}
 
     def env_loop(n: int) -> None:
@@ -89,35 +86,65 @@ def worker(map_name: str, num_envs: int, seconds: float, threads: int, repeats: 
                 env._reset(out.set("_reset", done))
         state["td"] = td
 
+    return env_loop, raw_loop
+
+
+def worker(map_name: str, num_envs: int, seconds: float, threads: int, repeats: int, compiled: bool) -> dict:
+    import torch
+
+    torch.set_num_threads(threads)
+    from torchrl_statebelief.envs.microbattle import MicroBattleEnv
+
+    baseline_rss = _peak_rss_mb()
+    env = MicroBattleEnv(map_name, num_envs=num_envs, seed=0)
+    loops = {"": _loops(env)}
+    compile_s = None
+    if compiled:
+        start = time.perf_counter()
+        loops["compiled_"] = _loops(MicroBattleEnv(map_name, num_envs=num_envs, seed=0, compile_battles=True))
+        for loop in loops["compiled_"]:
+            loop(3)  # the first step and the first partial reset compile
+        compile_s = time.perf_counter() - start
     chunk = max(2, min(50, 20_000 // (num_envs * env.n_agents)))
-    env_loop(3)  # warm-up
-    raw_loop(3)
-    # alternate short repetitions of both loops: a noisy (shared) machine disturbs both alike
-    env_rates, raw_rates, env_steps = [], [], 0
+    for env_loop, raw_loop in loops.values():
+        env_loop(3)  # warm-up
+        raw_loop(3)
+    # alternate short repetitions of every loop: a noisy (shared) machine disturbs them alike
+    rates = {f"{prefix}{kind}": [] for prefix in loops for kind in ("env", "raw")}
+    env_steps = 0
     for _ in range(repeats):
-        steps, elapsed = _timed(env_loop, seconds / repeats, chunk)
-        env_rates.append(steps * num_envs / elapsed)
-        env_steps += steps
-        steps, elapsed = _timed(raw_loop, seconds / repeats, chunk)
-        raw_rates.append(steps * num_envs / elapsed)
-    env_rate, raw_rate = _median(env_rates), _median(raw_rates)
+        for prefix, (env_loop, raw_loop) in loops.items():
+            steps, elapsed = _timed(env_loop, seconds / repeats, chunk)
+            rates[f"{prefix}env"].append(steps * num_envs / elapsed)
+            env_steps += steps
+            steps, elapsed = _timed(raw_loop, seconds / repeats, chunk)
+            rates[f"{prefix}raw"].append(steps * num_envs / elapsed)
+    env_rate, raw_rate = _median(rates["env"]), _median(rates["raw"])
     peak = _peak_rss_mb()
-    return {
+    row = {
         "map": map_name,
         "num_envs": num_envs,
         "n_agents": env.n_agents,
         "n_units": env.n_agents + env.n_enemies,
         "env_steps_per_s": round(env_rate, 1),
-        "env_steps_per_s_best": round(max(env_rates), 1),
+        "env_steps_per_s_best": round(max(rates["env"]), 1),
         "env_step_ms": round(num_envs / env_rate * 1e3, 4),
         "raw_steps_per_s": round(raw_rate, 1),
         "raw_step_ms": round(num_envs / raw_rate * 1e3, 4),
         "torchrl_overhead_fraction": round(1.0 - env_rate / raw_rate, 3) if raw_rate > 0 else None,
-        "timed_steps": env_steps,
-        "peak_rss_mb": round(peak, 1),
-        "peak_rss_over_import_mb": round(peak - baseline_rss, 1),
-        "load_average_1min": round(os.getloadavg()[0], 2),
     }
+    if compiled:
+        row["compiled_env_steps_per_s"] = round(_median(rates["compiled_env"]), 1)
+        row["compiled_raw_steps_per_s"] = round(_median(rates["compiled_raw"]), 1)
+        row["compiled_speedup"] = round(row["compiled_env_steps_per_s"] / env_rate, 2)
+        row["compile_s"] = round(compile_s, 1)
+    row.update(
+        timed_steps=env_steps,
+        peak_rss_mb=round(peak, 1),
+        peak_rss_over_import_mb=round(peak - baseline_rss, 1),
+        load_average_1min=round(os.getloadavg()[0], 2),
+    )
+    return row
 
 
 def smax_worker(map_name: str, num_envs: int, seconds: float, repeats: int) -> dict:
@@ -188,13 +215,25 @@ def _smax_rows(args: argparse.Namespace, rows: list[dict], environment: dict, ro
                 command, capture_output=True, text=True, check=True, env=environment, cwd=root
             ).stdout
             row = json.loads(output.strip().splitlines()[-1])
+            smax_rate = row["smax_steps_per_s"]
             row["microbattle_steps_per_s"] = ours["env_steps_per_s"]
-            row["microbattle_over_smax"] = round(ours["env_steps_per_s"] / row["smax_steps_per_s"], 2)
+            row["microbattle_over_smax"] = round(ours["env_steps_per_s"] / smax_rate, 2)
+            line = f"MicroBattle / SMAX {row['microbattle_over_smax']:.2f}"
+            if "compiled_env_steps_per_s" in ours:
+                row["compiled_over_smax"] = round(ours["compiled_env_steps_per_s"] / smax_rate, 2)
+                row["compiled_raw_over_smax"] = round(ours["compiled_raw_steps_per_s"] / smax_rate, 2)
+                line += (
+                    f", compiled {row['compiled_over_smax']:.2f} "
+                    f"(without TorchRL's wrapper {row['compiled_raw_over_smax']:.2f})"
+                )
+            best = max(row["microbattle_over_smax"], row.get("compiled_over_smax", 0.0))
+            row["target"] = SMAX_TARGET[num_envs]
+            row["met"] = best >= SMAX_TARGET[num_envs]
             compared.append(row)
             print(
-                f"SMAX {map_name:12s} {num_envs:5d} {row['smax_steps_per_s']:12,.0f} steps/s "
-                f"(compile {row['smax_compile_s']:.1f} s); "
-                f"MicroBattle / SMAX {row['microbattle_over_smax']:.2f}",
+                f"SMAX {map_name:12s} {num_envs:5d} {smax_rate:12,.0f} steps/s "
+                f"(compile {row['smax_compile_s']:.1f} s); {line}; target >= {row['target']}: "
+                f"{'met' if row['met'] else 'NOT met'}",
                 flush=True,
             )
     return compared
@@ -213,24 +252,31 @@ def _measure(args: argparse.Namespace) -> list[dict]:
     root, environment = _worker_environment()
     print(
         f"{'map':12s} {'envs':>5s} {'env steps/s':>12s} {'ms/step':>9s} {'raw steps/s':>12s} {'raw ms':>9s} "
-        f"{'TorchRL':>8s} {'best':>10s} {'peak MB':>8s} {'+MB':>7s} {'load':>5s}"
+        f"{'TorchRL':>8s} {'best':>10s} {'compiled':>12s} {'speedup':>7s} {'compile s':>9s} {'peak MB':>8s} "
+        f"{'+MB':>7s} {'load':>5s}"
     )
     rows = []
     for map_name in args.maps:
         for num_envs in args.num_envs:
             command = [sys.executable, "-m", "bench.env_throughput", "--worker", map_name, str(num_envs)]
             command += ["--seconds", str(args.seconds), "--threads", str(args.threads)]
-            command += ["--repeats", str(args.repeats)]
+            command += ["--repeats", str(args.repeats)] + (["--compiled"] if args.compiled else [])
             output = subprocess.run(
                 command, capture_output=True, text=True, check=True, env=environment, cwd=root
             ).stdout
             row = json.loads(output.strip().splitlines()[-1])
             rows.append(row)
+            compiled = (
+                f"{row['compiled_env_steps_per_s']:12,.0f} {row['compiled_speedup']:6.2f}x "
+                f"{row['compile_s']:9.1f}"
+                if args.compiled
+                else f"{'-':>12s} {'-':>7s} {'-':>9s}"
+            )
             print(
                 f"{row['map']:12s} {row['num_envs']:5d} {row['env_steps_per_s']:12,.0f} "
                 f"{row['env_step_ms']:9.3f} {row['raw_steps_per_s']:12,.0f} {row['raw_step_ms']:9.3f} "
                 f"{100 * row['torchrl_overhead_fraction']:7.1f}% {row['env_steps_per_s_best']:10,.0f} "
-                f"{row['peak_rss_mb']:8.1f} {row['peak_rss_over_import_mb']:7.1f} "
+                f"{compiled} {row['peak_rss_mb']:8.1f} {row['peak_rss_over_import_mb']:7.1f} "
                 f"{row['load_average_1min']:5.2f}",
                 flush=True,
             )
@@ -251,6 +297,12 @@ def main() -> None:
     parser.add_argument(
         "--output", type=Path, default=Path(__file__).parent / "results" / "env_throughput.json"
     )
+    parser.add_argument(
+        "--compiled",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also time MicroBattleEnv(compile_battles=True) in the same worker (compile time apart)",
+    )
     parser.add_argument("--worker", nargs=2, metavar=("MAP", "NUM_ENVS"), help=argparse.SUPPRESS)
     parser.add_argument("--smax-worker", nargs=2, metavar=("MAP", "NUM_ENVS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -262,7 +314,16 @@ def main() -> None:
         return
     if args.worker:
         print(
-            json.dumps(worker(args.worker[0], int(args.worker[1]), args.seconds, args.threads, args.repeats))
+            json.dumps(
+                worker(
+                    args.worker[0],
+                    int(args.worker[1]),
+                    args.seconds,
+                    args.threads,
+                    args.repeats,
+                    args.compiled,
+                )
+            )
         )
         return
 
@@ -293,7 +354,8 @@ def main() -> None:
     print(jaxmarl_note)
     print(
         "env/raw steps/s: medians of the repetitions; best = the fastest env repetition; TorchRL = share of "
-        "the env loop spent in TorchRL's step/step_mdp/maybe_reset around env._step/_reset; peak MB = the "
+        "the env loop spent in TorchRL's step/step_mdp/maybe_reset around env._step/_reset; compiled = the "
+        "env loop with compile_battles=True (speedup over eager; compile s = its first steps); peak MB = the "
         "worker's peak RSS, +MB = over the RSS after imports; load = 1-min load average (other processes "
         "share the cores)"
     )

@@ -142,9 +142,11 @@ def _projection(clock: Clock, summary: dict, total_s: float, cfg: Any) -> dict[s
 SETTINGS = {
     "paper (1 battle, PyMARL's runner)": [],
     "paper with 64 battles collected together": ["env.num_envs=64", "collector.frames_per_batch=512"],
+    "paper with compiled battles": ["env.compile_battles=true"],
 }
-"""The profiled settings: the thesis's protocol as PyMARL runs it, and with collection batched over battles
-(same updates per episode, buffer, batch, target and evaluation cadence)."""
+"""The profiled settings: the thesis's protocol as PyMARL runs it, with collection batched over battles
+(same updates per episode, buffer, batch, target and evaluation cadence), and with the battle step compiled
+(``MicroBattleEnv(compile_battles=True)``; its compile time counts as env time)."""
 
 
 def _profile(cfg: Any) -> dict[str, Any]:

@@ -86,6 +86,12 @@ def test_the_smax_enemy_ai_reaches_the_env(tmp_path):
         lan.make_base_env(_config("preset=smoke", "env.enemy_ai=blizzard"), num_envs=1, seed=0)
 
 
+def test_compiled_battles_are_a_config_switch():
+    assert not lan.make_base_env(_config("preset=smoke"), num_envs=2, seed=0)._sim.compiled
+    compiled = _config("preset=smoke", "env.compile_battles=true")
+    assert lan.make_base_env(compiled, num_envs=2, seed=0)._sim.compiled
+
+
 def test_unknown_algorithm_is_refused(tmp_path):
     with pytest.raises(ValueError, match="iql_no_fog"):
         lan.train(_config("preset=smoke", "algorithm=qplex"), tmp_path)

@@ -113,6 +113,11 @@ class MicroBattleEnv(EnvBase):
         timeout_is_truncation: a time-out sets ``truncated`` instead of ``terminated`` (SMAC, and
             this env by default, treat it as a terminal defeat).
         state_last_action: append every agent's last action (one-hot) to ``"state"``.
+        compile_battles: run the battle step and the observations through ``torch.compile`` (inductor;
+            needs a C++ compiler on CPU). Several times faster at small and medium batches; the
+            first step and the first reset pay the compilation (seconds, cached on disk by
+            inductor for later runs). Results equal the eager ones up to float rounding. (TorchRL's own
+            ``compile=`` compiles the whole ``step_and_maybe_reset`` instead.)
         **overrides: fields of the map's :class:`MapSpec` to change, e.g. ``episode_limit=50``.
 
     Raises:
@@ -142,6 +147,7 @@ class MicroBattleEnv(EnvBase):
         strict_actions: bool = True,
         timeout_is_truncation: bool = False,
         state_last_action: bool = True,
+        compile_battles: bool = False,
         **overrides,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -160,7 +166,13 @@ class MicroBattleEnv(EnvBase):
         self.timeout_is_truncation = bool(timeout_is_truncation)
         self.state_last_action = bool(state_last_action)
         self._tables = BattleTables(spec, device)
-        self._sim = BattleSim(self._tables, num_envs, timeout_is_truncation=self.timeout_is_truncation)
+        self._sim = BattleSim(
+            self._tables,
+            num_envs,
+            timeout_is_truncation=self.timeout_is_truncation,
+            state_last_action=self.state_last_action,
+            compile=compile_battles,
+        )
         self._generator = torch.Generator(device=device)
         self._action_generator = torch.Generator(device=device)
         self._ai_generator = torch.Generator(device=device)
@@ -335,20 +347,14 @@ class MicroBattleEnv(EnvBase):
         return self._output(sim.won.unsqueeze(-1), sim.terminated.unsqueeze(-1), sim.truncated.unsqueeze(-1))
 
     # ------------------------------------------------------------------ TorchRL hooks
-    def _observe(self, rows: torch.Tensor | None = None) -> None:
-        """Recomputes the observations, the mask and the state (of ``rows`` only, when given).
+    def _observe(self, observed: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> None:
+        """Keeps the observations, the mask and the state (``observed``, else recomputed).
 
         The action spec carries no mask on purpose: a ``TransformedEnv`` compares its (cloned) action
         spec with the base env's to delegate ``rand_action``, and a mask that changes every step
         would break that comparison.
         """
-        if rows is None:
-            self._obs, self._mask, self._state = self._sim.observe(last_action=self.state_last_action)
-        else:
-            obs, mask, state = self._sim.observe(last_action=self.state_last_action, rows=rows)
-            self._obs = self._obs.index_copy(0, rows, obs)
-            self._mask = self._mask.index_copy(0, rows, mask)
-            self._state = self._state.index_copy(0, rows, state)
+        self._obs, self._mask, self._state = self._sim.observe() if observed is None else observed
 
     def _output(
         self,
@@ -379,15 +385,11 @@ class MicroBattleEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         rows = None if tensordict is None else tensordict.get("_reset", None)
-        if rows is None or bool(rows.all()):
-            self._sim.reset(
-                torch.ones(self.batch_size, dtype=torch.bool, device=self.device), self._generator
-            )
-            self._observe()
+        if rows is None:
+            rows = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         else:
             rows = rows.reshape(self.batch_size[0], -1).any(-1)
-            self._sim.reset(rows, self._generator)
-            self._observe(rows.nonzero().squeeze(-1))  # the other battles' observations are unchanged
+        self._observe(self._sim.reset(rows, self._generator))
         false = self._false
         return self._output(false, false, false)
 
@@ -426,13 +428,14 @@ class MicroBattleEnv(EnvBase):
         action = self._legal(action, partial)
         if partial is None:
             result = sim.step(action, self._ai_generator)
+            self._observe((result.observation, result.action_mask, result.state))
             reward = result.reward
         else:
             before = sim.state_dict()
             result = sim.step(action, self._ai_generator)
             sim.blend(~partial, before)
+            self._observe()
             reward = result.reward * partial
-        self._observe()
         return self._output(
             sim.won.unsqueeze(-1),
             sim.terminated.unsqueeze(-1),

@@ -39,9 +39,10 @@ Examples:
     >>> import torch
     >>> from torchrl_statebelief.envs.microbattle.maps import get_map
     >>> sim = BattleSim(BattleTables(get_map("3m")), num_battles=2)
-    >>> sim.reset(torch.ones(2, dtype=torch.bool), torch.Generator().manual_seed(0))
-    >>> sim.hp.shape, sim.pos.shape
-    (torch.Size([2, 6]), torch.Size([2, 6, 2]))
+    >>> reset = torch.ones(2, dtype=torch.bool)
+    >>> observation, action_mask, state = sim.reset(reset, torch.Generator().manual_seed(0))
+    >>> sim.hp.shape, sim.pos.shape, observation.shape
+    (torch.Size([2, 6]), torch.Size([2, 6, 2]), torch.Size([2, 3, 47]))
     >>> result = sim.step(torch.ones(2, 3, dtype=torch.long))   # everyone stops
     >>> result.reward.tolist(), result.elapsed.tolist()
     ([0.0, 0.0], [1, 1])
@@ -50,11 +51,12 @@ Examples:
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass
 
 import torch
 
-from torchrl_statebelief.envs.microbattle.tables import REWARD_DEATH, REWARD_WIN, UNIT_FEATURES, BattleTables
+from torchrl_statebelief.envs.microbattle.tables import REWARD_DEATH, REWARD_WIN, BattleTables
 
 __all__ = ["BattleSim", "StepResult"]
 
@@ -78,6 +80,19 @@ _STATE_FIELDS = (
 )
 
 
+def _compiled_method(instance: object, function: types.FunctionType):
+    """``torch.compile`` of ``function`` bound to ``instance``, with a code object of its own.
+
+    Dynamo keeps one cache of compiled graphs per code object, and at most ``recompile_limit`` (8)
+    of them: sims of many maps or batch sizes in one process would otherwise evict each other.
+    """
+    fresh = types.FunctionType(
+        function.__code__.replace(), function.__globals__, function.__name__, function.__defaults__
+    )
+    fresh.__kwdefaults__ = function.__kwdefaults__
+    return torch.compile(types.MethodType(fresh, instance), dynamic=False, fullgraph=True)
+
+
 @dataclass
 class StepResult:
     """What one env step returns, per battle ``[B]``."""
@@ -87,6 +102,9 @@ class StepResult:
     truncated: torch.Tensor  # bool
     won: torch.Tensor  # bool
     elapsed: torch.Tensor  # int64
+    observation: torch.Tensor  # [B, n_allies, obs_dim], as BattleSim.observe after the step
+    action_mask: torch.Tensor  # [B, n_allies, n_actions] bool
+    state: torch.Tensor  # [B, state_dim]
 
 
 class BattleSim:
@@ -98,6 +116,10 @@ class BattleSim:
 
     Keyword Args:
         timeout_is_truncation: a time-out sets ``truncated`` (else ``terminated``).
+        state_last_action: append every agent's last action (one-hot) to the state.
+        compile: run :meth:`step` and :meth:`reset` (each with the observations it returns) as one
+            ``torch.compile`` graph each (inductor). Same results up to float rounding: the first
+            steps match to about 1e-6, longer trajectories drift apart as any float reordering makes them.
 
     State tensors (all ``[B, ...]``): ``x``, ``y`` (positions), ``hp``, ``shield``, ``cooldown``
     (seconds left), ``since_damage`` (seconds since the last damage) ``[B, U]``; ``low``
@@ -112,12 +134,25 @@ class BattleSim:
     """
 
     def __init__(
-        self, tables: BattleTables, num_battles: int, *, timeout_is_truncation: bool = False
+        self,
+        tables: BattleTables,
+        num_battles: int,
+        *,
+        timeout_is_truncation: bool = False,
+        state_last_action: bool = True,
+        compile: bool = False,
     ) -> None:
         self.tables = tables
         self.num_battles = int(num_battles)
         self.timeout_is_truncation = bool(timeout_is_truncation)
-        self._load_fresh(None, None)
+        self.state_last_action = bool(state_last_action)
+        self.compiled = bool(compile)
+        if self.compiled:
+            self._advance = _compiled_method(self, BattleSim._advance_and_observe)
+            self._respawn = _compiled_method(self, BattleSim._respawn_and_observe)
+        else:
+            self._advance, self._respawn = self._advance_and_observe, self._respawn_and_observe
+        self._fill(None, self._fresh(None))
 
     # ------------------------------------------------------------------ state access
     @property
@@ -151,12 +186,12 @@ class BattleSim:
             self._set(name, torch.where(keep.reshape(-1, *([1] * (new.dim() - 1))), old[name], new))
 
     # ------------------------------------------------------------------ reset
-    def _load_fresh(self, rows: torch.Tensor | None, generator: torch.Generator | None) -> None:
+    def _fresh(self, noise: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """Every state field of freshly spawned battles; ``noise`` (``[B, U, 2]``, in [0, 1)) jitters them."""
         t, b, device = self.tables, self.num_battles, self.tables.device
-        if generator is None:
+        if noise is None:
             pos = t.spawn.expand(b, -1, -1)
         else:
-            noise = torch.rand(b, t.n_units, 2, generator=generator, device=device, dtype=torch.float32)
             pos = t.spawn + (2.0 * noise - 1.0) * t.spawn_jitter
             pos = torch.minimum(torch.maximum(pos, torch.zeros_like(t.bounds)), t.bounds)
         fresh = {
@@ -177,6 +212,10 @@ class BattleSim:
             "truncated": torch.zeros(b, dtype=torch.bool, device=device),
             "won": torch.zeros(b, dtype=torch.bool, device=device),
         }
+        return fresh
+
+    def _fill(self, rows: torch.Tensor | None, fresh: dict[str, torch.Tensor]) -> None:
+        """Replaces the state by ``fresh`` in the battles where ``rows`` (``[B]`` bool; ``None``: all)."""
         for name, value in fresh.items():
             if rows is None:
                 setattr(self, name, value.contiguous().clone())
@@ -186,16 +225,30 @@ class BattleSim:
                     self, name, torch.where(rows.reshape(-1, *([1] * (current.dim() - 1))), value, current)
                 )
 
-    def reset(self, rows: torch.Tensor, generator: torch.Generator) -> None:
+    def reset(
+        self, rows: torch.Tensor, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Respawns the battles where ``rows`` (``[B]`` bool) is true, with jitter from ``generator``.
 
         The jitter is drawn for every battle of the batch (and used where ``rows``), so the
-        spawns do not depend on which battles are reset.
+        spawns do not depend on which battles are reset. Returns :meth:`observe` of the new state.
         """
-        self._load_fresh(None if bool(rows.all()) else rows, generator)
+        t = self.tables
+        noise = torch.rand(
+            self.num_battles, t.n_units, 2, generator=generator, device=t.device, dtype=torch.float32
+        )
+        return self._respawn(rows, noise)
+
+    def _respawn_and_observe(
+        self, rows: torch.Tensor, noise: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        # no data-dependent branch in a compiled graph
+        everyone = not torch.compiler.is_compiling() and bool(rows.all())
+        self._fill(None if everyone else rows, self._fresh(noise))
+        return self.observe()
 
     # ------------------------------------------------------------------ dynamics
-    def _enemy_orders(self, alive: torch.Tensor, generator: torch.Generator | None):
+    def _enemy_orders(self, alive: torch.Tensor, chase_noise: torch.Tensor | None):
         """The built-in AI, decided once per env step from the step's start positions."""
         t = self.tables
         na = t.n_allies
@@ -204,7 +257,7 @@ class BattleSim:
         dx = ax.unsqueeze(1) - ex.unsqueeze(2)  # [B, E, A]: ally - enemy
         dy = ay.unsqueeze(1) - ey.unsqueeze(2)
         if t.enemy_ai == "smax":
-            target, move_x, move_y = self._smax_orders(alive, dx, dy, generator)
+            target, move_x, move_y = self._smax_orders(alive, dx, dy, chase_noise)
         else:
             dist = torch.sqrt(dx * dx + dy * dy)
             dist = torch.where(alive[:, None, :na] & t.hit_enemy_on_ally, dist, t.inf)
@@ -238,17 +291,13 @@ class BattleSim:
         return target, move_x, move_y
 
     def _smax_orders(
-        self, alive: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, generator: torch.Generator | None
+        self, alive: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, chase_noise: torch.Tensor
     ):
         """JaxMARL SMAX's heuristic enemy (``attack_mode="closest"``); updates ``enemy_target``.
 
         Two choices where SMAX has no counterpart: ranges are inclusive (``<=``, as everywhere in this sim;
         SMAX: ``<``), and an enemy may chase a visible ally its weapon cannot hit (SMAX has no flying units).
         """
-        if generator is None:
-            raise ValueError(
-                "the 'smax' enemy AI draws random chase targets: pass BattleSim.step a generator."
-            )
         t = self.tables
         na = t.n_allies
         dist_sq = torch.addcmul(dx * dx, dy, dy)
@@ -260,8 +309,7 @@ class BattleSim:
         target = torch.where(keep, last, torch.where(torch.isfinite(closest_sq), closest, -1))
         self.enemy_target = target
         seen = visible.any(-1)
-        noise = torch.rand(dx.shape, generator=generator, device=dx.device, dtype=dx.dtype)
-        chased = torch.where(visible, noise, t.minus_one).argmax(
+        chased = torch.where(visible, chase_noise, t.minus_one).argmax(
             -1, keepdim=True
         )  # uniform among the visible
         to_x = torch.where(seen, dx.gather(-1, chased).squeeze(-1), self.enemy_goal_x - self.x[:, na:])
@@ -348,7 +396,7 @@ class BattleSim:
         new_y = new_y.clamp(0.0, t.height)
         if t.has_walls:
             blocked = self._blocked(new_x, new_y)
-            if bool(blocked.any()):
+            if torch.compiler.is_compiling() or bool(blocked.any()):  # no data-dependent branch in a graph
                 x_free = ~self._blocked(new_x, y)
                 y_free = ~self._blocked(x, new_y)
                 new_x, new_y = (
@@ -382,13 +430,26 @@ class BattleSim:
         """Advances every battle by one env step; ``actions`` (int64 ``[B, n_allies]``) must be legal.
 
         ``generator`` draws the ``"smax"`` AI's random chase targets (required by it, unused otherwise).
-        Battles that had already ended report their outcome again, with zero reward.
+        Battles that had already ended report their outcome again, with zero reward. The result
+        carries :meth:`observe` of the new state.
         """
+        t = self.tables
+        chase_noise = None
+        if t.enemy_ai == "smax":
+            if generator is None:
+                raise ValueError(
+                    "the 'smax' enemy AI draws random chase targets: pass BattleSim.step a generator."
+                )
+            shape = (self.num_battles, t.n_enemies, t.n_allies)
+            chase_noise = torch.rand(shape, generator=generator, device=t.device, dtype=torch.float32)
+        return self._advance(actions, chase_noise)
+
+    def _advance_and_observe(self, actions: torch.Tensor, chase_noise: torch.Tensor | None) -> StepResult:
         t = self.tables
         na = t.n_allies
         alive = self.hp > 0
         ally_target = torch.take(t.action_target_flat, t.agent_action_offset + actions)
-        enemy_target, enemy_move_x, enemy_move_y = self._enemy_orders(alive, generator)
+        enemy_target, enemy_move_x, enemy_move_y = self._enemy_orders(alive, chase_noise)
         target = torch.cat([ally_target, enemy_target], 1)
         move_x = torch.cat([torch.take(t.action_move_x, actions), enemy_move_x], 1)
         move_y = torch.cat([torch.take(t.action_move_y, actions), enemy_move_y], 1)
@@ -431,16 +492,14 @@ class BattleSim:
         self.truncated = torch.where(previous, self.truncated, truncated)
         self.won = torch.where(previous, self.won, won)
         self.finished = self.terminated | self.truncated
-        return StepResult(reward, self.terminated, self.truncated, self.won, self.elapsed)
+        return StepResult(reward, self.terminated, self.truncated, self.won, self.elapsed, *self.observe())
 
     # ------------------------------------------------------------------ what agents see
-    def observe(
-        self, *, last_action: bool = True, rows: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def observe(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Observations ``[B, n_allies, obs_dim]``, action mask ``[B, n_allies, n_actions]``, state.
 
-        The state is ``[B, state_dim]`` (+ ``n_allies × n_actions`` last-action one-hots when
-        ``last_action``). With ``rows`` (battle indices), only those battles, in that order.
+        The state is ``[B, state_dim]`` (+ ``n_allies × n_actions`` last-action one-hots with
+        ``state_last_action``).
         """
         t = self.tables
         na, nu = t.n_allies, t.n_units
@@ -452,10 +511,6 @@ class BattleSim:
             self.cooldown,
             self.last_action,
         )
-        if rows is not None:
-            x, y, hp, shield, cooldown, previous = (
-                v.index_select(0, rows) for v in (x, y, hp, shield, cooldown, previous)
-            )
         b = x.shape[0]
         alive = hp > 0
         alive_f = alive.to(x.dtype)
@@ -472,19 +527,20 @@ class BattleSim:
         hp_frac = hp * t.inv_max_hp
         shield_frac = shield * t.inv_max_shield
         inv_sight = t.ally_inv_sight
-        width = t.unit_feature_dim
-        # built feature-major ([B, na, F, U-1], contiguous writes), then transposed into the
-        # unit-major observation layout with one copy
-        block = torch.empty(b, na, width, nu - 1, dtype=x.dtype, device=x.device)
-        block[:, :, 0] = visible_f
-        block[:, :, 1] = actable
-        torch.mul(dist, inv_sight, out=block[:, :, 2])
-        torch.mul(dx, inv_sight, out=block[:, :, 3])
-        torch.mul(dy, inv_sight, out=block[:, :, 4])
-        block[:, :, 5] = hp_frac.index_select(1, order).view(b, na, nu - 1)
-        block[:, :, 6] = shield_frac.index_select(1, order).view(b, na, nu - 1)
-        block[:, :, UNIT_FEATURES + 2 :] = t.others_onehot_fm
-        block.mul_(visible_f.unsqueeze(2))
+        # built functionally (stack / cat, no writes into views) so that torch.compile traces it whole
+        features = torch.stack(
+            [
+                visible_f,
+                actable.to(x.dtype),
+                dist * inv_sight,
+                dx * inv_sight,
+                dy * inv_sight,
+                hp_frac.index_select(1, order).view(b, na, nu - 1),
+                shield_frac.index_select(1, order).view(b, na, nu - 1),
+            ],
+            -1,
+        )  # [B, na, U-1, 7]
+        others = torch.cat([features, t.others_onehot.expand(b, -1, -1, -1)], -1) * visible_f.unsqueeze(-1)
 
         px = ax.unsqueeze(-1) + t.probe_x  # [B, na, 4]
         py = ay.unsqueeze(-1) + t.probe_y
@@ -495,32 +551,41 @@ class BattleSim:
             inside = ((qx > t.wall_x0) & (qx < t.wall_x1) & (qy > t.wall_y0) & (qy < t.wall_y1)).any(-1)
             move_ok = move_ok & ~(inside & t.ally_ground)
 
-        obs = torch.empty(b, na, t.obs_dim, dtype=x.dtype, device=x.device)
-        end = 4 + (nu - 1) * width
-        obs[..., :4] = move_ok
-        obs[..., 4:end].view(b, na, nu - 1, width).copy_(block.transpose(2, 3))
         ally_alive_f = alive_f[:, :na]
-        torch.mul(hp_frac[:, :na], ally_alive_f, out=obs[..., end])
-        torch.mul(shield_frac[:, :na], ally_alive_f, out=obs[..., end + 1])
-        torch.mul(t.type_onehot[:na], ally_alive_f.unsqueeze(-1), out=obs[..., end + 2 :])
+        own = torch.cat(
+            [
+                (hp_frac[:, :na] * ally_alive_f).unsqueeze(-1),
+                (shield_frac[:, :na] * ally_alive_f).unsqueeze(-1),
+                t.type_onehot[:na] * ally_alive_f.unsqueeze(-1),
+            ],
+            -1,
+        )
+        obs = torch.cat([move_ok.to(x.dtype), others.flatten(2), own], -1)
 
         targets = actable.gather(2, t.mask_position.expand(b, -1, -1)) & t.mask_valid
         mask = torch.cat([(~ally_alive).unsqueeze(-1), ally_alive.unsqueeze(-1), move_ok, targets], -1)
 
-        unit_width = t.state_unit_dim
-        state_width = nu * unit_width + (na * t.n_actions if last_action else 0)
-        state = torch.zeros(b, state_width, dtype=x.dtype, device=x.device)
-        units = state[:, : nu * unit_width].view(b, nu, unit_width)
-        torch.mul(hp_frac, alive_f, out=units[..., 0])
-        torch.mul(shield_frac, alive_f, out=units[..., 1])
-        torch.mul(cooldown * t.inv_max_cooldown, alive_f, out=units[..., 2])
-        torch.mul((x - t.half_x) * t.inv_half_x, alive_f, out=units[..., 3])
-        torch.mul((y - t.half_y) * t.inv_half_y, alive_f, out=units[..., 4])
-        torch.mul(t.type_onehot, alive_f.unsqueeze(-1), out=units[..., 5:])
-        if last_action:  # one-hot of the previous actions; -1 (nothing yet, after a reset) gives zeros
-            state[:, nu * unit_width :].view(b, na, t.n_actions).copy_(
-                previous.unsqueeze(-1) == t.action_range
-            )
+        alive_col = alive_f.unsqueeze(-1)
+        units = torch.cat(
+            [
+                torch.stack(
+                    [
+                        hp_frac * alive_f,
+                        shield_frac * alive_f,
+                        cooldown * t.inv_max_cooldown * alive_f,
+                        (x - t.half_x) * t.inv_half_x * alive_f,
+                        (y - t.half_y) * t.inv_half_y * alive_f,
+                    ],
+                    -1,
+                ),
+                t.type_onehot * alive_col,
+            ],
+            -1,
+        )  # [B, U, state_unit_dim]
+        state = units.flatten(1)
+        if self.state_last_action:  # one-hot of the previous actions; -1 (none yet, after a reset): zeros
+            previous_onehot = (previous.unsqueeze(-1) == t.action_range).to(x.dtype)
+            state = torch.cat([state, previous_onehot.flatten(1)], -1)
         return obs, mask, state
 
     def to(self, device: torch.device | str) -> BattleSim:
@@ -529,6 +594,8 @@ class BattleSim:
             BattleTables(self.tables.spec, device),
             self.num_battles,
             timeout_is_truncation=self.timeout_is_truncation,
+            state_last_action=self.state_last_action,
+            compile=self.compiled,
         )
         sim.load({name: value.to(device) for name, value in self.state_dict().items()})
         return sim

@@ -272,7 +272,6 @@ class BattleTables:
         self.obs_order_flat = self.obs_order.reshape(-1)
         self.others_can_act = self.can_act[:na].gather(1, self.obs_order)
         self.others_onehot = self.type_onehot[self.obs_order]  # [na, U-1, T]
-        self.others_onehot_fm = self.others_onehot.transpose(1, 2).contiguous()  # [na, T, U-1]
         position = {(i, u): p for i in range(na) for p, u in enumerate(order[i])}
         slots = target[:, ACTION_ATTACK:]
         self.mask_position = torch.tensor(
