@@ -11,6 +11,10 @@
   steps in each batch), packed (the default: the real steps only) and, for LAN and QMIX, padded
   (``pack_sequences=False``: every step computed, as before packing). Targets: 25 %-real ≤ 0.4×
   all-real; LAN ≤ 1.1× QMIX.
+* **Work**: the floating-point operations of every matrix product of one update (counted at the
+  dispatcher), the rate the timed updates reach, one core's best matrix-product rate on the
+  update's sizes (:data:`GEMM_SHAPES`), and the floor of a 2M-step run's updates at that rate
+  (:func:`run_update_floor_minutes`).
 * **Collection**: env steps per second of the trainer's TorchRL collector (LAN's recurrent policy,
   ε-greedy over the legal actions, 16 battles of 3m) and of the bare env with random legal actions.
 
@@ -34,6 +38,7 @@ import time
 from pathlib import Path
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.objectives import HardUpdate
@@ -48,9 +53,15 @@ from torchrl_statebelief.objectives.value_decomposition import ValueDecompositio
 from torchrl_statebelief.recipes.lan import reuse_freed_memory, td_update
 
 UPDATE_TARGET_MS = 100.0
+RUN_FRAMES, UPDATES_PER_EPISODE, BATCH_EPISODES = 2_000_000, 2, 32
+"""The thesis's protocol [Thesis Table 3.2], for the compute floor of a whole run."""
+GEMM_SHAPES = ((2800, 64, 192), (2800, 168, 128), (11200, 64, 64), (2800, 128, 128))
+"""``m × k × n`` matrix products of the update's sizes (a 32-episode batch of 5 agents: GRU gates, LAN's value
+embedding, the agent layers), whose best rate is the core's reference."""
 LOSSES = ("lan", "qmix", "vdn", "iql")
 REAL_FRACTIONS = (0.25, 0.5, 1.0)
 REPO = Path(__file__).resolve().parents[1]
+aten = torch.ops.aten
 RESULTS = Path(__file__).parent / "results"
 
 
@@ -102,6 +113,81 @@ def _time_updates(losses: dict[str, object], batch, repeats: int) -> dict[str, d
             "cpu_ms_median": statistics.median(cpus[name]),
         }
     return stats
+
+
+class _MatmulFlops(TorchDispatchMode):
+    """Counts the floating-point operations of the matrix products (``2 m k n`` each) run inside it."""
+
+    _PRODUCTS = {aten.mm: 0, aten.addmm: 1, aten._addmm_activation: 1, aten.bmm: 0, aten.baddbmm: 1}
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.flops = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        first = self._PRODUCTS.get(func._overloadpacket)
+        if first is not None:
+            a, b = args[first], args[first + 1]
+            self.flops += 2 * a.shape[:-1].numel() * a.shape[-1] * b.shape[-1]
+        return func(*args, **(kwargs or {}))
+
+
+def _update_flops(losses: dict[str, object], batch) -> dict[str, int]:
+    """Matrix-product FLOPs of one update (forward, backward, target) per loss; no optimiser step."""
+    flops = {}
+    for name, loss in losses.items():
+        with _MatmulFlops() as counter:
+            loss(batch)["loss_td"].backward()
+        loss.zero_grad(set_to_none=True)
+        flops[name] = counter.flops
+    return flops
+
+
+def _gemm_rate(repeats: int = 200) -> float:
+    """The best GFLOP/s of one core on :data:`GEMM_SHAPES` (the reference the updates are compared with)."""
+    best = 0.0
+    for m, k, n in GEMM_SHAPES:
+        a, b = torch.randn(m, k), torch.randn(k, n)
+        for _ in range(5):
+            a @ b
+        start = time.perf_counter()
+        for _ in range(repeats):
+            a @ b
+        best = max(best, 2 * m * k * n * repeats / (time.perf_counter() - start) / 1e9)
+    return best
+
+
+def run_update_floor_minutes(update_flops: float, real_steps: int, gflops_per_s: float) -> float:
+    """Minutes of a 2M-step run's updates at ``gflops_per_s``, from one update's FLOPs on ``real_steps``.
+
+    A frame brings ``updates per episode / L`` updates of ``batch episodes × L`` real steps each, so the work
+    per frame is ``updates per episode × batch episodes`` real steps whatever the episode length ``L``.
+    """
+    per_real_step = update_flops / real_steps
+    return RUN_FRAMES * UPDATES_PER_EPISODE * BATCH_EPISODES * per_real_step / (gflops_per_s * 1e9) / 60
+
+
+def _compute(losses: dict[str, object], batch, study: dict, updates: dict) -> dict:
+    """FLOPs per update, the rate the updates reach, and a 2M-step run's update floor at the core's rate."""
+    full = _with_real_fraction(batch, 1.0)
+    real_steps = int(batch.get(PADDING_MASK).sum())
+    gemm = _gemm_rate()
+    sampled, all_real = _update_flops(losses, batch), _update_flops(losses, full)
+    return {
+        "gemm_gflops_per_s": gemm,
+        "update_gflop": {name: flops / 1e9 for name, flops in sampled.items()},
+        "update_gflop_all_real": {name: flops / 1e9 for name, flops in all_real.items()},
+        "achieved_gflops_per_s": {
+            name: sampled[name] / updates[name]["wall_ms_median"] / 1e6 for name in sampled
+        },
+        "achieved_gflops_per_s_all_real": {
+            name: flops / study["1.00"]["update_ms"][name]["wall_ms_median"] / 1e6
+            for name, flops in all_real.items()
+        },
+        "run_update_floor_minutes": {
+            name: run_update_floor_minutes(flops, real_steps, gemm) for name, flops in sampled.items()
+        },
+    }
 
 
 def _losses(base, *, pack: bool = True, kinds: tuple[str, ...] = LOSSES) -> dict[str, object]:
@@ -223,6 +309,31 @@ def _fraction_table(result: dict) -> list[str]:
     return lines
 
 
+def _compute_lines(compute: dict) -> list[str]:
+    names = list(compute["update_gflop"])
+    lines = [
+        "",
+        "Matrix-product work of one update (forward, backward and target networks), the rate reached, and",
+        "one core's best rate on the update's matrix sizes in this run "
+        f"({compute['gemm_gflops_per_s']:.1f} GFLOP/s); the floor is a 2M-step run's updates at that rate",
+        f"({UPDATES_PER_EPISODE} updates per episode × {BATCH_EPISODES} episodes: "
+        "the work per frame does not depend on the episode length):",
+        "",
+        "| loss | GFLOP / update (sampled) | GFLOP/s (sampled) | GFLOP / update (all real) "
+        "| GFLOP/s (all real) | 2M-step floor (min) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in names:
+        lines.append(
+            f"| {name} | {compute['update_gflop'][name]:.2f} | "
+            f"{compute['achieved_gflops_per_s'][name]:.1f} | "
+            f"{compute['update_gflop_all_real'][name]:.2f} | "
+            f"{compute['achieved_gflops_per_s_all_real'][name]:.1f} | "
+            f"{compute['run_update_floor_minutes'][name]:.0f} |"
+        )
+    return lines
+
+
 def _markdown(result: dict) -> str:
     machine, batch, collection = result["machine"], result["update_batch"], result["collection"]
     lines = [
@@ -250,6 +361,7 @@ def _markdown(result: dict) -> str:
         result["update_ms_without_reuse_freed_memory"],
     )
     lines += _fraction_table(result)
+    lines += _compute_lines(result["compute"])
     met = "met" if result["lan_update_meets_target"] else "NOT met"
     lines += [
         "",
@@ -291,6 +403,7 @@ def main() -> None:
         return
     reference = _reference_updates(args)
     study = _real_fraction_study(base, batch, args.repeats)
+    compute = _compute(losses, batch, study, updates)
     collection = _collection_speed(args.frames)
     quarter, full = study[f"{REAL_FRACTIONS[0]:.2f}"]["update_ms"], study["1.00"]["update_ms"]
 
@@ -331,6 +444,7 @@ def main() -> None:
         "lan_over_qmix_cpu": lan["cpu_ms_median"] / qmix["cpu_ms_median"],
         "update_target_ms": UPDATE_TARGET_MS,
         "lan_update_meets_target": lan["wall_ms_median"] <= UPDATE_TARGET_MS,
+        "compute": compute,
         "collection": collection,
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)
