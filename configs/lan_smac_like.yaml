@@ -6,6 +6,7 @@
 # Groups (configs/lan/): env = microbattle | checkers; preset = default | paper | smoke | checkers (applied over this file).
 defaults:
   - common
+  - launcher: local      # sweeps (-m): local | slurm | ray (configs/launcher/)
   - logger: csv
   - env: microbattle
   - _self_

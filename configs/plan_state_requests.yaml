@@ -5,6 +5,7 @@
 #   python trainers/plan_state_requests.py planner=pomcp domain.n_corridors=5
 defaults:
   - common
+  - launcher: local      # sweeps (-m): local | slurm | ray (configs/launcher/)
   - _self_
 
 domain:

@@ -9,6 +9,7 @@
 # settings marked "ours" and why: docs/wbu.md, "What we tried and what it showed".
 defaults:
   - common
+  - launcher: local      # sweeps (-m): local | slurm | ray (configs/launcher/)
   - logger: csv
   - _self_
   - env: repeat_previous

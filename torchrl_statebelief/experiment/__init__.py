@@ -25,6 +25,7 @@ from torchrl_statebelief.experiment.loggers import CSV_SUBDIR, MultiLogger, make
 from torchrl_statebelief.experiment.plots import plot_learning_curves
 from torchrl_statebelief.experiment.progress import ProgressLines, is_quiet, progress_bar
 from torchrl_statebelief.experiment.resume import (
+    RESUME_AUTO,
     RESUME_MAY_CHANGE,
     RUN_CONFIG_FILENAME,
     check_resume_config,
@@ -42,6 +43,7 @@ __all__ = [
     "CheckpointError",
     "RESUME_MAY_CHANGE",
     "RUN_CONFIG_FILENAME",
+    "RESUME_AUTO",
     "SUMMARY_FILENAME",
     "MultiLogger",
     "ProgressLines",

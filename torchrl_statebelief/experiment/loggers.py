@@ -126,7 +126,8 @@ def make_logger(
     ``cfg.logger`` holds ``backends`` (any of ``"csv"``, ``"wandb"``), ``project``,
     ``exp_name`` (``None``: the run directory's ``<trainer>/<timestamp>``) and ``wandb``
     options (``mode``: ``offline`` | ``online`` | ``disabled``; ``entity``, ``group``,
-    ``tags``). CSV files go to ``<log_dir>/logs/scalars/<metric>.csv`` with the resolved
+    ``tags``; a sweep's runs share the experiment's ``group`` and carry their Hydra overrides in the W&B
+    config under ``overrides``). CSV files go to ``<log_dir>/logs/scalars/<metric>.csv`` with the resolved
     config in ``<log_dir>/logs/config.yaml``; offline W&B runs go to ``<log_dir>/wandb/``.
 
     Args:
@@ -170,11 +171,11 @@ def make_logger(
             save_config(full_config, log_dir / CSV_SUBDIR)
         else:
             saved_id = _saved_wandb_id(state, backends.index("wandb")) if state else None
-            loggers.append(
-                _make_wandb_logger(
-                    options, exp_name=exp_name, log_dir=log_dir, config=full_config, run_id=saved_id
-                )
+            config = {**full_config, "overrides": _launch_overrides()}  # a sweep's runs differ by them
+            wandb_logger = _make_wandb_logger(
+                options, exp_name=exp_name, log_dir=log_dir, config=config, run_id=saved_id
             )
+            loggers.append(wandb_logger)
     logger = MultiLogger(loggers)
     if state is not None:
         logger.load_state_dict(state)
@@ -204,6 +205,13 @@ def read_scalars(csv_dir: str | os.PathLike[str]) -> dict[str, list[tuple[int, f
                 by_step[int(step)] = float(value)
         curves[path.relative_to(scalars_dir).with_suffix("").as_posix()] = sorted(by_step.items())
     return curves
+
+
+def _launch_overrides() -> list[str]:
+    """The command line's (or the sweep job's) overrides of the running Hydra job; ``[]`` outside Hydra."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
 def _make_wandb_logger(

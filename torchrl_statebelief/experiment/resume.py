@@ -34,11 +34,12 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_statebelief.experiment.checkpoint import load_checkpoint
-from torchrl_statebelief.experiment.config import config_to_dict, resolve_resume_path
+from torchrl_statebelief.experiment.config import CHECKPOINT_FILENAME, config_to_dict, resolve_resume_path
 from torchrl_statebelief.experiment.loggers import CSV_SUBDIR
 from torchrl_statebelief.experiment.run_summary import spent_run_summary, write_text_atomic
 
 __all__ = [
+    "RESUME_AUTO",
     "RESUME_MAY_CHANGE",
     "RUN_CONFIG_FILENAME",
     "check_resume_config",
@@ -49,6 +50,9 @@ __all__ = [
 
 RUN_CONFIG_FILENAME = "run_config.yaml"
 """The config of a run's first start, in its run directory."""
+
+RESUME_AUTO = "auto"
+"""``resume=auto``: continue the run directory's own checkpoint if there is one, else start (sweeps)."""
 
 RESUME_MAY_CHANGE = (
     "resume",
@@ -131,12 +135,23 @@ def check_resume_config(
     return reference
 
 
-def checked_resume_path(cfg: DictConfig | Mapping[str, Any]) -> Path | None:
+def checked_resume_path(cfg: DictConfig | Mapping[str, Any], run_dir: str | os.PathLike[str]) -> Path | None:
     """The checkpoint ``cfg.resume`` names, its run's config checked (:func:`check_resume_config`); ``None``
-    for a first start. Trainers call it before they build anything."""
-    if not cfg.get("resume"):
+    for a first start. Trainers call it before they build anything.
+
+    ``resume=auto`` (what sweeps set, :data:`RESUME_AUTO`) continues the run in ``run_dir`` when it holds a
+    checkpoint and starts it there otherwise, so a re-launched sweep whose run directories follow from its
+    overrides resumes its interrupted runs and returns at once from its finished ones.
+    """
+    resume = cfg.get("resume")
+    if not resume:
         return None
-    checkpoint_path = resolve_resume_path(cfg["resume"])
+    if resume == RESUME_AUTO:
+        checkpoint_path = Path(run_dir) / CHECKPOINT_FILENAME
+        if not checkpoint_path.is_file():
+            return None
+    else:
+        checkpoint_path = resolve_resume_path(resume)
     check_resume_config(cfg, checkpoint_path.parent)
     return checkpoint_path
 

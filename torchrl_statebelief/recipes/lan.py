@@ -418,7 +418,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
     if cfg.get("reuse_freed_memory", True):
         reuse_freed_memory()
     run_dir = Path(run_dir) if run_dir is not None else run_directory("lan_smac_like")
-    checkpoint_path = checked_resume_path(cfg)
+    checkpoint_path = checked_resume_path(cfg, run_dir)
     seed_everything(int(cfg.seed))
 
     parts = build(cfg)

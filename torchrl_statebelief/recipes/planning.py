@@ -29,7 +29,14 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_statebelief.experiment import progress_bar, seed_everything, write_run_summary
+from torchrl_statebelief.experiment import (
+    RESUME_AUTO,
+    SUMMARY_FILENAME,
+    progress_bar,
+    save_run_config,
+    seed_everything,
+    write_run_summary,
+)
 from torchrl_statebelief.planning.evaluation import (
     Evaluation,
     make_bounds,
@@ -40,7 +47,16 @@ from torchrl_statebelief.planning.evaluation import (
 
 
 def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
-    """Runs ``cfg.episodes`` episodes and writes their records and summary under ``run_dir``."""
+    """Runs ``cfg.episodes`` episodes and writes their records and summary under ``run_dir``.
+
+    With ``resume=auto`` (the sweeps of ``configs/experiment/``) a run directory that already holds its
+    summary is not evaluated again: its summary is returned, and a re-launched sweep runs the missing cells.
+    """
+    summary_path = Path(run_dir) / SUMMARY_FILENAME
+    if cfg.get("resume") == RESUME_AUTO and summary_path.is_file():
+        print(f"RUN_DIR={run_dir}")
+        return json.loads(summary_path.read_text())
+    save_run_config(cfg, run_dir)
     seed_everything(cfg.seed)
     torch.set_num_threads(1)
     pomdp, default_cost = make_domain(cfg.domain.name, n_corridors=cfg.domain.n_corridors)

@@ -603,7 +603,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         ValueError: a bad config (see :func:`check_config`).
     """
     run_dir = Path(run_dir) if run_dir is not None else run_directory("wbu_popgym")
-    checkpoint_path = checked_resume_path(cfg)
+    checkpoint_path = checked_resume_path(cfg, run_dir)
     check_config(cfg)
     torch.set_num_threads(int(cfg.num_threads))
     seed_everything(int(cfg.seed))
