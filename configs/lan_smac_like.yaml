@@ -36,7 +36,9 @@ loss:
 
 collector:
   total_frames: 2000000        # environment steps (all battles together)
-  frames_per_batch: 64         # per collector iteration, over env.num_envs battles
+  frames_per_batch: 64         # per collector iteration, over env.num_envs battles (x workers)
+  workers: 1                   # >1: TorchRL's MultiSyncCollector over that many processes of env.num_envs battles each;
+                               # a resume restarts their battles (docs/experiments.md)
 
 exploration:
   eps_init: 1.0

@@ -244,3 +244,36 @@ def test_a_resumed_run_continues_its_wandb_run(tmp_path, isolated_wandb):
     assert len(runs) == 2 and {path.name for path in runs} == {first[0].name}  # one W&B run id, this dir
     for other in (tmp_path / "runs" / "lan_smac_like").iterdir():
         assert other == run_dir or not (other / "wandb").exists()
+
+
+def test_two_collector_processes_train_crash_and_resume_with_fresh_battles(tmp_path):
+    workers = ("collector.workers=2", "hydra.run.dir=run")
+    _run(tmp_path, *workers, "crash_at_frames=160", expect_rc=3)
+    run_dir = tmp_path / "run"
+    assert (run_dir / "checkpoint.pt").is_file() and not (run_dir / "summary.json").exists()
+    result = _run(tmp_path, *workers, f"resume={run_dir}")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["frames"] == 320 and summary["episodes"] > 0 and summary["updates"] > 0
+    assert re.search(r"SUMMARY .*frames=320 ", result.stdout)
+
+
+def test_collector_processes_follow_the_trained_policy_and_its_epsilon():
+    from torchrl_statebelief import keys
+
+    cfg = _config("preset=smoke", "collector.workers=2")
+    parts = lan.build(cfg)
+    collector = lan.make_collector(cfg, parts, seed=0)
+    batches = iter(collector)
+    try:
+        for eps, greedy_share in ((0.0, lambda share: share == 1.0), (1.0, lambda share: share < 0.8)):
+            parts.egreedy.eps.fill_(eps)
+            next(batches)  # the batch in flight when eps changed
+            batch = next(batches)
+            assert batch.shape[:2] == (2, int(cfg.env.num_envs))
+            mask = batch.get(keys.AGENT_ACTION_MASK)
+            greedy = batch.get(keys.AGENT_ADVANTAGE).masked_fill(~mask, -torch.inf).argmax(-1)
+            assert greedy_share((batch.get(keys.AGENT_ACTION) == greedy).float().mean().item()), eps
+    finally:
+        collector.shutdown()
+    with pytest.raises(ValueError, match="collector.workers"):
+        lan.collector_workers(_config("preset=smoke", "collector.workers=0"))

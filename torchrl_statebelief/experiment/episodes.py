@@ -288,13 +288,16 @@ class EpisodeAssembler:
         """Adds a collector batch; returns the episodes it completed, stacked ``[K, max_steps + 1]``.
 
         Args:
-            batch: ``[num_envs, frames]`` (or ``[frames]`` when ``num_envs == 1``).
+            batch: ``[num_envs, frames]`` (or ``[frames]`` when ``num_envs == 1``, or ``[workers,
+                envs, frames]`` with ``workers × envs == num_envs`` from a multi-process collector).
 
         Returns:
             The compact episodes, or ``None`` when none finished.
         """
         if batch.batch_dims == 1:
             batch = batch.unsqueeze(0)
+        elif batch.batch_dims > 2:  # [workers, envs, frames] of a multi-process collector
+            batch = batch.reshape(-1, batch.shape[-1])
         if batch.batch_dims != 2 or batch.shape[0] != self.num_envs:
             raise ValueError(
                 f"EpisodeAssembler expects batches [num_envs={self.num_envs}, frames]; "

@@ -248,6 +248,8 @@ class InFlight:
             raise RuntimeError(
                 "InFlight.state_dict(): attach the collector first (InFlight.attach(collector))."
             )
+        if not hasattr(self.collector, "_carrier"):  # a multi-process collector: the envs live in its workers
+            return {}
         if not saves_episodes(_base_env(self.collector.env)):
             return {}
         carrier = self.collector._carrier  # TorchRL's persistent step input (no public accessor)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import ctypes
 import sys
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -43,8 +44,8 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.collectors import Collector
-from torchrl.envs import Compose, InitTracker, TransformedEnv
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import Compose, EnvCreator, InitTracker, TransformedEnv
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import HardUpdate
 
@@ -254,6 +255,40 @@ class _UpdaterCounter:
         self.updater.counter = int(state_dict["counter"])
 
 
+def collector_workers(cfg: DictConfig) -> int:
+    """``cfg.collector.workers``: processes collecting side by side (1: the training process itself)."""
+    workers = int(cfg.collector.get("workers", 1))
+    if workers < 1:
+        raise ValueError(f"collector.workers={workers} must be at least 1.")
+    return workers
+
+
+def _worker_env(cfg: DictConfig, agent: LocalAdvantageNetwork, seed: int) -> TransformedEnv:
+    return transformed(make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=seed), agent)
+
+
+def make_collector(cfg: DictConfig, parts: LANParts, *, seed: int):
+    """The training collector: TorchRL's ``Collector`` on ``parts.env``, or, with ``collector.workers > 1``,
+    its ``MultiSyncCollector`` over that many processes, each stepping ``env.num_envs`` battles of its own
+    (worker ``i`` seeded ``seed + 1000 i``) with a copy of the policy whose weights (and ε) follow the
+    trained ones at every batch. Its batches are ``[workers, num_envs, frames]``, ``frames_per_batch`` in all.
+    A checkpoint does not hold the workers' battles: a resumed run starts them afresh."""
+    workers, frames = collector_workers(cfg), int(cfg.collector.frames_per_batch)
+    if workers == 1:
+        return Collector(parts.env, parts.policy, frames_per_batch=frames, total_frames=-1)
+    seeds = [int(seed) + 1000 * i for i in range(workers)]
+    factories = [EnvCreator(partial(_worker_env, cfg, parts.agent, worker_seed)) for worker_seed in seeds]
+    return MultiSyncCollector(
+        factories,
+        parts.policy,
+        frames_per_batch=frames,
+        total_frames=-1,
+        cat_results="stack",
+        update_at_each_batch=True,
+        num_sub_threads=int(cfg.num_threads),
+    )
+
+
 def build(cfg: DictConfig) -> LANParts:
     """The envs, networks, loss, ε-greedy policy, episode buffer and optimizer of ``cfg``.
 
@@ -278,7 +313,7 @@ def build(cfg: DictConfig) -> LANParts:
     layout = EpisodeLayout.from_env(
         env, max_steps=info.episode_limit, exclude=[AGENT_HIDDEN, keys.LEGACY_BATTLE_WON]
     )
-    assembler = EpisodeAssembler(layout, num_envs=int(cfg.env.num_envs))
+    assembler = EpisodeAssembler(layout, num_envs=int(cfg.env.num_envs) * collector_workers(cfg))
     return LANParts(
         info=info,
         agent=agent,
@@ -435,9 +470,7 @@ def train(cfg: DictConfig, run_dir: Path | None = None) -> dict[str, Any]:
         base = make_base_env(cfg, num_envs=int(cfg.env.num_envs), seed=restart_seed(cfg.seed, counters))
         parts.env = transformed(base, parts.agent)
     logger = make_logger(cfg, log_dir=run_dir, state=start.logger_state)
-    collector = Collector(
-        parts.env, parts.policy, frames_per_batch=int(cfg.collector.frames_per_batch), total_frames=-1
-    )
+    collector = make_collector(cfg, parts, seed=restart_seed(cfg.seed, counters))  # the first start: cfg.seed
     parts.in_flight.attach(collector)
     desc = f"{cfg.algorithm} {cfg.env.name}" + (f" {cfg.env.map}" if cfg.env.name == "microbattle" else "")
     loop = RunLoop(
