@@ -125,3 +125,10 @@ def test_a_sweep_runs_wandb_run_joins_the_experiments_group_with_its_overrides(t
         run.finish()
     finally:
         HydraConfig.instance().cfg = None
+
+
+def test_a_failing_run_fails_the_sweep_with_its_error_and_the_others_finish(tmp_path):
+    result = run_script(TRAINER, tmp_path, *SWEEP, "env.map=3m,nomap", "algorithm=lan", "seed=0", expect_rc=1)
+    assert "unknown MicroBattle map 'nomap'" in result.stderr and "env.map=nomap" in result.stderr
+    assert (_run_dir(tmp_path, "lan", "3m", 0) / "summary.json").is_file()
+    assert not (_run_dir(tmp_path, "lan", "nomap", 0) / "summary.json").exists()
