@@ -49,6 +49,7 @@ class Clock:
     def __init__(self, absorbing: tuple[str, ...] = ("evaluation", "checkpoint")) -> None:
         self.seconds: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
+        self.first: dict[str, float] = {}  # each part's first call: one-time costs (compilation, allocation)
         self.absorbing = absorbing
         self._stack: list[list[Any]] = []
 
@@ -65,6 +66,7 @@ class Clock:
             self._stack.pop()
             spent = time.perf_counter() - entry[1]
             self.seconds[name] += spent - entry[2]
+            self.first.setdefault(name, spent - entry[2])
             self.calls[name] += 1
             if self._stack:
                 self._stack[-1][2] += spent
@@ -122,20 +124,23 @@ def _uninstrument() -> None:
 
 
 def _projection(clock: Clock, summary: dict, total_s: float, cfg: Any) -> dict[str, float]:
-    frames, updates = summary["frames"], summary["updates"]
-    per_frame = {name: clock.seconds[name] / frames for name in ("env", "inference", "storage")}
-    per_frame["loop and collector"] = max(total_s - sum(clock.seconds.values()), 0.0) / frames
-    per_update = {name: clock.seconds[name] / max(updates, 1) for name in ("sampling", "update")}
-    updates_per_frame = updates / frames
-    evaluations = max(clock.calls["evaluation"], 1)
-    checkpoints = max(clock.calls["checkpoint"], 1)
-    projected = {name: cost * TARGET_FRAMES for name, cost in per_frame.items()}
-    projected.update({name: cost * updates_per_frame * TARGET_FRAMES for name, cost in per_update.items()})
-    projected["evaluation"] = clock.seconds["evaluation"] / evaluations * TARGET_FRAMES / int(cfg.eval.every)
-    projected["checkpoint"] = (
-        clock.seconds["checkpoint"] / checkpoints * TARGET_FRAMES / int(cfg.checkpoint_every)
-    )
-    projected["logging"] = clock.seconds["logging"] / frames * TARGET_FRAMES
+    """Minutes per part of a :data:`TARGET_FRAMES` run: each part's first call once (it holds the one-time
+    costs, e.g. compiling the battles), the rest scaled by what the part is proportional to: frames (env,
+    inference, storage, logging, the loop; sampling and updates too, at the segment's updates per frame),
+    evaluations (one per ``eval.every`` frames) and checkpoints (one per ``checkpoint_every``)."""
+    frames = summary["frames"]
+    projected = {}
+    for name in ("env", "inference", "storage", "sampling", "update", "logging"):
+        once = clock.first.get(name, 0.0)
+        projected[name] = once + (clock.seconds[name] - once) * TARGET_FRAMES / frames
+    for name, every in (("evaluation", int(cfg.eval.every)), ("checkpoint", int(cfg.checkpoint_every))):
+        calls, target_calls = max(clock.calls[name], 1), TARGET_FRAMES / every
+        if name in clock.first and calls > 1:
+            once = clock.first[name]
+            projected[name] = once + (clock.seconds[name] - once) / (calls - 1) * (target_calls - 1)
+        else:
+            projected[name] = clock.seconds[name] / calls * target_calls
+    projected["loop and collector"] = max(total_s - sum(clock.seconds.values()), 0.0) * TARGET_FRAMES / frames
     return {name: seconds / 60 for name, seconds in projected.items()}
 
 
@@ -146,7 +151,8 @@ SETTINGS = {
 }
 """The profiled settings: the thesis's protocol as PyMARL runs it, with collection batched over battles
 (same updates per episode, buffer, batch, target and evaluation cadence), and with the battle step compiled
-(``MicroBattleEnv(compile_battles=True)``; its compile time counts as env time)."""
+(``MicroBattleEnv(compile_battles=True)``; its compilation falls in the first env step and the first
+evaluation, which the projection counts once)."""
 
 
 def _profile(cfg: Any) -> dict[str, Any]:
@@ -165,6 +171,7 @@ def _profile(cfg: Any) -> dict[str, Any]:
         "wall_s": total_s,
         "parts_s": {**clock.seconds, "loop and collector": max(total_s - sum(clock.seconds.values()), 0.0)},
         "calls": dict(clock.calls),
+        "first_call_s": dict(clock.first),
         "projected_minutes": projected,
         "projected_total_minutes": sum(projected.values()),
     }
@@ -180,19 +187,21 @@ def _table(name: str, overrides: list[str], run: dict[str, Any]) -> list[str]:
         f"{summary['episodes']:,} episodes ({summary['frames'] / max(summary['episodes'], 1):.1f} steps "
         "each).",
         "",
-        "| part | wall s | share | calls | projected to 2M steps (min) |",
-        "|---|---|---|---|---|",
+        "| part | wall s | share | calls | first call s (counted once) | projected to 2M steps (min) |",
+        "|---|---|---|---|---|---|",
     ]
     for part, seconds in sorted(run["parts_s"].items(), key=lambda item: -item[1]):
         calls = f"{run['calls'][part]:,}" if part in run["calls"] else ""
+        first = f"{run['first_call_s'][part]:.2f}" if part in run["first_call_s"] else ""
         share = 100 * seconds / total_s
         lines.append(
-            f"| {part} | {seconds:.1f} | {share:.0f}% | {calls} | {run['projected_minutes'][part]:.1f} |"
+            f"| {part} | {seconds:.1f} | {share:.0f}% | {calls} | {first} | "
+            f"{run['projected_minutes'][part]:.1f} |"
         )
     total = run["projected_total_minutes"]
     verdict = "met" if total <= TARGET_MINUTES else "NOT met"
     lines += [
-        f"| **total** | {total_s:.1f} | 100% | | **{total:.0f}** |",
+        f"| **total** | {total_s:.1f} | 100% | | | **{total:.0f}** |",
         "",
         f"Projected 2M-step run: {total:.0f} min (target ≤ {TARGET_MINUTES:.0f} min: {verdict}), at this "
         f"segment's {summary['updates'] / summary['frames']:.3f} updates per frame.",

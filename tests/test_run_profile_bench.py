@@ -61,3 +61,15 @@ def test_a_short_profile_runs_both_settings_and_leaves_the_library_as_it_was(tmp
         assert run["projected_total_minutes"] == pytest.approx(sum(run["projected_minutes"].values()))
     assert MicroBattleEnv._step is step  # uninstrumented
     assert "## paper" in output.with_suffix(".md").read_text()
+
+
+def test_the_first_call_of_a_part_counts_once_in_the_projection():
+    clock = run_profile.Clock()
+    clock.seconds.update(env=2.0, evaluation=0.3)
+    clock.first.update(env=1.0, evaluation=0.2)  # e.g. compiling the battles, the evaluation env's included
+    clock.calls.update(evaluation=3, checkpoint=1)
+    cfg = type("Cfg", (), {"eval": type("Eval", (), {"every": 500})(), "checkpoint_every": 1000})()
+    projected = run_profile._projection(clock, {"frames": 1000, "updates": 0}, 3.0, cfg)
+    target = run_profile.TARGET_FRAMES
+    assert projected["env"] == pytest.approx((1.0 + 1.0 * target / 1000) / 60)
+    assert projected["evaluation"] == pytest.approx((0.2 + 0.05 * (target / 500 - 1)) / 60)
