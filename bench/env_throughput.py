@@ -260,7 +260,7 @@ def _measure(args: argparse.Namespace) -> list[dict]:
         for num_envs in args.num_envs:
             command = [sys.executable, "-m", "bench.env_throughput", "--worker", map_name, str(num_envs)]
             command += ["--seconds", str(args.seconds), "--threads", str(args.threads)]
-            command += ["--repeats", str(args.repeats)] + (["--compiled"] if args.compiled else [])
+            command += ["--repeats", str(args.repeats), "--compiled" if args.compiled else "--no-compiled"]
             output = subprocess.run(
                 command, capture_output=True, text=True, check=True, env=environment, cwd=root
             ).stdout

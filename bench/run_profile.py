@@ -49,12 +49,15 @@ class Clock:
     def __init__(self, absorbing: tuple[str, ...] = ("evaluation", "checkpoint")) -> None:
         self.seconds: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
-        self.first: dict[str, float] = {}  # each part's first call: one-time costs (compilation, allocation)
+        # the first call of every timed function on every object, summed per part: one-time costs (compiling
+        # an env's battles, first allocations)
+        self.first: dict[str, float] = defaultdict(float)
         self.absorbing = absorbing
         self._stack: list[list[Any]] = []
 
     @contextmanager
-    def part(self, name: str):
+    def part(self, name: str, *, first: bool = False):
+        """Times a call of part ``name``; ``first``: the first call of its function (counted once as well)."""
         if self._stack and self._stack[-1][0] in self.absorbing:
             yield
             return
@@ -66,16 +69,21 @@ class Clock:
             self._stack.pop()
             spent = time.perf_counter() - entry[1]
             self.seconds[name] += spent - entry[2]
-            self.first.setdefault(name, spent - entry[2])
+            if first:
+                self.first[name] += spent - entry[2]
             self.calls[name] += 1
             if self._stack:
                 self._stack[-1][2] += spent
 
     def wrap(self, owner: Any, attribute: str, name: str) -> None:
         original: Callable = getattr(owner, attribute)
+        seen: set[int] = set()  # per object: every env compiles its own battles on its first step and reset
 
         def timed(*args, **kwargs):
-            with self.part(name):
+            key = id(args[0]) if args else 0
+            first = key not in seen
+            seen.add(key)
+            with self.part(name, first=first):
                 return original(*args, **kwargs)
 
         setattr(owner, attribute, timed)
@@ -106,9 +114,11 @@ def _instrument(clock: Clock) -> None:
     def build_with_timed_policy(cfg):
         parts = build(cfg)
         forward = parts.policy.forward
+        called = []
 
         def timed_forward(*args, **kwargs):
-            with clock.part("inference"):
+            with clock.part("inference", first=not called):
+                called.append(True)
                 return forward(*args, **kwargs)
 
         parts.policy.forward = timed_forward

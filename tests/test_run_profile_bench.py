@@ -73,3 +73,22 @@ def test_the_first_call_of_a_part_counts_once_in_the_projection():
     target = run_profile.TARGET_FRAMES
     assert projected["env"] == pytest.approx((1.0 + 1.0 * target / 1000) / 60)
     assert projected["evaluation"] == pytest.approx((0.2 + 0.05 * (target / 500 - 1)) / 60)
+
+
+def test_a_wrapped_functions_first_call_on_each_object_is_recorded_apart():
+    clock = run_profile.Clock()
+
+    class Env:
+        def __init__(self, delay):
+            self.delay, self.calls = delay, 0
+
+        def step(self):
+            self.calls += 1
+            time.sleep(self.delay if self.calls == 1 else 0.0)  # a compile on the first step
+
+    clock.wrap(Env, "step", "env")
+    first, second = Env(0.03), Env(0.02)
+    for env in (first, first, second, second):
+        env.step()
+    assert clock.calls["env"] == 4
+    assert clock.first["env"] == pytest.approx(0.05, abs=0.015) and clock.seconds["env"] >= clock.first["env"]

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import REPO_ROOT, compose_config, run_script
 
-from torchrl_statebelief.experiment import read_scalars
+from torchrl_statebelief.experiment import RESUME_MAY_CHANGE, read_scalars
 from torchrl_statebelief.experiment.aggregate import main as aggregate
 
 TRAINER = REPO_ROOT / "trainers" / "lan_smac_like.py"
@@ -103,7 +103,8 @@ def test_a_sweep_is_resumable_and_names_its_runs_by_what_they_compute():
     assert cfg.collector.total_frames == smoke.collector.total_frames
     assert cfg.hydra.sweep.dir == "runs/lan_smac_like/lan_protocol_smoke"
     excluded = set(cfg.hydra.job.config.override_dirname.exclude_keys)
-    assert {"experiment", "resume", "crash_at_frames", "num_threads", "launcher"} <= excluded
+    assert {"experiment", "launcher", *RESUME_MAY_CHANGE} <= excluded  # what a resume may change names no run
+    assert {"logger.wandb.mode", "progress.interval_s"} <= excluded  # Hydra matches whole keys
     assert not excluded & {"env.map", "algorithm", "seed", "preset"}
 
 

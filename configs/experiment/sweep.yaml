@@ -14,14 +14,27 @@ hydra:
   job:
     config:
       override_dirname:
-        # what names a run: every override except these (they pace, bound or place a run, not what it computes)
+        # what names a run: every override except these (they pace, bound or place a run, not what it computes:
+        # the keys a resume may change, RESUME_MAY_CHANGE); Hydra matches them exactly, key by key
         exclude_keys:
           - experiment
           - launcher
           - resume
+          - collector.total_frames
+          - time_limit_minutes
           - crash_at_frames
           - num_threads
-          - time_limit_minutes
-          - progress.interval_s
+          - reuse_freed_memory
+          - device
           - logger
+          - logger.backends
+          - logger.project
+          - logger.exp_name
+          - logger.wandb.mode
+          - logger.wandb.entity
+          - logger.wandb.group
+          - logger.wandb.tags
+          - log_every
           - checkpoint_every
+          - progress
+          - progress.interval_s

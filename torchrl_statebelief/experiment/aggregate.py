@@ -106,36 +106,46 @@ def load_run(
     """Reads a run's identity from its ``run_config.yaml`` and the ``metric`` curve from its CSV logs (or,
     for ``summary:<key>``, the one value of its ``summary.json``).
 
+    A run is finished when it has a ``summary.json`` that does not say ``stopped_early`` (a run cut by its
+    ``time_limit_minutes`` writes one too, and goes on when launched again). Of several task keys, those a
+    run's config lacks are left out of its task name (``--task-key env.name env.noisy``: only the
+    SpaceInvaders configs have ``noisy``).
+
     Raises:
-        KeyError: the run's config has no value at one of the keys (the message names it).
+        KeyError: the run's config has no value at the algorithm or seed key, or at any task key (the message
+            names it).
     """
     run_dir = Path(run_dir)
     config = OmegaConf.load(run_dir / RUN_CONFIG_FILENAME)
     task_keys = [task_key] if isinstance(task_key, str) else list(task_key)
-    values = {}
-    roles = [*(("task", key) for key in task_keys), ("algorithm", algorithm_key), ("seed", seed_key)]
-    for role, key in roles:
-        value = OmegaConf.select(config, key, default=None)
-        if value is None:
-            raise KeyError(
-                f"aggregate: {str(run_dir / RUN_CONFIG_FILENAME)!r} has no {key!r} (the --{role}-key); "
-                "pass the config key that names it."
-            )
-        values[key] = str(value)
+    values = {
+        key: OmegaConf.select(config, key, default=None) for key in [*task_keys, algorithm_key, seed_key]
+    }
+    missing = [
+        (role, key) for role, key in (("algorithm", algorithm_key), ("seed", seed_key)) if values[key] is None
+    ]
+    if all(values[key] is None for key in task_keys):
+        missing.insert(0, ("task", task_keys[0]))
+    if missing:
+        role, key = missing[0]
+        raise KeyError(
+            f"aggregate: {str(run_dir / RUN_CONFIG_FILENAME)!r} has no {key!r} (the --{role}-key); "
+            "pass the config key that names it."
+        )
     summary_path = run_dir / SUMMARY_FILENAME
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     if metric.startswith(SUMMARY_METRIC):
-        summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-        value = summary.get(metric[len(SUMMARY_METRIC) :])
+        value = (summary or {}).get(metric[len(SUMMARY_METRIC) :])
         curve = () if value is None else ((int(summary.get("frames", 0)), value),)
     else:
         logs = run_dir / CSV_SUBDIR
         curve = tuple(read_scalars(logs).get(metric, ())) if (logs / "scalars").is_dir() else ()
     return RunRecord(
         run_dir=str(run_dir),
-        task="/".join(values[key] for key in task_keys),
-        algorithm=values[algorithm_key],
-        seed=values[seed_key],
-        finished=summary_path.is_file(),
+        task="/".join(str(values[key]) for key in task_keys if values[key] is not None),
+        algorithm=str(values[algorithm_key]),
+        seed=str(values[seed_key]),
+        finished=summary is not None and not summary.get("stopped_early", False),
         curve=tuple((int(step), float(value)) for step, value in curve),
     )
 
@@ -192,7 +202,7 @@ def aggregate_runs(records: Sequence[RunRecord], *, reps: int = 2000, seed: int 
     best = dict.fromkeys(algorithms, 0)
     for task in tasks:
         medians = {a: c["median"] for a, c in cells[task].items() if "median" in c}
-        if medians:
+        if len(medians) == len(algorithms):  # compared only where every algorithm has finished runs
             top = max(medians.values())
             for algorithm, median in medians.items():
                 best[algorithm] += int(math.isclose(median, top, rel_tol=0.0, abs_tol=1e-12))
@@ -201,14 +211,16 @@ def aggregate_runs(records: Sequence[RunRecord], *, reps: int = 2000, seed: int 
         by_task = {task: cells[task][algorithm]["finals"] for task in tasks}
         pooled = [score for scores in by_task.values() for score in scores]
         if pooled:
-            low, high = stratified_bootstrap_interval(by_task, reps=reps, seed=seed)
-            iqm[algorithm] = {"iqm": interquartile_mean(np.array(pooled)), "low": low, "high": high}
-            iqm[algorithm]["n_runs"] = len(pooled)
+            iqm[algorithm] = {"iqm": interquartile_mean(np.array(pooled)), "n_runs": len(pooled)}
+            if any(len(scores) > 1 for scores in by_task.values()):  # else every resample is the same
+                low, high = stratified_bootstrap_interval(by_task, reps=reps, seed=seed)
+                iqm[algorithm].update(low=low, high=high)
     unfinished = [
         {"run_dir": r.run_dir, "last_step": r.curve[-1][0] if r.curve else None}
         for r in records
         if not r.finished
     ]
+    without_metric = [r.run_dir for r in records if r.finished and r.final is None]
     return {
         "tasks": tasks,
         "algorithms": algorithms,
@@ -216,11 +228,13 @@ def aggregate_runs(records: Sequence[RunRecord], *, reps: int = 2000, seed: int 
         "best_counts": best,
         "iqm": iqm,
         "unfinished": unfinished,
+        "finished_without_metric": without_metric,
     }
 
 
 def _band(records: list[RunRecord], steps: list[int], rng: np.random.Generator, reps: int) -> np.ndarray:
-    """Per step: the mean over runs of their last value at or before it, and its 95 % bootstrap interval."""
+    """Per step: the mean over the runs that reached it of their last value at or before it, and its 95 %
+    bootstrap interval."""
     rows = []
     for step in steps:
         values = np.array([v for v in (_value_at(r.curve, step) for r in records) if v is not None])
@@ -233,6 +247,10 @@ def _band(records: list[RunRecord], steps: list[int], rng: np.random.Generator, 
 
 
 def _value_at(curve: Sequence[tuple[int, float]], step: int) -> float | None:
+    """The run's last value at or before ``step``; ``None`` before its first value or after its last step (a
+    run that stopped there does not stand still in the mean)."""
+    if not curve or step > curve[-1][0]:
+        return None
     before = [value for at, value in curve if at <= step]
     return before[-1] if before else None
 
@@ -289,21 +307,29 @@ def _markdown(report: dict[str, Any], metric: str) -> str:
                 f"{cell['median']:.3f} ({cell['q1']:.3f}–{cell['q3']:.3f}), {n}" if "median" in cell else n
             )
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
-    lines += ["", "Tasks on which each algorithm has the best median (ties count for each):", ""]
+    lines += [
+        "",
+        "Tasks on which each algorithm has the best median (ties count for each; only tasks where every",
+        "algorithm has finished runs):",
+        "",
+    ]
     lines += [f"* {algorithm}: {report['best_counts'][algorithm]}" for algorithm in algorithms]
     lines += [
         "",
-        "Interquartile mean over all finished runs, 95 % stratified-bootstrap interval:",
+        "Interquartile mean over all finished runs, 95 % stratified-bootstrap interval (scores pooled across",
+        "tasks as they are: meaningful when they share a scale, e.g. win rates):",
         "",
         "| algorithm | IQM | 95 % interval | runs |",
         "|---|---|---|---|",
     ]
     for algorithm, row in report["iqm"].items():
-        lines.append(
-            f"| {algorithm} | {row['iqm']:.3f} | {row['low']:.3f}–{row['high']:.3f} | {row['n_runs']} |"
-        )
+        interval = f"{row['low']:.3f}–{row['high']:.3f}" if "low" in row else "n/a (one run per task)"
+        lines.append(f"| {algorithm} | {row['iqm']:.3f} | {interval} | {row['n_runs']} |")
+    if report["finished_without_metric"]:
+        lines += ["", f"Finished runs without `{metric}` (check --metric):", ""]
+        lines += [f"* `{run}`" for run in report["finished_without_metric"]]
     if report["unfinished"]:
-        lines += ["", "Unfinished runs (no summary.json: running, interrupted or failed):", ""]
+        lines += ["", "Unfinished runs (running, interrupted, failed, or stopped by their time limit):", ""]
         lines += [
             f"* `{run['run_dir']}` (last evaluation at {run['last_step']})" for run in report["unfinished"]
         ]
@@ -338,6 +364,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     keys = {"task_key": args.task_key, "algorithm_key": args.algorithm_key, "seed_key": args.seed_key}
     records = [load_run(run, metric=args.metric, **keys) for run in find_runs(args.run_dirs)]
+    if not any(record.curve for record in records):
+        raise KeyError(
+            f"aggregate: none of the {len(records)} runs logged {args.metric!r}; pass --metric (e.g. "
+            "eval/return, or summary:<key> for a value of summary.json)."
+        )
     report = write_report(records, args.out, metric=args.metric, reps=args.bootstrap)
     print(_markdown(report, args.metric))
     return report

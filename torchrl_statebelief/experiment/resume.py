@@ -135,7 +135,9 @@ def check_resume_config(
     return reference
 
 
-def checked_resume_path(cfg: DictConfig | Mapping[str, Any], run_dir: str | os.PathLike[str]) -> Path | None:
+def checked_resume_path(
+    cfg: DictConfig | Mapping[str, Any], run_dir: str | os.PathLike[str] | None = None
+) -> Path | None:
     """The checkpoint ``cfg.resume`` names, its run's config checked (:func:`check_resume_config`); ``None``
     for a first start. Trainers call it before they build anything.
 
@@ -147,6 +149,8 @@ def checked_resume_path(cfg: DictConfig | Mapping[str, Any], run_dir: str | os.P
     if not resume:
         return None
     if resume == RESUME_AUTO:
+        if run_dir is None:
+            raise ValueError("resume=auto continues the run directory's own checkpoint: pass run_dir.")
         checkpoint_path = Path(run_dir) / CHECKPOINT_FILENAME
         if not checkpoint_path.is_file():
             return None

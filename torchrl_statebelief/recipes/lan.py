@@ -270,13 +270,14 @@ def _worker_env(cfg: DictConfig, agent: LocalAdvantageNetwork, seed: int) -> Tra
 def make_collector(cfg: DictConfig, parts: LANParts, *, seed: int):
     """The training collector: TorchRL's ``Collector`` on ``parts.env``, or, with ``collector.workers > 1``,
     its ``MultiSyncCollector`` over that many processes, each stepping ``env.num_envs`` battles of its own
-    (worker ``i`` seeded ``seed + 1000 i``) with a copy of the policy whose weights (and ε) follow the
-    trained ones at every batch. Its batches are ``[workers, num_envs, frames]``, ``frames_per_batch`` in all.
-    A checkpoint does not hold the workers' battles: a resumed run starts them afresh."""
+    (worker ``i`` seeded ``seed + 100003 i``, apart from the evaluation env's ``seed + 10000``) with a copy of
+    the policy whose weights (and ε) follow the trained ones at every batch. Its batches are
+    ``[workers, num_envs, frames]``, ``frames_per_batch`` in all. A checkpoint does not hold the workers'
+    battles: a resumed run starts them afresh."""
     workers, frames = collector_workers(cfg), int(cfg.collector.frames_per_batch)
     if workers == 1:
         return Collector(parts.env, parts.policy, frames_per_batch=frames, total_frames=-1)
-    seeds = [int(seed) + 1000 * i for i in range(workers)]
+    seeds = [int(seed) + 100_003 * i for i in range(workers)]
     factories = [EnvCreator(partial(_worker_env, cfg, parts.agent, worker_seed)) for worker_seed in seeds]
     return MultiSyncCollector(
         factories,
