@@ -5,7 +5,7 @@
 #   python trainers/wbu_popgym.py -m +experiment=wbu_protocol launcher=slurm
 #   python trainers/wbu_popgym.py -m +experiment=wbu_protocol env=repeat_previous,position_only_cartpole seed=0,1,2
 #   python -m torchrl_statebelief.experiment.aggregate runs/wbu_popgym/wbu_protocol --out runs/wbu_report \
-#       --task-key env.name --metric eval/return
+#       --task-key env.name env.noisy --metric eval/return
 defaults:
   - sweep
   - override /preset: paper
