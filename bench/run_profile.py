@@ -78,9 +78,10 @@ class Clock:
     def wrap(self, owner: Any, attribute: str, name: str) -> None:
         original: Callable = getattr(owner, attribute)
         seen: set[int] = set()  # per object: every env compiles its own battles on its first step and reset
+        per_object = isinstance(owner, type)  # a method wrapped on its class gets the object first
 
         def timed(*args, **kwargs):
-            key = id(args[0]) if args else 0
+            key = id(args[0]) if per_object and args else 0
             first = key not in seen
             seen.add(key)
             with self.part(name, first=first):
@@ -113,15 +114,7 @@ def _instrument(clock: Clock) -> None:
 
     def build_with_timed_policy(cfg):
         parts = build(cfg)
-        forward = parts.policy.forward
-        called = []
-
-        def timed_forward(*args, **kwargs):
-            with clock.part("inference", first=not called):
-                called.append(True)
-                return forward(*args, **kwargs)
-
-        parts.policy.forward = timed_forward
+        clock.wrap(parts.policy, "forward", "inference")
         return parts
 
     lan.build = build_with_timed_policy

@@ -29,8 +29,9 @@ def run_script(script: Path, cwd: Path, *args: str, expect_rc: int = 0) -> subpr
     return result
 
 
-def compose_config(config_name: str, *overrides: str):
-    """The Hydra config ``configs/<config_name>.yaml`` with ``overrides``, as the trainer would see it."""
+def compose_config(config_name: str, *overrides: str, with_hydra: bool = False):
+    """The Hydra config ``configs/<config_name>.yaml`` with ``overrides``, as the trainer would see it
+    (``with_hydra``: with its ``hydra`` node, as a launched job's Hydra sees it)."""
     from hydra import compose, initialize_config_dir
 
     import torchrl_statebelief.recipes  # noqa: F401  (registers the configs' resolvers)
@@ -38,7 +39,7 @@ def compose_config(config_name: str, *overrides: str):
     with initialize_config_dir(
         config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name=config_name
     ):
-        return compose(config_name, overrides=list(overrides))
+        return compose(config_name, overrides=list(overrides), return_hydra_config=with_hydra)
 
 
 @pytest.fixture

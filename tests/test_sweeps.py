@@ -76,15 +76,7 @@ def test_a_sweep_interrupted_and_relaunched_skips_finished_runs_resumes_the_cut_
 
 
 def _with_hydra(*overrides: str):
-    """The LAN trainer's config with its ``hydra`` node, as a launched job sees it."""
-    from hydra import compose, initialize_config_dir
-
-    import torchrl_statebelief.recipes  # noqa: F401  (registers the configs' resolvers)
-
-    with initialize_config_dir(
-        config_dir=str(REPO_ROOT / "configs"), version_base="1.3", job_name="lan_smac_like"
-    ):
-        return compose("lan_smac_like", overrides=list(overrides), return_hydra_config=True)
+    return compose_config("lan_smac_like", *overrides, with_hydra=True)
 
 
 @pytest.mark.parametrize(
