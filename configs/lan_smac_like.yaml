@@ -1,4 +1,4 @@
-# LAN [Thesis ch. 3] and the IQL / VDN / QMIX / IQL-no-fog baselines on a SMAC-like env, with PyMARL's episode
+# LAN [Thesis ch. 3] and the IQL / VDN / QMIX / QPLEX / IQL-no-fog baselines on a SMAC-like env, with PyMARL's episode
 # protocol [PyMARL]. Defaults are Table 3.2's [Thesis §3.6.2, Table 3.2]; presets (configs/lan/preset/) change the budget.
 #   python trainers/lan_smac_like.py                           # LAN on MicroBattle 3m, < 15 min on 2 CPU cores
 #   python trainers/lan_smac_like.py preset=paper env.map=5m_vs_6m algorithm=qmix seed=3
@@ -17,14 +17,21 @@ hydra:
     # configs/lan, wherever the trainer is launched from (resolver registered on importing torchrl_statebelief.recipes)
     - file://${lan_config_dir:}
 
-algorithm: lan          # lan | iql | vdn | qmix [QMIX] | iql_no_fog [Thesis §3.6.5]; vdn [VDN]
+algorithm: lan          # lan | iql | vdn [VDN] | qmix [QMIX] | qplex [QPLEX] | iql_no_fog [Thesis §3.6.5]
 num_threads: 1          # torch intra-op threads (the envs and the updates are small)
 reuse_freed_memory: true   # glibc keeps freed buffers (faster CPU updates; see torchrl_statebelief.recipes.lan)
 
 model:
   hidden_size: 64       # agent FC and GRU width [Thesis §3.6.2]
   value_hidden_size: 128   # LAN's centralized value: embedding and its two layers [Thesis §3.6.2]
-  mixing_embed_dim: 32  # QMIX's mixing network width [QMIX]
+  mixing_embed_dim: 32  # QMIX's mixing network width [QMIX], QPLEX's attention width [QPLEX code]
+  qplex:                # QPLEX's other mixer settings: the authors' qplex_qatten_sc2 [QPLEX code]
+    hypernet_embed: 64
+    attention_heads: 4         # n_head
+    lambda_heads: 4            # num_kernel
+    lambda_layers: 1           # adv_hypernet_layers
+    lambda_embed: 64           # adv_hypernet_embed
+    attention_penalty: 0.001   # attend_reg_coef
   share_params: true
 
 loss:

@@ -366,7 +366,7 @@ def _td_loss_rows():
         pytest.param(
             lambda: make_mixer("qtran", N, S),
             ValueError,
-            r"kind must be one of \('iql', 'vdn', 'qmix'\); got 'qtran'",
+            r"kind must be one of \('iql', 'vdn', 'qmix', 'qplex'\); got 'qtran'",
             id="make_mixer-unknown-kind",
         ),
     ]
@@ -835,8 +835,18 @@ def _recipe_rows():
                 compose_config("lan_smac_like", "algorithm=mappo"), _LAN_INFO
             ),
             ValueError,
-            r"algorithm='mappo': choose one of \('lan', 'iql', 'vdn', 'qmix', 'iql_no_fog'\)",
+            r"algorithm='mappo': choose one of \('lan', 'iql', 'vdn', 'qmix', 'qplex', 'iql_no_fog'\)",
             id="lan.make_agent_network-unknown-algorithm",
+        ),
+        pytest.param(
+            lambda: lan_recipe.make_loss(
+                compose_config("lan_smac_like", "algorithm=qplex"),
+                lan_recipe.make_agent_network(compose_config("lan_smac_like", "algorithm=qplex"), _LAN_INFO),
+                _LAN_INFO,
+            ),
+            ValueError,
+            r"algorithm=qplex needs an env whose agent_state_index says where each agent's features lie",
+            id="lan.make_loss-qplex-without-agent-features",
         ),
         pytest.param(
             lambda: lan_recipe.make_base_env(

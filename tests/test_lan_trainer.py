@@ -17,7 +17,7 @@ from torchrl_statebelief.experiment import read_scalars
 from torchrl_statebelief.recipes import lan
 
 TRAINER = REPO_ROOT / "trainers" / "lan_smac_like.py"
-ALGORITHMS = ("lan", "iql", "vdn", "qmix", "iql_no_fog")
+ALGORITHMS = ("lan", "iql", "vdn", "qmix", "qplex", "iql_no_fog")
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
 
@@ -67,6 +67,7 @@ def test_every_algorithm_trains_for_a_few_hundred_frames(tmp_path, algorithm):
         "learning_curves.png",
         "logs/scalars/eval/win_rate.csv",
         "logs/scalars/train/loss_td.csv",
+        *(["logs/scalars/train/loss_mixer.csv"] if algorithm == "qplex" else []),
     ):
         assert (tmp_path / produced).is_file(), produced
 
@@ -94,7 +95,7 @@ def test_compiled_battles_are_a_config_switch():
 
 def test_unknown_algorithm_is_refused(tmp_path):
     with pytest.raises(ValueError, match="iql_no_fog"):
-        lan.train(_config("preset=smoke", "algorithm=qplex"), tmp_path)
+        lan.train(_config("preset=smoke", "algorithm=qtran"), tmp_path)
 
 
 def _run(cwd, *overrides, expect_rc=0):

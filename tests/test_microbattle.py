@@ -187,6 +187,12 @@ def test_state_without_last_action_and_layout_sizes():
     td = with_actions.step(td.set(keys.AGENT_ACTION, torch.tensor([[1, 2, 4]])))["next"]
     assert td[keys.STATE][0, 36:].view(3, 9).argmax(-1).tolist() == [1, 2, 4]
     assert td[keys.STATE][0, 36:].sum() == 3
+    index = with_actions.agent_state_index  # each ally's block: health, shield, cooldown, x, y, type
+    assert index.tolist() == [list(range(6 * i, 6 * i + 6)) for i in range(3)]
+    for _ in range(30):
+        td = with_actions.step_and_maybe_reset(with_actions.rand_action(td))[1]
+    own_health = td["agents", "observation"][0, :, -3]  # own features: health, shield, type
+    assert torch.equal(td[keys.STATE][0, index[:, 0]], own_health) and own_health.unique().numel() > 1
 
 
 # ---------------------------------------------------------------------------- determinism and batching

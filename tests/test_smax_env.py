@@ -157,7 +157,7 @@ def test_bad_arguments_are_refused():
     assert {"3m", "5m_vs_6m", "3s5z_vs_3s6z", "6h_vs_8z"} <= set(smax_maps())
 
 
-@pytest.mark.parametrize("algorithm", ["lan", "qmix"])
+@pytest.mark.parametrize("algorithm", ["lan", "qmix", "qplex"])
 def test_the_lan_trainer_runs_on_smax(tmp_path, algorithm):
     from torchrl_statebelief.recipes import lan
 
@@ -189,3 +189,6 @@ def test_the_normalized_state_is_smaxs_world_state_rescaled():
     assert torch.allclose(b[..., 3][alive], (a[..., 3].clamp_min(0) / cooldowns)[alive], atol=1e-5)
     assert float(b[..., :3].abs().max()) <= 1.0 + 1e-6 and float(a.abs().max()) > 2.0
     assert 0.0 <= float(b[..., 3].min()) and float(b[..., 3].max()) <= 1.25  # cooldowns up to +2/16 s
+    for env, td in ((raw, td_raw), (scaled, td_scaled)):  # the allies' blocks, health first
+        assert env.agent_state_index.tolist() == [list(range(10 * i, 10 * i + 10)) for i in range(env.n_agents)]
+        assert torch.equal(td[keys.STATE][:, env.agent_state_index[:, 0]], b[:, : env.n_agents, 0])

@@ -61,6 +61,18 @@ class BattleEnvBase(EnvBase):
         """TorchRL's multi-agent group map: one group ``"agents"``."""
         return {keys.AGENTS: [f"agent_{i}" for i in range(self.n_agents)]}
 
+    @property
+    def agent_state_index(self) -> torch.Tensor:
+        """Where each agent's own features lie in ``"state"``: int64 ``[n_agents, F]`` (the state starts with
+        the allies' blocks of ``F`` features, agent by agent; QPLEX's attention keys read them)."""
+        features = self._state_unit_size
+        return torch.arange(self.n_agents * features).view(self.n_agents, features)
+
+    @property
+    def _state_unit_size(self) -> int:
+        """Features of one unit's block in ``"state"``."""
+        raise NotImplementedError
+
     def _action_mask(self) -> torch.Tensor:
         """The current legal actions, bool ``[B, n_agents, n_actions]``."""
         raise NotImplementedError

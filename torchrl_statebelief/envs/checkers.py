@@ -161,6 +161,11 @@ class CheckersEnv(GeneratorEnvBase):
         return self.N_AGENTS
 
     @property
+    def agent_state_index(self) -> torch.Tensor:
+        """Where each agent's position lies in ``"state"``: int64 ``[2, 2]`` (its last four entries)."""
+        return torch.arange(self.STATE_SIZE - 2 * self.N_AGENTS, self.STATE_SIZE).view(self.N_AGENTS, 2)
+
+    @property
     def group_map(self) -> dict[str, list[str]]:
         """TorchRL's group map: one ``"agents"`` group, agent 1 first."""
         return {keys.AGENTS: ["agent_0", "agent_1"]}

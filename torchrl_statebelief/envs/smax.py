@@ -186,6 +186,10 @@ class SMAXEnv(BattleEnvBase):
         return int(self._smax.obs_size)
 
     @property
+    def _state_unit_size(self) -> int:
+        return len(self._smax.own_features)  # the scaled state keeps SMAX's per-unit layout
+
+    @property
     def state_dim(self) -> int:
         """Width of ``"state"`` (including the last actions when ``state_last_action``)."""
         last_actions = self.n_agents * self.n_actions if self.state_last_action else 0

@@ -79,6 +79,7 @@ class AgentLinear(nn.Module):
 
     ``share_params=True`` is one ``nn.Linear`` for all agents (same parameter names and shapes);
     ``False`` gives each agent its own weights ``[n_agents, out, in]`` (initialised like ``nn.Linear``).
+    ``bias=False`` drops the bias (as ``nn.Linear``'s).
 
     Examples:
         >>> layer = AgentLinear(4, 2, n_agents=3, share_params=False)
@@ -93,26 +94,28 @@ class AgentLinear(nn.Module):
         n_agents: int,
         *,
         share_params: bool = True,
+        bias: bool = True,
         device: torch.device | str | None = None,
     ) -> None:
         super().__init__()
         self.share_params, self.n_agents = bool(share_params), n_agents
         self.in_features, self.out_features = in_features, out_features
         layers = [
-            nn.Linear(in_features, out_features, device=device)
+            nn.Linear(in_features, out_features, bias=bias, device=device)
             for _ in range(1 if share_params else n_agents)
         ]
-        if self.share_params:  # the parameters of an nn.Linear, under the same names
-            self.weight = nn.Parameter(layers[0].weight.detach().clone())
-            self.bias = nn.Parameter(layers[0].bias.detach().clone())
-        else:
-            self.weight = nn.Parameter(torch.stack([layer.weight.detach() for layer in layers]))
-            self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in layers]))
+        stack = (lambda tensors: tensors[0].clone()) if self.share_params else torch.stack
+        # share_params: the parameters of an nn.Linear, under the same names
+        self.weight = nn.Parameter(stack([layer.weight.detach() for layer in layers]))
+        self.register_parameter(
+            "bias", nn.Parameter(stack([layer.bias.detach() for layer in layers])) if bias else None
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.share_params:
             return nn.functional.linear(x, self.weight, self.bias)
-        return torch.einsum("...ni,noi->...no", x, self.weight) + self.bias
+        out = torch.einsum("...ni,noi->...no", x, self.weight)
+        return out if self.bias is None else out + self.bias
 
 
 class AgentInputEncoder(TensorDictModuleBase):

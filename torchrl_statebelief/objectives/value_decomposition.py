@@ -6,10 +6,15 @@
 * alone — **IQL**: ``y_i = r + γ (1 − terminated) Q_i,target(τ'_i, argmax_{legal a} Q_i(τ'_i, a))``, the
   squared TD error averaged over agents and valid steps; "IQL (no fog)" is IQL whose agents also read
   the state (``LocalAdvantageNetwork(state_size=...)``);
-* or through a mixer — **VDN** (TorchRL's :class:`~torchrl.modules.models.multiagent.VDNMixer`, a sum)
-  or **QMIX** (:class:`~torchrl.modules.models.multiagent.QMixer`, a monotonic hyper-network on the
-  state): ``y = r + γ (1 − terminated) Q_tot,target(s', Q_i,target(τ'_i, a*_i))`` with ``a*_i`` the online
+* or through a mixer — **VDN** (TorchRL's :class:`~torchrl.modules.models.multiagent.VDNMixer`, a sum),
+  **QMIX** (:class:`~torchrl.modules.models.multiagent.QMixer`, a monotonic hyper-network on the
+  state) or **QPLEX** (:class:`~torchrl_statebelief.modules.qplex.QPLEXMixer`, duplex dueling):
+  ``y = r + γ (1 − terminated) Q_tot,target(s', Q_i,target(τ'_i, a*_i))`` with ``a*_i`` the online
   legal argmax, the squared error averaged over valid steps.
+
+QPLEX's mixer also reads each agent's greedy value ``max_{legal a} Q_i`` and the one-hot joint action
+(the taken one at ``t``; ``a*`` with the target network's greedy values at ``t + 1``, as the authors'
+learner does), which this loss computes, and adds its attention penalty as ``loss_mixer``.
 
 Batch layouts as in :class:`~torchrl_statebelief.objectives.lan.LANLoss`: ``[B, T]`` rows, or flat ``[B*T]``
 batches that mark their trajectory boundaries (``"is_init"``, ``("collector", "traj_ids")`` or done flags).
@@ -20,7 +25,9 @@ TorchRL's own ``QMixerLoss`` has neither double-Q nor a padding mask
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -30,6 +37,7 @@ from torchrl.modules.tensordict_module.rnn import set_recurrent_mode
 from torchrl.objectives.utils import distance_loss
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.modules.qplex import QPLEXMixer
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
     check_action_space,
@@ -55,10 +63,13 @@ from torchrl_statebelief.objectives._packing import RealSteps, packed_extended, 
 
 __all__ = ["MIXERS", "ValueDecompositionLoss", "make_mixer"]
 
-MIXERS = ("iql", "vdn", "qmix")
+MIXERS = ("iql", "vdn", "qmix", "qplex")
 AGENT_ACTION_VALUE = (keys.AGENTS, "action_value")
 AGENT_CHOSEN_VALUE = (keys.AGENTS, "chosen_action_value")
+AGENT_GREEDY_VALUE = (keys.AGENTS, "greedy_action_value")
+AGENT_JOINT_ACTION = (keys.AGENTS, "action_one_hot")
 CHOSEN_VALUE = "chosen_action_value"
+MIXER_PENALTY = "mixer_penalty"
 
 
 def make_mixer(
@@ -67,21 +78,30 @@ def make_mixer(
     state_size: int | None = None,
     *,
     mixing_embed_dim: int = 32,
+    n_actions: int | None = None,
+    agent_features: int | torch.Tensor | None = None,
+    qplex_options: Mapping[str, Any] | None = None,
     local_value_key: NestedKey = AGENT_CHOSEN_VALUE,
     state_key: NestedKey = keys.STATE,
     out_key: NestedKey = CHOSEN_VALUE,
     device: torch.device | str = "cpu",
 ) -> TensorDictModule | None:
-    """TorchRL's mixer for ``kind`` wrapped as a TensorDictModule (``None`` for IQL).
+    """The mixer for ``kind`` wrapped as a TensorDictModule (``None`` for IQL).
 
     Args:
-        kind: ``"iql"``, ``"vdn"`` or ``"qmix"``.
+        kind: ``"iql"``, ``"vdn"``, ``"qmix"`` or ``"qplex"``.
         n_agents: number of agents.
-        state_size: features of the state (QMIX only).
+        state_size: features of the state (QMIX and QPLEX).
 
     Keyword Args:
-        mixing_embed_dim: QMIX's mixing width. Defaults to 32 (PyMARL's).
-        local_value_key, state_key, out_key: the mixer's entries.
+        mixing_embed_dim: QMIX's mixing width, QPLEX's attention width. Defaults to 32 (PyMARL's).
+        n_actions: actions per agent (QPLEX only: its λ weights read the one-hot joint action).
+        agent_features: each agent's features in the state (QPLEX only; see
+            :class:`~torchrl_statebelief.modules.qplex.QPLEXMixer`).
+        qplex_options: further keyword arguments of ``QPLEXMixer`` (heads, widths, penalty).
+        local_value_key, state_key, out_key: the mixer's entries (QPLEX's also reads
+            ``("agents", "greedy_action_value")`` and ``("agents", "action_one_hot")`` and writes
+            ``"mixer_penalty"``, entries its loss fills and reads).
         device: where the parameters live.
 
     Examples:
@@ -100,7 +120,24 @@ def make_mixer(
     if kind == "vdn":
         return TensorDictModule(VDNMixer(n_agents, device), in_keys=[local_value_key], out_keys=[out_key])
     if state_size is None:
-        raise ValueError("make_mixer('qmix', ...) needs state_size.")
+        raise ValueError(f"make_mixer({kind!r}, ...) needs state_size.")
+    if kind == "qplex":
+        if n_actions is None or agent_features is None:
+            raise ValueError("make_mixer('qplex', ...) needs n_actions and agent_features.")
+        qplex = QPLEXMixer(
+            n_agents,
+            n_actions,
+            state_size,
+            agent_features,
+            embed_dim=mixing_embed_dim,
+            device=device,
+            **dict(qplex_options or {}),
+        )
+        return TensorDictModule(
+            qplex,
+            in_keys=[local_value_key, AGENT_GREEDY_VALUE, AGENT_JOINT_ACTION, state_key],
+            out_keys=[out_key, MIXER_PENALTY],
+        )
     mixer = QMixer(
         state_shape=(state_size,), mixing_embed_dim=mixing_embed_dim, n_agents=n_agents, device=device
     )
@@ -116,7 +153,9 @@ class ValueDecompositionLoss(EpisodeTDLoss):
             :class:`~torchrl_statebelief.objectives.lan.LANLoss`).
         mixer_network: ``None`` for IQL, or a TensorDictModule reading ``("agents", "chosen_action_value")``
             ``[*B, n_agents, 1]`` (and the state) and writing ``"chosen_action_value"`` ``[*B, 1]``
-            (see :func:`make_mixer`).
+            (see :func:`make_mixer`). A mixer that reads ``("agents", "greedy_action_value")`` or
+            ``("agents", "action_one_hot")`` gets them from the loss; one that writes ``"mixer_penalty"``
+            ``[*B, 1]`` has its mean over valid steps returned as ``loss_mixer``.
 
     Keyword Args:
         action_space: ``"categorical"`` (default) or ``"one_hot"``.
@@ -131,8 +170,9 @@ class ValueDecompositionLoss(EpisodeTDLoss):
     :class:`~torchrl_statebelief.objectives.lan.LANLoss`.
 
     Returns:
-        ``loss_td`` plus the detached diagnostics ``chosen_action_value`` (mean Q_i, or Q_tot with a
-        mixer), ``target_value`` and ``td_error`` (mean |y − Q|).
+        ``loss_td`` (with QPLEX also ``loss_mixer``; minimise the sum of the ``loss_*`` entries) plus the
+        detached diagnostics ``chosen_action_value`` (mean Q_i, or Q_tot with a mixer), ``target_value`` and
+        ``td_error`` (mean |y − Q|).
 
     Examples:
         >>> import torch
@@ -165,6 +205,11 @@ class ValueDecompositionLoss(EpisodeTDLoss):
             action_value: per-agent Q-values. Defaults to ``("agents", "action_value")``.
             local_value: the chosen Q_i the mixer reads. Defaults to ``("agents", "chosen_action_value")``.
             global_value: the mixer's output. Defaults to ``"chosen_action_value"``.
+            greedy_value: each agent's greedy value ``max_{legal a} Q_i`` (for mixers that read it).
+                Defaults to ``("agents", "greedy_action_value")``.
+            joint_action: the one-hot joint action (for mixers that read it). Defaults to
+                ``("agents", "action_one_hot")``.
+            mixer_penalty: a mixer's regularisation term. Defaults to ``"mixer_penalty"``.
             action, action_mask, reward, terminated, mask, priority, priority_weight, done, truncated: as in
                 ``LANLoss``.
         """
@@ -172,6 +217,9 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         action_value: NestedKey = AGENT_ACTION_VALUE
         local_value: NestedKey = AGENT_CHOSEN_VALUE
         global_value: NestedKey = CHOSEN_VALUE
+        greedy_value: NestedKey = AGENT_GREEDY_VALUE
+        joint_action: NestedKey = AGENT_JOINT_ACTION
+        mixer_penalty: NestedKey = MIXER_PENALTY
         action: NestedKey = keys.AGENT_ACTION
         action_mask: NestedKey | None = keys.AGENT_ACTION_MASK
         reward: NestedKey = keys.REWARD
@@ -229,13 +277,48 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         found += [key for key in self.local_value_network.in_keys if key not in found]
         return found
 
-    def _mix(self, tensordict: TensorDictBase, chosen: torch.Tensor, params: TensorDictBase) -> torch.Tensor:
-        tensordict.set(self.tensor_keys.local_value, chosen.unsqueeze(-1))
-        for key in self.mixer_network.in_keys:  # TorchRL's QMixer views its inputs
-            tensordict.set(key, require(tensordict, key, type(self).__name__).contiguous())
+    def _mixer_data_keys(self) -> list[NestedKey]:
+        """The mixer's inputs read from the batch (the state), and the legal actions of its greedy values."""
+        if not self.has_mixer:
+            return []
+        k = self.tensor_keys
+        computed = (k.local_value, k.greedy_value, k.joint_action)
+        found = [key for key in self.mixer_network.in_keys if key not in computed]
+        if k.greedy_value in self.mixer_network.in_keys and k.action_mask is not None:
+            found.append(k.action_mask)
+        return found
+
+    def _mix(
+        self,
+        tensordict: TensorDictBase,
+        chosen: torch.Tensor,
+        params: TensorDictBase,
+        values: torch.Tensor,
+        joint_action: torch.Tensor,
+    ) -> torch.Tensor:
+        """The mixer's ``Q_tot`` of the chosen values ``[*B, N]``; ``values [*B, N, A]`` give the greedy
+        values and ``joint_action [*B, N, A]`` is the one-hot joint action, for mixers that read them."""
+        name, k, in_keys = type(self).__name__, self.tensor_keys, self.mixer_network.in_keys
+        tensordict.set(k.local_value, chosen.unsqueeze(-1))
+        if k.greedy_value in in_keys:
+            legal = None if k.action_mask is None else require(tensordict, k.action_mask, name)
+            greedy = values.gather(-1, masked_argmax(values, legal).unsqueeze(-1))
+            tensordict.set(k.greedy_value, greedy)
+        if k.joint_action in in_keys:
+            tensordict.set(k.joint_action, joint_action.to(chosen.dtype))
+        for key in in_keys:  # TorchRL's QMixer views its inputs
+            tensordict.set(key, require(tensordict, key, name).contiguous())
         with params.to_module(self.mixer_network):
             self.mixer_network(tensordict)
-        return require(tensordict, self.tensor_keys.global_value, type(self).__name__)
+        return require(tensordict, k.global_value, name)
+
+    def _joint_action(self, action: torch.Tensor, n_actions: int) -> torch.Tensor:
+        """The taken actions one-hot ``[*B, N, A]``."""
+        if self.action_space == "one_hot":
+            return action
+        if action.ndim > 1 and action.shape[-1] == 1:
+            action = action.squeeze(-1)
+        return torch.nn.functional.one_hot(action.long(), n_actions)
 
     def _values_packed(self, extended: TensorDictBase, steps: RealSteps) -> tuple[torch.Tensor | None, ...]:
         """The Q-values at the real steps ``t`` and ``t + 1`` from one packed pass over each episode's
@@ -246,9 +329,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         """
         name, k, net = type(self).__name__, self.tensor_keys, self.local_value_network
         flat = packed_extended(extended, steps)
-        mixer_keys = (
-            [key for key in self.mixer_network.in_keys if key != k.local_value] if self.has_mixer else []
-        )
+        mixer_keys = self._mixer_data_keys()
         online = flat.copy()
         with self.local_value_network_params.to_module(net):
             net(online)
@@ -274,8 +355,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         net = self.local_value_network
 
         in_keys = list(net.in_keys) + ([k.action_mask] if k.action_mask is not None else [])
-        if self.has_mixer:
-            in_keys += [key for key in self.mixer_network.in_keys if key != k.local_value]
+        in_keys += [key for key in self._mixer_data_keys() if key not in in_keys]
         tensordict = with_boundary_keys(tensordict, k.done, k.truncated)
         tensordict = split_flat_batch(tensordict, in_keys)
         extended = extended_sequence(tensordict, in_keys)
@@ -329,12 +409,21 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         if legal is not None:
             check_legal_actions(legal, keys.next_key(k.action_mask), name, terminated, mask)
         chosen = chosen_values(q_values, action, self.action_space)  # [*B, N]
-        prediction = self._mix(online, chosen, self.mixer_network_params) if self.has_mixer else chosen
+        n_actions = q_values.shape[-1]
+        prediction, penalty = chosen, None
+        if self.has_mixer:
+            prediction = self._mix(
+                online, chosen, self.mixer_network_params, q_values, self._joint_action(action, n_actions)
+            )
+            penalty = online.get(k.mixer_penalty, None) if k.mixer_penalty is not None else None
         with torch.no_grad():
             next_action = masked_argmax(next_online_q.detach() if self.double_q else next_target_q, legal)
             next_value = next_target_q.gather(-1, next_action.unsqueeze(-1)).squeeze(-1)
             if self.has_mixer:
-                next_value = self._mix(target_next, next_value, self.target_mixer_network_params)
+                next_joint = torch.nn.functional.one_hot(next_action, n_actions)
+                next_value = self._mix(
+                    target_next, next_value, self.target_mixer_network_params, next_target_q, next_joint
+                )
             not_done = 1.0 - per_step(terminated, batch_ndim).to(next_value.dtype)
             target_value = (
                 per_step(reward, batch_ndim).to(next_value.dtype) + self.gamma * not_done * next_value
@@ -353,6 +442,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                 "target_value": masked_mean(target_value, mask),
                 "td_error": masked_mean((target_value - prediction).abs(), mask),
             }
-        return TensorDict(
-            {"loss_td": weighted_masked_mean(loss, mask, weights), **diagnostics}, batch_size=[]
-        )
+        losses = {"loss_td": weighted_masked_mean(loss, mask, weights)}
+        if penalty is not None:
+            losses["loss_mixer"] = masked_mean(penalty, mask)
+        return TensorDict({**losses, **diagnostics}, batch_size=[])

@@ -1,4 +1,4 @@
-"""LAN and the IQL / VDN / QMIX / IQL (no fog) baselines on MicroBattle (SMAC-like) or Checkers.
+"""LAN and the IQL / VDN / QMIX / QPLEX / IQL (no fog) baselines on MicroBattle (SMAC-like), SMAX or Checkers.
 
 The recipe of ``trainers/lan_smac_like.py``; :func:`train` runs a composed ``lan_smac_like`` config.
 Run from anywhere (runs go to ``runs/lan_smac_like/<timestamp>/`` under the working directory)::
@@ -86,7 +86,7 @@ from torchrl_statebelief.objectives.value_decomposition import ValueDecompositio
 POLICY_FILENAME = "policy.pt"
 """The weights-only export of a run: the agent network's ``state_dict``, all a decentralized policy needs
 (``LocalAdvantageNetwork(...).load_state_dict(torch.load(path))``, then :func:`make_greedy_policy`)."""
-ALGORITHMS = ("lan", "iql", "vdn", "qmix", "iql_no_fog")
+ALGORITHMS = ("lan", "iql", "vdn", "qmix", "qplex", "iql_no_fog")
 ENVS = ("microbattle", "smax", "checkers")
 AGENT_ACTION_VALUE = (keys.AGENTS, "action_value")
 
@@ -119,6 +119,8 @@ class EnvInfo:
     state_size: int
     episode_limit: int
     has_battles: bool
+    agent_state_index: torch.Tensor | None = None
+    """Each agent's own features in the state ``[n_agents, F]`` (QPLEX's attention keys), if the env says."""
 
 
 def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
@@ -170,6 +172,7 @@ def env_info(env) -> EnvInfo:
         state_size=int(env.full_observation_spec[keys.STATE].shape[-1]),
         episode_limit=int(limit),
         has_battles=keys.BATTLE_WON in env.full_observation_spec.keys(),
+        agent_state_index=getattr(env, "agent_state_index", None),
     )
 
 
@@ -213,9 +216,20 @@ def make_loss(cfg: DictConfig, agent: LocalAdvantageNetwork, info: EnvInfo):
             loss_function=cfg.loss.loss_function,
         )
     else:
-        kind = {"iql": "iql", "iql_no_fog": "iql", "vdn": "vdn", "qmix": "qmix"}[cfg.algorithm]
+        kind = "iql" if cfg.algorithm == "iql_no_fog" else cfg.algorithm
+        if kind == "qplex" and info.agent_state_index is None:
+            raise ValueError(
+                "algorithm=qplex needs an env whose agent_state_index says where each agent's features lie "
+                "in the state (MicroBattle, SMAX and Checkers do)."
+            )
         mixer = make_mixer(
-            kind, info.n_agents, info.state_size, mixing_embed_dim=int(cfg.model.mixing_embed_dim)
+            kind,
+            info.n_agents,
+            info.state_size,
+            mixing_embed_dim=int(cfg.model.mixing_embed_dim),
+            n_actions=info.n_actions,
+            agent_features=info.agent_state_index,
+            qplex_options=dict(cfg.model.get("qplex", {})),
         )
         loss = ValueDecompositionLoss(
             agent, mixer, double_q=bool(cfg.loss.double_q), loss_function=cfg.loss.loss_function
@@ -434,7 +448,7 @@ def td_update(
     """
     out = loss(batch)
     optim.zero_grad(set_to_none=True)
-    out["loss_td"].backward()
+    sum(value for name, value in out.items() if name.startswith("loss_")).backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
     optim.step()
     target_updater.step()

@@ -227,6 +227,10 @@ class MicroBattleEnv(BattleEnvBase):
         return self._tables.obs_dim
 
     @property
+    def _state_unit_size(self) -> int:
+        return self._tables.state_unit_dim
+
+    @property
     def state_dim(self) -> int:
         """Width of ``"state"`` (including the last actions when ``state_last_action``)."""
         return self._tables.state_dim + (self.n_agents * self.n_actions if self.state_last_action else 0)
