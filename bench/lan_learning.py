@@ -53,25 +53,46 @@ TRAINER = REPO / "trainers" / "lan_smac_like.py"
 RESULTS = Path(__file__).parent / "results"
 WIN_TARGET = 0.9
 
-# SMAC's sizes (SC2 4.6.2, PyMARL defaults): obs, state without / with last actions, actions, agents.
-SMAC_SIZES = {
-    "5m_vs_6m": {
-        "obs": 55,
-        "state": 38,
-        "state_last_action": 98,
-        "actions": 12,
-        "agents": 5,
-        "thesis": (56, 32),
-    },
-    "27m_vs_30m": {
-        "obs": 285,
-        "state": 198,
-        "state_last_action": 1170,
-        "actions": 36,
-        "agents": 27,
-        "thesis": (111, 283),
-    },
+# [Thesis Table 3.3]'s maps with SMAC's map parameters [SMAC code, smac_maps.py]: agents, enemies, races
+# (P: Protoss units carry shields), unit-type bits; and the thesis's counts (x1000) of LAN / QPLEX / QMIX.
+SMAC_MAPS = {
+    "2s3z": (5, 5, "P", "P", 2, (62, 50, 36)),
+    "3s5z": (8, 8, "P", "P", 2, (74, 90, 60)),
+    "1c3s5z": (9, 9, "P", "P", 3, (83, 113, 73)),
+    "5m_vs_6m": (5, 6, "T", "T", 0, (56, 43, 32)),
+    "10m_vs_11m": (10, 11, "T", "T", 0, (68, 106, 70)),
+    "27m_vs_30m": (27, 30, "T", "T", 0, (111, 709, 283)),
+    "3s5z_vs_3s6z": (8, 9, "P", "P", 2, (76, 95, 63)),
+    "MMM2": (10, 12, "T", "T", 3, (86, 136, 85)),
+    "2s_vs_1sc": (2, 1, "P", "Z", 0, (46, 18, 12)),
+    "3s_vs_5z": (3, 5, "P", "P", 0, (54, 31, 22)),
+    "6h_vs_8z": (6, 8, "Z", "P", 0, (61, 59, 42)),
+    "bane_vs_bane": (24, 24, "Z", "Z", 2, (125, 555, 241)),
+    "2c_vs_64zg": (2, 64, "P", "Z", 0, (119, 116, 72)),
+    "corridor": (6, 24, "P", "Z", 0, (79, 109, 69)),
 }
+
+
+def smac_sizes(name: str) -> dict[str, int]:
+    """SMAC's observation, state and action sizes of a map with its default options (all health observed,
+    last actions in the state, not in the observation) [SMAC code, starcraft2.py: get_obs_size,
+    get_state_size]; ``unit`` is one ally's block of the state (QPLEX's ``unit_dim``)."""
+    agents, enemies, ally_race, enemy_race, type_bits, _ = SMAC_MAPS[name]
+    ally_shield, enemy_shield = int(ally_race == "P"), int(enemy_race == "P")
+    actions = 6 + enemies  # no-op, stop, 4 moves, one attack (or heal) per enemy slot
+    enemy_obs = 4 + type_bits + 1 + enemy_shield  # available, distance, dx, dy, types, health, shield
+    ally_obs = 4 + type_bits + 1 + ally_shield  # visible, distance, dx, dy, types, health, shield
+    own_obs = type_bits + 1 + ally_shield
+    unit = 4 + ally_shield + type_bits  # health, cooldown, x, y, shield, types
+    state = agents * unit + enemies * (3 + enemy_shield + type_bits)
+    return {
+        "agents": agents,
+        "actions": actions,
+        "obs": 4 + enemies * enemy_obs + (agents - 1) * ally_obs + own_obs,
+        "state": state,
+        "state_last_action": state + agents * actions,
+        "unit": unit,
+    }
 
 
 def _quartiles(values: list[float]) -> tuple[float, float, float]:
@@ -118,6 +139,7 @@ def _parameter_rows() -> list[dict]:
 
     from torchrl_statebelief.envs.microbattle import MicroBattleEnv, available_maps
     from torchrl_statebelief.modules.lan import CentralizedValue, count_parameters
+    from torchrl_statebelief.modules.qplex import QPLEXMixer
 
     def pymarl_qmix(state: int, agents: int, embed: int = 32, hyper: int = 64) -> int:
         """PyMARL's QMIX mixer with 2-layer hyper-networks (hypernet_embed 64), the thesis's QMIX."""
@@ -125,26 +147,25 @@ def _parameter_rows() -> list[dict]:
         w_final = state * hyper + hyper + hyper * embed + embed
         return w1 + w_final + (state * embed + embed) + (state * embed + embed + embed + 1)
 
+    def counts(agents, obs, actions, state, state_last_action, unit) -> dict[str, int]:
+        return {
+            "lan_value": count_parameters(CentralizedValue(64, obs, actions, agents, state)),
+            "qplex": count_parameters(QPLEXMixer(agents, actions, state_last_action, unit)),
+            "qmix_pymarl": pymarl_qmix(state_last_action, agents),
+            "qmix_torchrl": count_parameters(QMixer((state_last_action,), 32, agents, "cpu")),
+        }
+
     rows = []
-    for name, size in SMAC_SIZES.items():
-        lan = count_parameters(
-            CentralizedValue(64, size["obs"], size["actions"], size["agents"], size["state"])
-        )
+    for name in SMAC_MAPS:
+        size = smac_sizes(name)
+        sizes = {key: size[key] for key in ("agents", "obs", "actions", "state", "state_last_action")}
         rows.append(
             {
                 "map": f"SMAC {name}",
-                "agents": size["agents"],
-                "obs": size["obs"],
-                "state": size["state"],
+                **sizes,
                 "state_with_last_action": size["state_last_action"],
-                "actions": size["actions"],
-                "lan_value": lan,
-                "qmix_pymarl": pymarl_qmix(size["state_last_action"], size["agents"]),
-                "qmix_torchrl": count_parameters(
-                    QMixer((size["state_last_action"],), 32, size["agents"], "cpu")
-                ),
-                "thesis_lan_k": size["thesis"][0],
-                "thesis_qmix_k": size["thesis"][1],
+                **counts(**sizes, unit=size["unit"]),
+                "thesis_k": dict(zip(("lan", "qplex", "qmix"), SMAC_MAPS[name][-1], strict=True)),
             }
         )
     for name in available_maps():
@@ -159,9 +180,7 @@ def _parameter_rows() -> list[dict]:
                 "state": bare.state_dim,
                 "state_with_last_action": full.state_dim,
                 "actions": a,
-                "lan_value": count_parameters(CentralizedValue(64, o, a, n, bare.state_dim)),
-                "qmix_pymarl": pymarl_qmix(full.state_dim, n),
-                "qmix_torchrl": count_parameters(QMixer((full.state_dim,), 32, n, "cpu")),
+                **counts(n, o, a, bare.state_dim, full.state_dim, full.agent_state_index),
             }
         )
     return rows
@@ -467,26 +486,40 @@ def _experiment_lines(name: str, experiment: dict, final_episodes: int) -> list[
 
 
 def _parameter_lines(parameters: list[dict]) -> list[str]:
-    """The Table 3.3-style parameter counts of LAN's centralized value and the QMIX mixer."""
+    """[Thesis Table 3.3]: parameter counts of LAN's centralized value and the QPLEX and QMIX mixers."""
     lines = [
-        "## Parameters of the centralized component (Table 3.3 style)",
+        "## Parameters of the centralized component (Table 3.3)",
         "",
-        "LAN's `CentralizedValue` (state without last actions, as the thesis's counts imply) vs the QMIX "
+        "Counted from the modules: LAN's `CentralizedValue` (state without last actions, as the thesis's "
+        "counts imply), the `QPLEXMixer` of `algorithm=qplex` (the authors' SMAC settings) and the QMIX "
         "mixer (state with last actions; PyMARL's 2-layer hyper-networks as in the thesis, and TorchRL's "
-        "1-layer `QMixer` used by the trainer). The SMAC rows use SMAC's sizes and match the thesis's "
-        "Table 3.3.",
+        "1-layer `QMixer` that the trainer uses). The SMAC rows use SMAC's sizes of the map (`smac_sizes`); "
+        "the thesis's counts are in thousands (its growth factors divide the rounded counts).",
         "",
-        "| map | agents | obs | state | actions | LAN value | QMIX (PyMARL) | QMIX (TorchRL QMixer) | "
-        "thesis LAN / QMIX |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| map | agents | obs | state (with last actions) | actions | LAN value | QPLEX | QMIX (PyMARL) | "
+        "QMIX (TorchRL QMixer) | thesis LAN / QPLEX / QMIX |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in parameters:
-        thesis = f"{row['thesis_lan_k']}k / {row['thesis_qmix_k']}k" if "thesis_lan_k" in row else ""
+        thesis = " / ".join(f"{k}k" for k in row["thesis_k"].values()) if "thesis_k" in row else ""
         lines.append(
             f"| {row['map']} | {row['agents']} | {row['obs']} | {row['state']} "
             f"({row['state_with_last_action']}) | {row['actions']} | {row['lan_value'] / 1000:.1f}k | "
-            f"{row['qmix_pymarl'] / 1000:.1f}k | {row['qmix_torchrl'] / 1000:.1f}k | {thesis} |"
+            f"{row['qplex'] / 1000:.1f}k | {row['qmix_pymarl'] / 1000:.1f}k | "
+            f"{row['qmix_torchrl'] / 1000:.1f}k | {thesis} |"
         )
+    by_map = {row["map"]: row for row in parameters}
+    if not {"SMAC 5m_vs_6m", "SMAC 27m_vs_30m"} <= by_map.keys():
+        return [*lines, ""]
+    small, large = by_map["SMAC 5m_vs_6m"], by_map["SMAC 27m_vs_30m"]
+    growth = {key: large[key] / small[key] for key in ("lan_value", "qplex", "qmix_pymarl", "qmix_torchrl")}
+    lines += [
+        "",
+        f"From SMAC 5m_vs_6m to 27m_vs_30m ({large['agents'] / small['agents']:.1f}x the agents) LAN's "
+        f"value grows {growth['lan_value']:.1f}x, QPLEX's mixer {growth['qplex']:.1f}x, QMIX's "
+        f"{growth['qmix_pymarl']:.1f}x (TorchRL's 1-layer QMixer {growth['qmix_torchrl']:.1f}x); the thesis: "
+        "2, 16.5 and 8.8 [Thesis §3.6.3].",
+    ]
     return [*lines, ""]
 
 

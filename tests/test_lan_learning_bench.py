@@ -165,3 +165,13 @@ def test_two_calls_of_one_comparison_both_end_up_in_the_results(bench, tmp_path,
         "Last command: `python -m bench.lan_learning --name c --algorithms vdn"
         in output.with_suffix(".md").read_text()
     )
+
+
+def test_the_parameter_counts_of_the_modules_are_thesis_table_3_3(bench):
+    rows = [row for row in bench._parameter_rows() if "thesis_k" in row]
+    assert len(rows) == 14  # every map of the table
+    for row in rows:
+        counted = {"lan": row["lan_value"], "qplex": row["qplex"], "qmix": row["qmix_pymarl"]}
+        assert {key: round(value / 1000) for key, value in counted.items()} == row["thesis_k"], row["map"]
+    markdown = "\n".join(bench._parameter_lines(bench._parameter_rows()))
+    assert "LAN's value grows 2.0x, QPLEX's mixer 16.6x, QMIX's 9.0x" in markdown

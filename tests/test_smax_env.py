@@ -190,5 +190,7 @@ def test_the_normalized_state_is_smaxs_world_state_rescaled():
     assert float(b[..., :3].abs().max()) <= 1.0 + 1e-6 and float(a.abs().max()) > 2.0
     assert 0.0 <= float(b[..., 3].min()) and float(b[..., 3].max()) <= 1.25  # cooldowns up to +2/16 s
     for env, td in ((raw, td_raw), (scaled, td_scaled)):  # the allies' blocks, health first
-        assert env.agent_state_index.tolist() == [list(range(10 * i, 10 * i + 10)) for i in range(env.n_agents)]
+        assert env.agent_state_index.tolist() == [
+            list(range(10 * i, 10 * i + 10)) for i in range(env.n_agents)
+        ]
         assert torch.equal(td[keys.STATE][:, env.agent_state_index[:, 0]], b[:, : env.n_agents, 0])
