@@ -3,7 +3,8 @@
 #   python trainers/lan_smac_like.py                           # LAN on MicroBattle 3m, < 15 min on 2 CPU cores
 #   python trainers/lan_smac_like.py preset=paper env.map=5m_vs_6m algorithm=qmix seed=3
 #   python trainers/lan_smac_like.py env=checkers              # the credit-assignment probe [Thesis §3.6.4]
-# Groups (configs/lan/): env = microbattle | smax | checkers; preset = default | paper | smoke | checkers (applied over this file).
+#   python trainers/lan_smac_like.py env=spread env.n_agents=6 # partially observable MPE spread [Thesis §3.6.7]
+# Groups (configs/lan/): env = microbattle | smax | checkers | spread; preset = default | paper | smoke | checkers (applied over this file).
 defaults:
   - common
   - launcher: local      # sweeps (-m): local | slurm | ray (configs/launcher/)

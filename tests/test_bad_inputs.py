@@ -861,7 +861,7 @@ def _recipe_rows():
                 compose_config("lan_smac_like", "env.name=sc2"), num_envs=1, seed=0
             ),
             ValueError,
-            r"env.name='sc2': choose one of \('microbattle', 'smax', 'checkers'\)",
+            r"env.name='sc2': choose one of \('microbattle', 'smax', 'checkers', 'spread'\)",
             id="lan.make_base_env-unknown-env",
         ),
         pytest.param(

@@ -78,6 +78,19 @@ def test_checkers_trains_without_a_win_rate(tmp_path):
     assert "eval/return" in read_scalars(tmp_path / "logs")
 
 
+@pytest.mark.parametrize("algorithm", ["lan", "qplex"])
+def test_spread_trains_with_its_agent_count_and_radius(tmp_path, algorithm):
+    cfg = _config(
+        "preset=smoke", "env=spread", "env.n_agents=4", "env.obs_radius=0.5", f"algorithm={algorithm}"
+    )
+    env = lan.make_base_env(cfg, num_envs=2, seed=0)
+    assert (env.n_agents, env.obs_radius, env.max_steps) == (4, 0.5, 25)
+    summary = lan.train(cfg, tmp_path)
+    assert (
+        summary["updates"] > 0 and "final_win_rate" not in summary and summary["final_episode_length"] == 25
+    )
+
+
 def test_the_smax_enemy_ai_reaches_the_env(tmp_path):
     cfg = _config("preset=smoke", "env.enemy_ai=smax")
     assert lan.make_base_env(cfg, num_envs=2, seed=0).map_spec.enemy_ai == "smax"

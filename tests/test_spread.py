@@ -58,6 +58,18 @@ def test_world_half_width_keeps_the_density(n_agents):
     assert 2 * n_agents / (2 * width) ** 2 == pytest.approx(1.5)
 
 
+def test_the_agent_state_index_reads_each_agents_position_and_velocity():
+    env = POSpreadEnv(n_agents=5, num_envs=3, seed=1)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step_and_maybe_reset(env.rand_action(td))[1]
+    own = td["state"][:, env.agent_state_index]  # [B, N, (position, velocity)]
+    torch.testing.assert_close(
+        own[..., [2, 3, 0, 1]], td["agents", "observation"][..., :4]
+    )  # (velocity, position)
+    assert own[..., 2:].abs().sum() > 0
+
+
 def test_bad_arguments():
     for kwargs in (
         {"n_agents": 1},

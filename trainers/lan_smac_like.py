@@ -1,4 +1,4 @@
-"""LAN and the IQL / VDN / QMIX / QPLEX / IQL (no fog) baselines on MicroBattle (SMAC-like), SMAX or Checkers.
+"""LAN and the IQL / VDN / QMIX / QPLEX / IQL (no fog) baselines on MicroBattle, SMAX, Checkers and Spread.
 
 The training logic is :mod:`torchrl_statebelief.recipes.lan`; this script composes
 ``configs/lan_smac_like.yaml`` with the command line's overrides and runs it::

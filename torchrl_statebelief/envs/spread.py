@@ -167,6 +167,12 @@ class POSpreadEnv(GeneratorEnvBase):
         return self._n_agents
 
     @property
+    def agent_state_index(self) -> torch.Tensor:
+        """Where each agent's position and velocity lie in ``"state"``: int64 ``[N, 4]``."""
+        n = torch.arange(self._n_agents).unsqueeze(-1)
+        return torch.cat([2 * n, 2 * n + 1, 2 * self._n_agents + 2 * n, 2 * self._n_agents + 2 * n + 1], -1)
+
+    @property
     def group_map(self) -> dict[str, list[str]]:
         """TorchRL's group map: one ``"agents"`` group."""
         return {keys.AGENTS: [f"agent_{i}" for i in range(self._n_agents)]}

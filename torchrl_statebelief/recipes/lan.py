@@ -1,4 +1,4 @@
-"""LAN and the IQL / VDN / QMIX / QPLEX / IQL (no fog) baselines on MicroBattle (SMAC-like), SMAX or Checkers.
+"""LAN and the IQL / VDN / QMIX / QPLEX / IQL (no fog) baselines on MicroBattle, SMAX, Checkers and Spread.
 
 The recipe of ``trainers/lan_smac_like.py``; :func:`train` runs a composed ``lan_smac_like`` config.
 Run from anywhere (runs go to ``runs/lan_smac_like/<timestamp>/`` under the working directory)::
@@ -87,7 +87,7 @@ POLICY_FILENAME = "policy.pt"
 """The weights-only export of a run: the agent network's ``state_dict``, all a decentralized policy needs
 (``LocalAdvantageNetwork(...).load_state_dict(torch.load(path))``, then :func:`make_greedy_policy`)."""
 ALGORITHMS = ("lan", "iql", "vdn", "qmix", "qplex", "iql_no_fog")
-ENVS = ("microbattle", "smax", "checkers")
+ENVS = ("microbattle", "smax", "checkers", "spread")
 AGENT_ACTION_VALUE = (keys.AGENTS, "action_value")
 
 
@@ -157,7 +157,18 @@ def make_base_env(cfg: DictConfig, *, num_envs: int, seed: int):
         from torchrl_statebelief.envs import CheckersEnv
 
         return CheckersEnv(num_envs=num_envs, seed=seed, max_steps=int(cfg.env.get("max_steps", 100)))
-    raise ValueError(f"env.name={name!r}: choose one of {ENVS} (env=microbattle | env=smax | env=checkers).")
+    if name == "spread":
+        from torchrl_statebelief.envs import POSpreadEnv
+
+        radius = cfg.env.get("obs_radius")
+        return POSpreadEnv(
+            n_agents=int(cfg.env.n_agents),
+            obs_radius=None if radius is None else float(radius),
+            num_envs=num_envs,
+            seed=seed,
+            max_steps=int(cfg.env.get("max_steps", 25)),
+        )
+    raise ValueError(f"env.name={name!r}: choose one of {ENVS} (env=microbattle | smax | checkers | spread).")
 
 
 def env_info(env) -> EnvInfo:
