@@ -121,8 +121,9 @@ def load_greedy_policy(run_dir: Path, *, num_envs: int, seed_offset: int = 123_4
     loss = recipe.make_loss(cfg, agent, info)
     loss.load_state_dict(torch.load(run_dir / "final_model.pt"))
     env = recipe.transformed(base, agent)
-    value_key = ("agents", "advantage") if cfg.algorithm == "lan" else ("agents", "action_value")
-    policy, _ = make_greedy_policy(agent, env.full_action_spec, n_actions=info.n_actions, value_key=value_key)
+    policy, _ = make_greedy_policy(
+        agent, env.full_action_spec, n_actions=info.n_actions, value_key=recipe.agent_value_key(cfg)
+    )
     return env, policy, cfg
 
 

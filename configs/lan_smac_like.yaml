@@ -18,7 +18,7 @@ hydra:
     # configs/lan, wherever the trainer is launched from (resolver registered on importing torchrl_statebelief.recipes)
     - file://${lan_config_dir:}
 
-algorithm: lan          # lan | iql | vdn [VDN] | qmix [QMIX] | qplex [QPLEX] | iql_no_fog [Thesis §3.6.5]
+algorithm: lan          # lan | lan_mean | iql | vdn [VDN] | qmix [QMIX] | qplex [QPLEX] | iql_no_fog [Thesis §3.6.5]
 num_threads: 1          # torch intra-op threads (the envs and the updates are small)
 reuse_freed_memory: true   # glibc keeps freed buffers (faster CPU updates; see torchrl_statebelief.recipes.lan)
 
@@ -38,7 +38,7 @@ model:
 loss:
   gamma: 0.99
   double_q: true
-  mean_advantage: false        # the "LAN mean" ablation [Thesis §3.6.6, Eq. 3.20]
+  mean_advantage: false        # the "LAN mean" ablation [Thesis §3.6.6, Eq. 3.20] (algorithm=lan_mean sets it)
   detach_agent_features: false
   loss_function: l2
 

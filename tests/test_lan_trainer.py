@@ -17,7 +17,7 @@ from torchrl_statebelief.experiment import read_scalars
 from torchrl_statebelief.recipes import lan
 
 TRAINER = REPO_ROOT / "trainers" / "lan_smac_like.py"
-ALGORITHMS = ("lan", "iql", "vdn", "qmix", "qplex", "iql_no_fog")
+ALGORITHMS = ("lan", "lan_mean", "iql", "vdn", "qmix", "qplex", "iql_no_fog")
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::FutureWarning")
 
@@ -291,3 +291,12 @@ def test_collector_processes_follow_the_trained_policy_and_its_epsilon():
         collector.shutdown()
     with pytest.raises(ValueError, match="collector.workers"):
         lan.collector_workers(_config("preset=smoke", "collector.workers=0"))
+
+
+def test_lan_mean_is_lan_with_the_zero_mean_advantage_proxy():
+    env = lan.make_base_env(_config("preset=smoke"), num_envs=1, seed=0)
+    info = lan.env_info(env)
+    for algorithm, mean in (("lan", False), ("lan_mean", True)):
+        cfg = _config("preset=smoke", f"algorithm={algorithm}")
+        loss = lan.make_loss(cfg, lan.make_agent_network(cfg, info), info)
+        assert type(loss).__name__ == "LANLoss" and loss.mean_advantage is mean

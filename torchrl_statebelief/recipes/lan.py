@@ -44,6 +44,7 @@ import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import HardUpdate
@@ -86,7 +87,9 @@ from torchrl_statebelief.objectives.value_decomposition import ValueDecompositio
 POLICY_FILENAME = "policy.pt"
 """The weights-only export of a run: the agent network's ``state_dict``, all a decentralized policy needs
 (``LocalAdvantageNetwork(...).load_state_dict(torch.load(path))``, then :func:`make_greedy_policy`)."""
-ALGORITHMS = ("lan", "iql", "vdn", "qmix", "qplex", "iql_no_fog")
+ALGORITHMS = ("lan", "lan_mean", "iql", "vdn", "qmix", "qplex", "iql_no_fog")
+LAN_ALGORITHMS = ("lan", "lan_mean")
+"""LAN, and "LAN mean": LAN with the zero-mean advantage proxy [Thesis §3.6.6, Eq. 3.20, Fig. 3.7]."""
 ENVS = ("microbattle", "smax", "checkers", "spread")
 AGENT_ACTION_VALUE = (keys.AGENTS, "action_value")
 
@@ -203,13 +206,18 @@ def make_agent_network(cfg: DictConfig, info: EnvInfo) -> LocalAdvantageNetwork:
         hidden_size=int(cfg.model.hidden_size),
         share_params=bool(cfg.model.share_params),
         state_size=info.state_size if cfg.algorithm == "iql_no_fog" else None,
-        out_key=keys.AGENT_ADVANTAGE if cfg.algorithm == "lan" else AGENT_ACTION_VALUE,
+        out_key=agent_value_key(cfg),
     )
+
+
+def agent_value_key(cfg: DictConfig) -> NestedKey:
+    """What the agent network writes and the greedy policy reads: LAN's advantages or the Q-values."""
+    return keys.AGENT_ADVANTAGE if cfg.algorithm in LAN_ALGORITHMS else AGENT_ACTION_VALUE
 
 
 def make_loss(cfg: DictConfig, agent: LocalAdvantageNetwork, info: EnvInfo):
     """The loss of ``cfg.algorithm`` around ``agent`` (and LAN's value / the mixer)."""
-    if cfg.algorithm == "lan":
+    if cfg.algorithm in LAN_ALGORITHMS:
         value = CentralizedValue(
             agent.hidden_size,
             info.observation_size,
@@ -222,7 +230,7 @@ def make_loss(cfg: DictConfig, agent: LocalAdvantageNetwork, info: EnvInfo):
             agent,
             value,
             double_q=bool(cfg.loss.double_q),
-            mean_advantage=bool(cfg.loss.mean_advantage),
+            mean_advantage=bool(cfg.loss.mean_advantage) or cfg.algorithm == "lan_mean",
             detach_agent_features=bool(cfg.loss.detach_agent_features),
             loss_function=cfg.loss.loss_function,
         )
@@ -231,7 +239,7 @@ def make_loss(cfg: DictConfig, agent: LocalAdvantageNetwork, info: EnvInfo):
         if kind == "qplex" and info.agent_state_index is None:
             raise ValueError(
                 "algorithm=qplex needs an env whose agent_state_index says where each agent's features lie "
-                "in the state (MicroBattle, SMAX and Checkers do)."
+                "in the state (MicroBattle, SMAX, Checkers and Spread do)."
             )
         mixer = make_mixer(
             kind,
@@ -334,7 +342,7 @@ def build(cfg: DictConfig) -> LANParts:
         agent,
         env.full_action_spec,
         n_actions=info.n_actions,
-        value_key=keys.AGENT_ADVANTAGE if cfg.algorithm == "lan" else AGENT_ACTION_VALUE,
+        value_key=agent_value_key(cfg),
         eps_init=float(cfg.exploration.eps_init),
         eps_end=float(cfg.exploration.eps_end),
         annealing_num_steps=int(cfg.exploration.annealing_frames),
