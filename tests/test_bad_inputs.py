@@ -835,7 +835,8 @@ def _recipe_rows():
                 compose_config("lan_smac_like", "algorithm=mappo"), _LAN_INFO
             ),
             ValueError,
-            r"algorithm='mappo': choose one of \('lan', 'lan_mean', 'iql', 'vdn', 'qmix', 'qplex', 'iql_no_fog'\)",
+            r"algorithm='mappo': choose one of "
+            r"\('lan', 'lan_mean', 'iql', 'vdn', 'qmix', 'qplex', 'iql_no_fog'\)",
             id="lan.make_agent_network-unknown-algorithm",
         ),
         pytest.param(
