@@ -27,9 +27,17 @@ def test_the_readme_lists_every_bench_with_its_command_and_result_files():
         assert f"`python -m bench.{name}" in row and f"`{name}." in row
 
 
+RECORD_BENCHES = {"lan_protocol"}
+"""Benches that keep finished runs' records (configs, summaries, evaluation CSVs) in ``results/<bench>/``."""
+
+
 def test_every_result_file_belongs_to_a_bench():
     results = sorted((BENCH / "results").iterdir())
-    assert all(path.is_file() for path in results), "bench/results/ holds no folders (no records/ archive)"
+    folders = [path for path in results if path.is_dir()]
+    assert {path.name for path in folders} <= RECORD_BENCHES, "bench/results/ holds no other folders"
+    for folder in folders:  # small records only: no checkpoint, no replay, no training curves
+        kept = [path for path in folder.rglob("*") if path.is_file()]
+        assert all(path.name in ("run_config.yaml", "summary.json") or "eval" in path.parts for path in kept)
     assert len(results) <= 40
     orphans = [path.name for path in results if path.name.split(".", 1)[0] not in BENCHES]
     assert not orphans, f"result files of no bench: {orphans}"

@@ -125,3 +125,32 @@ def test_a_failing_run_fails_the_sweep_with_its_error_and_the_others_finish(tmp_
     assert "unknown MicroBattle map 'nomap'" in result.stderr and "env.map=nomap" in result.stderr
     assert (_run_dir(tmp_path, "lan", "3m", 0) / "summary.json").is_file()
     assert not (_run_dir(tmp_path, "lan", "nomap", 0) / "summary.json").exists()
+
+
+def _grid(cfg) -> dict[str, list[str]]:
+    params = cfg.hydra.sweeper.params
+    return {key: str(value).split(",") for key, value in params.items() if key != "seed"} | {
+        "seed": [str(params.seed)]
+    }
+
+
+def test_the_protocol_experiments_compose_with_their_grids():
+    from torchrl_statebelief.envs.microbattle import available_maps
+    from torchrl_statebelief.recipes.lan import ALGORITHMS
+
+    full = _with_hydra("+experiment=lan_protocol_full", "launcher=slurm")
+    assert full.hydra.launcher._target_.endswith("SlurmLauncher") and full.collector.total_frames == 2_000_000
+    grid = _grid(full)
+    assert len(grid["env.map"]) == 14 and set(grid["env.map"]) <= set(available_maps())
+    assert grid["algorithm"] == ["lan", "qplex", "qmix", "vdn", "iql", "iql_no_fog"] and grid["seed"] == [
+        "range(10)"
+    ]
+    local, on_smax = _with_hydra("+experiment=lan_protocol"), _with_hydra("+experiment=lan_protocol_smax")
+    for cfg, env in ((local, "microbattle"), (on_smax, "smax")):
+        assert (
+            cfg.env.name == env and cfg.collector.total_frames == 2_000_000 and cfg.time_limit_minutes is None
+        )
+        assert (cfg.eval.every, cfg.eval.episodes) == (10_000, 32)
+        assert _grid(cfg)["env.map"] == ["2s3z", "3s_vs_5z", "5m_vs_6m", "3s5z_vs_3s6z"]
+        assert set(_grid(cfg)["algorithm"]) <= set(ALGORITHMS) and _grid(cfg)["seed"] == ["range(5)"]
+    assert on_smax.hydra.sweep.dir == "runs/lan_smac_like/lan_protocol_smax"

@@ -1,20 +1,30 @@
 # @package _global_
-# The LAN chapter's protocol [Thesis §3.6.2, Table 3.2; Fig. 3.5]: the 14 SMAC maps of Table 3.1 (as MicroBattle
-# maps) x LAN, QMIX, VDN, IQL, IQL without fog x 10 seeds at preset=paper (2M steps, one battle, PyMARL's runner):
-# 700 runs. On one 2-core machine a run at these settings takes hours (bench/results/run_profile.md); launch it
-# on a cluster (launcher=slurm | ray) or narrow it on the command line:
-#   python trainers/lan_smac_like.py -m +experiment=lan_protocol launcher=slurm hydra.launcher.partition=cpu
-#   python trainers/lan_smac_like.py -m +experiment=lan_protocol env.map=5m_vs_6m,3s5z_vs_3s6z seed=0,1,2
-#   python -m torchrl_statebelief.experiment.aggregate runs/lan_smac_like/lan_protocol --out runs/lan_protocol_report
+# The part of the LAN protocol [Thesis §3.6.2; Fig. 3.5] this repository runs on 2 CPU cores: 4 of Table 3.1's maps
+# spanning its difficulty (2s3z easy, 3s_vs_5z and 5m_vs_6m hard, 3s5z_vs_3s6z super hard; all four are also SMAX
+# maps: experiment=lan_protocol_smax) x LAN, QPLEX, QMIX, VDN, IQL, IQL without fog x 5 seeds x 2M steps, 32
+# greedy episodes every 10k steps. Sized for this machine (ours, not Table 3.2's): 32 battles stepped together, 256
+# frames a batch, 0.5 updates per episode; about 2 hours a run. Launch a slice at a time, LAN, QPLEX and QMIX first:
+#   python trainers/lan_smac_like.py -m +experiment=lan_protocol env.map=5m_vs_6m algorithm=lan,qplex seed=0 \
+#       hydra.launcher.n_jobs=2
+#   python -m bench.lan_protocol        # aggregate the committed logs: bench/results/lan_protocol.md
 defaults:
   - sweep
-  - override /preset: paper
+  - override /preset: default
 
 sweep_name: lan_protocol
+
+collector:
+  total_frames: 2000000
+  frames_per_batch: 256
+env:
+  num_envs: 32
+optim:
+  updates_per_episode: 0.5
+time_limit_minutes: null
 
 hydra:
   sweeper:
     params:
-      env.map: 2s3z,3s5z,1c3s5z,5m_vs_6m,10m_vs_11m,27m_vs_30m,3s5z_vs_3s6z,MMM2,2s_vs_1sc,3s_vs_5z,6h_vs_8z,bane_vs_bane,2c_vs_64zg,corridor
-      algorithm: lan,qmix,vdn,iql,iql_no_fog
-      seed: range(10)
+      env.map: 2s3z,3s_vs_5z,5m_vs_6m,3s5z_vs_3s6z
+      algorithm: lan,qplex,qmix,vdn,iql,iql_no_fog
+      seed: range(5)

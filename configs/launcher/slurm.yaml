@@ -1,7 +1,7 @@
 # @package _global_
 # Sweeps (-m) as SLURM jobs through hydra-submitit-launcher (pip install -e ".[cluster]"): one job per run,
 # each resubmittable (resume=auto continues its checkpoint). Set the resources for your cluster, e.g.
-#   python trainers/lan_smac_like.py -m +experiment=lan_protocol launcher=slurm \
+#   python trainers/lan_smac_like.py -m +experiment=lan_protocol_full launcher=slurm \
 #       hydra.launcher.partition=cpu hydra.launcher.timeout_min=180 hydra.launcher.array_parallelism=100
 defaults:
   - override /hydra/launcher: submitit_slurm

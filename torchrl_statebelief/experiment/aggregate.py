@@ -288,7 +288,8 @@ def plot_curves(
     return path
 
 
-def _markdown(report: dict[str, Any], metric: str) -> str:
+def report_markdown(report: dict[str, Any], metric: str) -> str:
+    """The report of :func:`aggregate_runs` as markdown (the ``aggregate.md`` of :func:`write_report`)."""
     algorithms = report["algorithms"]
     lines = [
         "# Aggregate",
@@ -346,7 +347,7 @@ def write_report(
     report["metric"] = metric
     report["runs"] = [asdict(r) for r in records]
     (out / "aggregate.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "aggregate.md").write_text(_markdown(report, metric))
+    (out / "aggregate.md").write_text(report_markdown(report, metric))
     plot_curves(records, out / "curves.png", metric=metric)
     return report
 
@@ -370,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "eval/return, or summary:<key> for a value of summary.json)."
         )
     report = write_report(records, args.out, metric=args.metric, reps=args.bootstrap)
-    print(_markdown(report, args.metric))
+    print(report_markdown(report, args.metric))
     return report
 
 
