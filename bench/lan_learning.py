@@ -140,19 +140,14 @@ def _parameter_rows() -> list[dict]:
 
     from torchrl_statebelief.envs.microbattle import MicroBattleEnv, available_maps
     from torchrl_statebelief.modules.lan import CentralizedValue, count_parameters
+    from torchrl_statebelief.modules.qmix import HypernetQMixer
     from torchrl_statebelief.modules.qplex import QPLEXMixer
-
-    def pymarl_qmix(state: int, agents: int, embed: int = 32, hyper: int = 64) -> int:
-        """PyMARL's QMIX mixer with 2-layer hyper-networks (hypernet_embed 64), the thesis's QMIX."""
-        w1 = state * hyper + hyper + hyper * embed * agents + embed * agents
-        w_final = state * hyper + hyper + hyper * embed + embed
-        return w1 + w_final + (state * embed + embed) + (state * embed + embed + embed + 1)
 
     def counts(agents, obs, actions, state, state_last_action, unit) -> dict[str, int]:
         return {
             "lan_value": count_parameters(CentralizedValue(64, obs, actions, agents, state)),
             "qplex": count_parameters(QPLEXMixer(agents, actions, state_last_action, unit)),
-            "qmix_pymarl": pymarl_qmix(state_last_action, agents),
+            "qmix_pymarl": count_parameters(HypernetQMixer((state_last_action,), 32, agents)),
             "qmix_torchrl": count_parameters(QMixer((state_last_action,), 32, agents, "cpu")),
         }
 
@@ -493,9 +488,10 @@ def _parameter_lines(parameters: list[dict]) -> list[str]:
         "",
         "Counted from the modules: LAN's `CentralizedValue` (state without last actions, as the thesis's "
         "counts imply), the `QPLEXMixer` of `algorithm=qplex` (the authors' SMAC settings) and the QMIX "
-        "mixer (state with last actions; PyMARL's 2-layer hyper-networks as in the thesis, and TorchRL's "
-        "1-layer `QMixer` that the trainer uses). The SMAC rows use SMAC's sizes of the map (`smac_sizes`); "
-        "the thesis's counts are in thousands (its growth factors divide the rounded counts).",
+        "mixer (state with last actions; `HypernetQMixer`, PyMARL's 2-layer hyper-networks as in the thesis "
+        "and the protocol experiments, and TorchRL's 1-layer `QMixer`, the trainer's default). The SMAC "
+        "rows use SMAC's sizes of the map (`smac_sizes`); the thesis's counts are in thousands (its growth "
+        "factors divide the rounded counts).",
         "",
         "| map | agents | obs | state (with last actions) | actions | LAN value | QPLEX | QMIX (PyMARL) | "
         "QMIX (TorchRL QMixer) | thesis LAN / QPLEX / QMIX |",

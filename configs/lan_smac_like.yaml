@@ -26,6 +26,8 @@ model:
   hidden_size: 64       # agent FC and GRU width [Thesis §3.6.2]
   value_hidden_size: 128   # LAN's centralized value: embedding and its two layers [Thesis §3.6.2]
   mixing_embed_dim: 32  # QMIX's mixing network width [QMIX], QPLEX's attention width [QPLEX code]
+  qmix_hypernet_embed: null   # null: TorchRL's QMixer (one-layer hyper-networks); 64: PyMARL's two-layer ones,
+                              # the thesis's QMIX [PyMARL; Thesis Table 3.3] (the protocol experiments use it)
   qplex:                # QPLEX's other mixer settings: the authors' qplex_qatten_sc2 [QPLEX code]
     hypernet_embed: 64
     attention_heads: 4         # n_head

@@ -1,4 +1,4 @@
-"""QPLEX's mixer and loss: hand-computed values, IGM, the stop-gradient, Table 3.3's counts, the loss."""
+"""QPLEX's mixer and loss (hand computations, IGM, stop-gradient, Table 3.3's counts); PyMARL's QMIX."""
 
 from __future__ import annotations
 
@@ -202,3 +202,18 @@ def test_packed_padded_and_step_by_step_passes_agree(monkeypatch):
     for out in results[1:]:
         for key in ("loss_td", "loss_mixer"):
             assert out[key].item() == pytest.approx(results[0][key].item(), rel=1e-5), key
+
+
+def test_pymarls_qmix_mixer_is_monotonic_and_is_the_thesis_size():
+    from torchrl_statebelief.modules.qmix import HypernetQMixer
+
+    assert count_parameters(HypernetQMixer((98,), 32, 5)) == 31_521  # [Thesis Table 3.3]: 32k
+    assert count_parameters(HypernetQMixer((1170,), 32, 27)) == 283_105  # 283k
+    torch.manual_seed(3)
+    mixer = HypernetQMixer((6,), 8, 3, hypernet_embed=16)
+    q = torch.randn(10, 3, 1, requires_grad=True)
+    mixer(q, torch.randn(10, 6)).sum().backward()
+    assert (q.grad >= 0).all()  # monotonic in every agent's value
+    assert isinstance(mixer.hyper_w_1[0], nn.Linear) and mixer.hyper_w_1[0].out_features == 16
+    trained = make_mixer("qmix", 3, 6, hypernet_embed=16)
+    assert isinstance(trained.module, HypernetQMixer)

@@ -13,6 +13,9 @@ defaults:
 
 sweep_name: lan_protocol
 
+model:
+  qmix_hypernet_embed: 64      # QMIX as the thesis ran it: PyMARL's two-layer hyper-networks [PyMARL]
+
 collector:
   total_frames: 2000000
   frames_per_batch: 256

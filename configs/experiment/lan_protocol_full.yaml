@@ -12,6 +12,9 @@ defaults:
 
 sweep_name: lan_protocol_full
 
+model:
+  qmix_hypernet_embed: 64      # QMIX as the thesis ran it: PyMARL's two-layer hyper-networks [PyMARL]
+
 hydra:
   sweeper:
     params:

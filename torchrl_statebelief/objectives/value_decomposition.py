@@ -37,6 +37,7 @@ from torchrl.modules.tensordict_module.rnn import set_recurrent_mode
 from torchrl.objectives.utils import distance_loss
 
 from torchrl_statebelief import keys
+from torchrl_statebelief.modules.qmix import HypernetQMixer
 from torchrl_statebelief.modules.qplex import QPLEXMixer
 from torchrl_statebelief.objectives._common import (
     EpisodeTDLoss,
@@ -78,6 +79,7 @@ def make_mixer(
     state_size: int | None = None,
     *,
     mixing_embed_dim: int = 32,
+    hypernet_embed: int | None = None,
     n_actions: int | None = None,
     agent_features: int | torch.Tensor | None = None,
     qplex_options: Mapping[str, Any] | None = None,
@@ -95,6 +97,8 @@ def make_mixer(
 
     Keyword Args:
         mixing_embed_dim: QMIX's mixing width, QPLEX's attention width. Defaults to 32 (PyMARL's).
+        hypernet_embed: QMIX only: ``None`` (default) for TorchRL's ``QMixer`` (one-layer hyper-networks), a
+            width for :class:`~torchrl_statebelief.modules.qmix.HypernetQMixer` (PyMARL's two-layer ones: 64).
         n_actions: actions per agent (QPLEX only: its λ weights read the one-hot joint action).
         agent_features: each agent's features in the state (QPLEX only; see
             :class:`~torchrl_statebelief.modules.qplex.QPLEXMixer`).
@@ -138,9 +142,14 @@ def make_mixer(
             in_keys=[local_value_key, AGENT_GREEDY_VALUE, AGENT_JOINT_ACTION, state_key],
             out_keys=[out_key, MIXER_PENALTY],
         )
-    mixer = QMixer(
-        state_shape=(state_size,), mixing_embed_dim=mixing_embed_dim, n_agents=n_agents, device=device
-    )
+    if hypernet_embed is None:
+        mixer = QMixer(
+            state_shape=(state_size,), mixing_embed_dim=mixing_embed_dim, n_agents=n_agents, device=device
+        )
+    else:
+        mixer = HypernetQMixer(
+            (state_size,), mixing_embed_dim, n_agents, hypernet_embed=hypernet_embed, device=device
+        )
     return TensorDictModule(mixer, in_keys=[local_value_key, state_key], out_keys=[out_key])
 
 

@@ -241,11 +241,13 @@ def make_loss(cfg: DictConfig, agent: LocalAdvantageNetwork, info: EnvInfo):
                 "algorithm=qplex needs an env whose agent_state_index says where each agent's features lie "
                 "in the state (MicroBattle, SMAX, Checkers and Spread do)."
             )
+        hypernets = cfg.model.get("qmix_hypernet_embed")
         mixer = make_mixer(
             kind,
             info.n_agents,
             info.state_size,
             mixing_embed_dim=int(cfg.model.mixing_embed_dim),
+            hypernet_embed=None if hypernets is None else int(hypernets),
             n_actions=info.n_actions,
             agent_features=info.agent_state_index,
             qplex_options=dict(cfg.model.get("qplex", {})),
