@@ -17,7 +17,9 @@ actions maximise ``Q_tot`` (the IGM principle). The stop-gradient follows the au
 term trains ``λ`` only, the first term trains the agents' values and the transformation.
 
 The mixer also returns the attention-logit penalty of the authors' code,
-``c · Σ_h mean_i (q_h · k_h(u_i))²`` (``c = 0.001``), added to the TD loss.
+``c · Σ_h mean_i (q_h · k_h(u_i))²`` (``c = 0.001``), added to the TD loss. The loss averages it over the
+valid steps at ``t``; the authors' learner averages it over the whole padded batch, which also holds each
+episode's final state (on padded batches theirs is about 0.7–0.8× ours).
 
 Defaults are the authors' SMAC configuration [QPLEX code, qplex_qatten_sc2.yaml] (mixer ``dmaq_qatten``),
 whose parameter counts on SMAC's sizes are those of [Thesis Table 3.3] (``python -m bench.lan_learning
