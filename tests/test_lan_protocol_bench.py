@@ -10,14 +10,16 @@ from omegaconf import OmegaConf
 from bench import lan_protocol
 
 
-def _run(root, env, map_name, algorithm, seed, wins, *, finished=True):
+def _run(root, env, map_name, algorithm, seed, wins, *, finished=True, metric="win_rate"):
     run_dir = root / f"algorithm={algorithm},env.map={map_name},seed={seed}"
     (run_dir / "logs" / "scalars" / "eval").mkdir(parents=True)
     (run_dir / "logs" / "scalars" / "train").mkdir(parents=True)
     config = {"env": {"name": env, "map": map_name}, "algorithm": algorithm, "seed": seed}
+    if env == "spread":
+        config["env"] = {"name": env, "map": None, "n_agents": 6}
     OmegaConf.save(OmegaConf.create(config), run_dir / "run_config.yaml")
     rows = "".join(f"{10_000 * (i + 1)},{value}\n" for i, value in enumerate(wins))
-    (run_dir / "logs" / "scalars" / "eval" / "win_rate.csv").write_text(rows)
+    (run_dir / "logs" / "scalars" / "eval" / f"{metric}.csv").write_text(rows)
     (run_dir / "logs" / "scalars" / "train" / "loss_td.csv").write_text("10,1.0\n")
     (run_dir / "checkpoint.pt").write_bytes(b"weights")
     summary = {"env": env, "frames": 10_000 * len(wins), "elapsed_s": 1800.0, "stopped_early": not finished}
@@ -34,6 +36,7 @@ def sweep(tmp_path):
         _run(root, "microbattle", "5m_vs_6m", "qplex", seed, [0.0, qplex])
     _run(on_smax, "smax", "5m_vs_6m", "lan", 0, [0.25])
     _run(root, "microbattle", "5m_vs_6m", "qmix", 0, [0.1], finished=False)  # cut by its time limit
+    _run(tmp_path / "runs" / "lan_spread", "spread", "none", "lan", 0, [-80.0, -40.0], metric="return")
     return root.parent
 
 
@@ -41,7 +44,7 @@ def test_collect_keeps_finished_runs_records_only_and_no_local_path(sweep, tmp_p
     records = tmp_path / "records"
     written = lan_protocol.collect([sweep], records)
     assert (
-        len(written) == 7
+        len(written) == 8
         and not (records / "microbattle" / "algorithm=qmix,env.map=5m_vs_6m,seed=0").exists()
     )
     files = {path.relative_to(records).as_posix() for path in records.rglob("*") if path.is_file()}
@@ -56,11 +59,14 @@ def test_the_report_gives_medians_n_per_cell_run_hours_and_the_thesis(sweep, tmp
     records, out = tmp_path / "records", tmp_path / "out"
     lan_protocol.collect([sweep], records)
     result = lan_protocol.report(records, out, reps=50)
-    cells = result["cells"]["microbattle/5m_vs_6m"]
+    battles = result["protocols"]["smac_like"]["cells"]
+    cells = battles["microbattle/5m_vs_6m"]
     assert cells["lan"]["median"] == 0.75 and cells["qplex"]["median"] == 0.5
-    assert cells["lan"]["n_finished"] == 3 and result["cells"]["smax/5m_vs_6m"]["lan"]["n_finished"] == 1
-    assert result["run_hours"] == pytest.approx(3.5)  # 7 runs of 30 minutes
+    assert cells["lan"]["n_finished"] == 3 and battles["smax/5m_vs_6m"]["lan"]["n_finished"] == 1
+    assert result["protocols"]["spread"]["cells"]["spread/6"]["lan"]["median"] == -40.0  # the return
+    assert result["run_hours"] == pytest.approx(4.0)  # 8 runs of 30 minutes
     markdown = (out / "lan_protocol.md").read_text()
-    assert "0.750 (0.625–0.875), n=3/3" in markdown and "3.5 run-hours" in markdown
-    assert "lan 0.77, qplex 0.67, qmix 0.60, iql 0.30" in markdown
-    assert (out / "lan_protocol.png").stat().st_size > 0 and str(tmp_path) not in markdown
+    assert "0.750 (0.625–0.875), n=3/3" in markdown and "4.0 run-hours" in markdown
+    assert "LAN 0.77, QPLEX 0.67, QMIX 0.60, IQL 0.30" in markdown and "Final `eval/return`" in markdown
+    assert (out / "lan_protocol.png").stat().st_size > 0 and (out / "lan_protocol.spread.png").is_file()
+    assert str(tmp_path) not in markdown and "checkers" not in result["protocols"]

@@ -154,3 +154,12 @@ def test_the_protocol_experiments_compose_with_their_grids():
         assert _grid(cfg)["env.map"] == ["2s3z", "3s_vs_5z", "5m_vs_6m", "3s5z_vs_3s6z"]
         assert set(_grid(cfg)["algorithm"]) <= set(ALGORITHMS) and _grid(cfg)["seed"] == ["range(5)"]
     assert on_smax.hydra.sweep.dir == "runs/lan_smac_like/lan_protocol_smax"
+
+
+def test_the_spread_and_checkers_experiments_compose_with_their_grids():
+    spread, checkers = _with_hydra("+experiment=lan_spread"), _with_hydra("+experiment=lan_checkers")
+    assert spread.env.name == "spread" and spread.collector.total_frames == 2_000_000
+    assert _grid(spread)["env.n_agents"] == ["3", "6", "9"] and _grid(spread)["seed"] == ["range(3)"]
+    assert checkers.env.name == "checkers" and checkers.collector.total_frames == 1_200_000  # preset=checkers
+    assert _grid(checkers)["algorithm"] == ["lan", "vdn", "qmix"]
+    assert spread.model.qmix_hypernet_embed == checkers.model.qmix_hypernet_embed == 64
