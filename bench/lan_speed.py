@@ -6,7 +6,7 @@
   updater) on 32 episodes of 5m_vs_6m length (70 steps, 5 agents, MicroBattle's 5m_vs_6m
   observation / state / action sizes), drawn from the trainer's episode replay (real MicroBattle
   episodes padded to the episode limit, ``trim=False``). Target: ≤ 100 ms with
-  ``torch.set_num_threads(1)``. The same step for QMIX, VDN and IQL gives the ratios. Then the
+  ``torch.set_num_threads(1)``. The same step for QMIX, QPLEX, VDN and IQL gives the ratios. Then the
   same losses on mixed episode lengths at 25 %, 50 % and 100 % real steps (one episode of all 70
   steps in each batch), packed (the default: the real steps only) and, for LAN and QMIX, padded
   (``pack_sequences=False``: every step computed, as before packing). Targets: 25 %-real ≤ 0.4×
@@ -58,7 +58,7 @@ RUN_FRAMES, UPDATES_PER_EPISODE, BATCH_EPISODES = 2_000_000, 2, 32
 GEMM_SHAPES = ((2800, 64, 192), (2800, 168, 128), (11200, 64, 64), (2800, 128, 128))
 """``m × k × n`` matrix products of the update's sizes (a 32-episode batch of 5 agents: GRU gates, LAN's value
 embedding, the agent layers), whose best rate is the core's reference."""
-LOSSES = ("lan", "qmix", "vdn", "iql")
+LOSSES = ("lan", "qmix", "qplex", "vdn", "iql")
 REAL_FRACTIONS = (0.25, 0.5, 1.0)
 REPO = Path(__file__).resolve().parents[1]
 aten = torch.ops.aten
@@ -199,7 +199,8 @@ def _losses(base, *, pack: bool = True, kinds: tuple[str, ...] = LOSSES) -> dict
             out[kind] = LANLoss(adv, CentralizedValue(adv.hidden_size, o, a, n, s), pack_sequences=pack)
         else:
             agent = LocalAdvantageNetwork(o, a, n, out_key=("agents", "action_value"))
-            out[kind] = ValueDecompositionLoss(agent, make_mixer(kind, n, s), pack_sequences=pack)
+            mixer = make_mixer(kind, n, s, n_actions=a, agent_features=base.agent_state_index)
+            out[kind] = ValueDecompositionLoss(agent, mixer, pack_sequences=pack)
     return out
 
 
