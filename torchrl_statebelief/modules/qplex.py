@@ -126,10 +126,10 @@ class QPLEXMixer(nn.Module):
             raise ValueError(f"attention_penalty must be >= 0; got {attention_penalty!r}.")
         index = self._agent_index(agent_features, n, s)
         self.n_agents, self.n_actions, self.state_size = n, a, s
-        self.embed_dim, self.attention_heads = positive_int("embed_dim", embed_dim), attention_heads
+        heads = positive_int("attention_heads", attention_heads)
+        self.embed_dim, self.attention_heads = positive_int("embed_dim", embed_dim), heads
         self.attention_penalty = float(attention_penalty)
         self.register_buffer("agent_index", index.to(device), persistent=False)
-        heads = positive_int("attention_heads", attention_heads)
         self.queries = _HeadMLPs(
             s,
             self.embed_dim,
