@@ -910,12 +910,6 @@ def test_no_legal_action_is_accepted_where_the_target_does_not_read_it(name):
     assert torch.isfinite(loss(unmarked_padding)["loss_td"])
 
 
-@pytest.mark.xfail(
-    reason="make_greedy_policy (modules/lan.py) does not check the mask: an all-false action mask gives "
-    "torch's 'invalid multinomial distribution' under exploration, action 0 when greedy (issue 25, item 9)",
-    raises=(AssertionError, RuntimeError),
-    strict=False,
-)
 def test_make_greedy_policy_refuses_a_mask_with_no_legal_action():
     base = CheckersEnv(num_envs=2, seed=0)
     net = LocalAdvantageNetwork(base.OBSERVATION_SIZE, base.NUM_ACTIONS, base.n_agents)

@@ -142,9 +142,9 @@ def test_the_protocol_experiments_compose_with_their_grids():
     assert full.hydra.launcher._target_.endswith("SlurmLauncher") and full.collector.total_frames == 2_000_000
     grid = _grid(full)
     assert len(grid["env.map"]) == 14 and set(grid["env.map"]) <= set(available_maps())
-    assert grid["algorithm"] == ["lan", "qplex", "qmix", "vdn", "iql", "iql_no_fog", "lan_mean"] and grid["seed"] == [
-        "range(10)"
-    ]
+    assert grid["algorithm"] == ["lan", "qplex", "qmix", "vdn", "iql", "iql_no_fog", "lan_mean"] and grid[
+        "seed"
+    ] == ["range(10)"]
     local, on_smax = _with_hydra("+experiment=lan_protocol"), _with_hydra("+experiment=lan_protocol_smax")
     for cfg, env in ((local, "microbattle"), (on_smax, "smax")):
         assert (

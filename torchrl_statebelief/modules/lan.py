@@ -45,6 +45,7 @@ __all__ = [
     "AgentInputEncoder",
     "AgentLinear",
     "CentralizedValue",
+    "LegalActionCheck",
     "LocalAdvantageNetwork",
     "PreviousActionRecorder",
     "count_parameters",
@@ -442,6 +443,42 @@ class CentralizedValue(TensorDictModuleBase):
         return tensordict
 
 
+class LegalActionCheck(TensorDictModuleBase):
+    """Refuses an action mask that leaves an agent without a legal action (the greedy choice and the ε-greedy
+    draw would otherwise be undefined: action 0, or torch's "invalid multinomial distribution").
+
+    Args:
+        action_mask_key: the bool mask ``[*B, n_agents, n_actions]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> check = LegalActionCheck(("agents", "action_mask"))
+        >>> td = TensorDict({("agents", "action_mask"): torch.tensor([[[True, False], [False, False]]])}, [1])
+        >>> try:
+        ...     check(td)
+        ... except ValueError as error:
+        ...     print(str(error)[:71])
+        ('agents', 'action_mask') leaves 1 agent(s) with no legal action (first
+    """
+
+    def __init__(self, action_mask_key: NestedKey) -> None:
+        super().__init__()
+        self.in_keys = [_key(action_mask_key)]
+        self.out_keys = []
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = self.in_keys[0]
+        stuck = ~_get(tensordict, key, type(self).__name__).any(-1)
+        if bool(stuck.any()):
+            first = tuple(int(i) for i in stuck.nonzero()[0])
+            raise ValueError(
+                f"{key!r} leaves {int(stuck.sum())} agent(s) with no legal action (first at index {first}); "
+                "every agent needs one (an env marks a dead agent's no-op legal, as SMAC does)."
+            )
+        return tensordict
+
+
 class PreviousActionRecorder(TensorDictModuleBase):
     """Writes the chosen action, one-hot, to ``("next", <prev_action_key>)`` during collection.
 
@@ -504,7 +541,8 @@ def make_greedy_policy(
 ) -> tuple[TensorDictSequential, TensorDictModuleBase]:
     """The collection policy: network → greedy legal action → ε-greedy → previous-action recorder.
 
-    The greedy action maximises ``value_key`` over the legal actions (``action_mask_key``); with
+    The greedy action maximises ``value_key`` over the legal actions (``action_mask_key``; a mask that
+    leaves an agent none is refused with a ``ValueError``, :class:`LegalActionCheck`); with
     probability ε (per agent, annealed linearly from ``eps_init`` to ``eps_end`` over
     ``annealing_num_steps`` frames by ``egreedy.step(frames)``) a uniformly random legal action
     replaces it. Under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` the policy is greedy.
@@ -560,7 +598,8 @@ def make_greedy_policy(
         action_mask_key=action_mask_key,
     )
     recorder = PreviousActionRecorder(n_actions, action_key=action_key, prev_action_key=prev_action_key)
-    return TensorDictSequential(network, greedy, egreedy, recorder), egreedy
+    checks = [] if action_mask_key is None else [LegalActionCheck(action_mask_key)]
+    return TensorDictSequential(network, *checks, greedy, egreedy, recorder), egreedy
 
 
 def count_parameters(module: nn.Module) -> int:
