@@ -39,6 +39,7 @@ model:
 
 loss:
   gamma: 0.99
+  td_lambda: null              # null: one-step TD targets, as the thesis [Thesis §3.6.2]; a λ: TD(λ) (an ablation)
   double_q: true
   mean_advantage: false        # the "LAN mean" ablation [Thesis §3.6.6, Eq. 3.20] (algorithm=lan_mean sets it)
   detach_agent_features: false

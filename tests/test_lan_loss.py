@@ -368,7 +368,9 @@ def test_set_keys_and_options_are_validated():
     with pytest.raises(ValueError):
         LANLoss(TableAdvantage(), StateValue(), loss_function="huber")
     with pytest.raises(NotImplementedError):
-        _lan().make_value_estimator(ValueEstimators.TDLambda, gamma=0.9)
+        _lan().make_value_estimator(ValueEstimators.GAE, gamma=0.9)
+    with pytest.raises(ValueError, match="lmbda"):
+        _lan().make_value_estimator(ValueEstimators.TDLambda, gamma=0.9, lmbda=1.5)
 
 
 def test_delay_value_false_bootstraps_from_the_online_networks():

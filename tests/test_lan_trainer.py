@@ -300,3 +300,13 @@ def test_lan_mean_is_lan_with_the_zero_mean_advantage_proxy():
         cfg = _config("preset=smoke", f"algorithm={algorithm}")
         loss = lan.make_loss(cfg, lan.make_agent_network(cfg, info), info)
         assert type(loss).__name__ == "LANLoss" and loss.mean_advantage is mean
+
+
+def test_td_lambda_is_a_config_switch(tmp_path):
+    env = lan.make_base_env(_config("preset=smoke"), num_envs=1, seed=0)
+    info = lan.env_info(env)
+    for override, expected in (("loss.td_lambda=null", None), ("loss.td_lambda=0.6", 0.6)):
+        cfg = _config("preset=smoke", "algorithm=qmix", override)
+        assert lan.make_loss(cfg, lan.make_agent_network(cfg, info), info).lmbda == expected
+    summary = lan.train(_config("preset=smoke", "loss.td_lambda=0.8"), tmp_path)
+    assert summary["updates"] > 0

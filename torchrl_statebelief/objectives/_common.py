@@ -23,6 +23,7 @@ from torchrl.objectives.utils import ValueEstimators
 from torchrl_statebelief import keys
 from torchrl_statebelief.modules.common import TRAJ_IDS, sequence_starts
 from torchrl_statebelief.objectives._packing import RealSteps
+from torchrl_statebelief.objectives._returns import lambda_targets
 
 __all__ = [
     "EpisodeTDLoss",
@@ -601,12 +602,12 @@ def split_time(value: torch.Tensor, time_dim: int, steps: int) -> tuple[torch.Te
 
 
 class EpisodeTDLoss(LossModule):
-    """Base of the TD(0) losses on episode sequences: LAN's and its value-decomposition baselines'.
+    """Base of the TD losses on episode sequences: LAN's and its value-decomposition baselines'.
 
     Their ``action_mask`` and padding ``mask`` keys can be switched off. TorchRL's ``set_keys(name=None)``
     restores a key's default; for these two keys ``None`` means "not in the data": every action is legal (an
-    env without action masks, such as MPE) or every step is valid (unpadded batches). The target is TD(0),
-    its discount set by :meth:`make_value_estimator`.
+    env without action masks, such as MPE) or every step is valid (unpadded batches). The target is TD(0)
+    (the protocol's) or TD(λ) on ``[B, T]`` batches, set by :meth:`make_value_estimator`.
     """
 
     OPTIONAL_KEYS = ("action_mask", "mask", "priority", "priority_weight")
@@ -620,13 +621,17 @@ class EpisodeTDLoss(LossModule):
             setattr(self.tensor_keys, name, None)
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> None:
-        """Sets the discount: ``loss.make_value_estimator(gamma=0.99)`` (TD(0), the only estimator).
+        """Sets the target: ``make_value_estimator(gamma=0.99)`` (TD(0)) or
+        ``make_value_estimator(ValueEstimators.TDLambda, gamma=0.99, lmbda=0.6)`` (λ-returns along each
+        ``[B, T]`` row, :mod:`~torchrl_statebelief.objectives._returns`).
 
         Args:
-            value_type: ``None`` or ``ValueEstimators.TD0`` (LAN disables TD(λ), thesis §3.6.2).
+            value_type: ``None`` or ``ValueEstimators.TD0`` (the protocol's: LAN disables TD(λ), thesis
+                §3.6.2), or ``ValueEstimators.TDLambda``.
 
         Keyword Args:
             gamma: the discount factor in ``(0, 1]``. Defaults to 0.99.
+            lmbda: TD(λ)'s λ in ``[0, 1]`` (``TDLambda`` only). Defaults to 0.95 (TorchRL's).
 
         Raises:
             NotImplementedError: another estimator.
@@ -634,19 +639,48 @@ class EpisodeTDLoss(LossModule):
         """
         if value_type is None:
             value_type = self.default_value_estimator
-        if value_type != ValueEstimators.TD0:
+        if value_type not in (ValueEstimators.TD0, ValueEstimators.TDLambda):
             raise NotImplementedError(
-                f"{type(self).__name__} supports only the TD(0) target; got {value_type}."
+                f"{type(self).__name__} supports the TD(0) and TD(λ) targets; got {value_type}."
             )
-        gamma = hyperparams.pop("gamma", 0.99)
+        gamma = float(hyperparams.pop("gamma", 0.99))
+        lmbda = float(hyperparams.pop("lmbda", 0.95)) if value_type == ValueEstimators.TDLambda else None
         hyperparams.pop("device", None)
         if hyperparams:
             raise TypeError(f"{type(self).__name__}.make_value_estimator: unexpected {sorted(hyperparams)}.")
-        gamma = float(gamma)
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1]; got {gamma}.")
-        self.gamma = gamma
+        if lmbda is not None and not 0.0 <= lmbda <= 1.0:
+            raise ValueError(f"lmbda must be in [0, 1]; got {lmbda}.")
+        self.gamma, self.lmbda = gamma, lmbda
         self.value_type = value_type
+
+    def _target(
+        self,
+        source: TensorDictBase,
+        reward: torch.Tensor,
+        not_done: torch.Tensor,
+        bootstrap: torch.Tensor,
+        *,
+        mask: torch.Tensor | None,
+        rows: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """``r + γ (1 − d) B`` (TD(0)), or the λ-returns of the batch's rows (TD(λ))."""
+        if self.lmbda is None:
+            return reward + self.gamma * not_done * bootstrap
+        k = self.tensor_keys
+        return lambda_targets(
+            source,
+            reward,
+            not_done,
+            bootstrap,
+            mask=mask,
+            rows=rows,
+            end_keys=(k.done, k.truncated),
+            gamma=self.gamma,
+            lmbda=self.lmbda,
+            owner=type(self).__name__,
+        )
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass

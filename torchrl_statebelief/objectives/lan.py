@@ -216,7 +216,7 @@ class LANLoss(EpisodeTDLoss):
             advantage_network, "advantage_network", create_target_params=self.delay_value
         )
         self.convert_to_functional(value_network, "value_network", create_target_params=self.delay_value)
-        self.gamma = 0.99
+        self.gamma, self.lmbda = 0.99, None
 
     # ------------------------------------------------------------------ TorchRL conventions
     @property
@@ -326,8 +326,13 @@ class LANLoss(EpisodeTDLoss):
             next_action = masked_argmax(selector, legal)
             next_chosen = next_target_adv.gather(-1, next_action.unsqueeze(-1)).squeeze(-1)
             not_done = 1.0 - per_step(terminated, batch_ndim).to(value.dtype)
-            target_value = per_step(reward, batch_ndim).to(value.dtype) + self.gamma * not_done * (
-                next_value + next_chosen
+            target_value = self._target(
+                source,
+                per_step(reward, batch_ndim).to(value.dtype),
+                not_done,
+                next_value + next_chosen,
+                mask=mask,
+                rows=rows,
             )
 
         if target_value.shape != proxy.shape:

@@ -277,7 +277,7 @@ class ValueDecompositionLoss(EpisodeTDLoss):
         )
         if self.has_mixer:
             self.convert_to_functional(mixer_network, "mixer_network", create_target_params=self.delay_value)
-        self.gamma = 0.99
+        self.gamma, self.lmbda = 0.99, None
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -434,8 +434,13 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                     target_next, next_value, self.target_mixer_network_params, next_target_q, next_joint
                 )
             not_done = 1.0 - per_step(terminated, batch_ndim).to(next_value.dtype)
-            target_value = (
-                per_step(reward, batch_ndim).to(next_value.dtype) + self.gamma * not_done * next_value
+            target_value = self._target(
+                source,
+                per_step(reward, batch_ndim).to(next_value.dtype),
+                not_done,
+                next_value,
+                mask=mask,
+                rows=rows,
             )
 
         if target_value.shape != prediction.shape:

@@ -48,6 +48,7 @@ from tensordict.utils import NestedKey
 from torchrl.envs import Compose, InitTracker, TransformedEnv
 from torchrl.modules import EGreedyModule
 from torchrl.objectives import HardUpdate
+from torchrl.objectives.utils import ValueEstimators
 
 from torchrl_statebelief import keys
 from torchrl_statebelief.experiment import (
@@ -255,7 +256,13 @@ def make_loss(cfg: DictConfig, agent: LocalAdvantageNetwork, info: EnvInfo):
         loss = ValueDecompositionLoss(
             agent, mixer, double_q=bool(cfg.loss.double_q), loss_function=cfg.loss.loss_function
         )
-    loss.make_value_estimator(gamma=float(cfg.loss.gamma))
+    td_lambda = cfg.loss.get("td_lambda")
+    if td_lambda is None:
+        loss.make_value_estimator(gamma=float(cfg.loss.gamma))
+    else:
+        loss.make_value_estimator(
+            ValueEstimators.TDLambda, gamma=float(cfg.loss.gamma), lmbda=float(td_lambda)
+        )
     return loss
 
 
