@@ -11,6 +11,9 @@ defaults:
 domain:
   name: robot_delivery   # robot_delivery [Thesis §4.7.1] | tag [Tag]
   n_corridors: 3         # RobotDelivery only: 3, 5 or 7 in [Thesis §4.7.2]
+  fail: 0.1              # RobotDelivery: a move fails with probability f (0.1; Tables 4.4, 4.5: 0.2) [Thesis §4.7.1]
+  transfer: 0.8          # RobotDelivery: t, a package moves from W to a pickup point (0.8) [Thesis §4.7.1]
+  expected_packages: 3   # RobotDelivery: e, packages per episode on average (3) [Thesis §4.7.1, Tables 4.3-4.5]
 cost: null               # request cost; null = the thesis's: 0.1 on RobotDelivery, 1 on Tag [Thesis Table 4.1]
 planner: aems_sr         # aems_sr | aems | pomcp
 budget: 0.1              # seconds per decision (the thesis: 0.1, 0.5, 1 [Thesis §4.7.2])

@@ -98,12 +98,26 @@ def test_robot_delivery_dynamics_by_hand():
     assert reward[exit_cell, 3] == pytest.approx(0.9)
     assert pomdp.initial_belief.numpy()[[state((4, 2), p) for p in range(n)]].tolist() == [1 / 3] * 3
 
+    # Tables 4.4 and 4.5's f = 0.2, with t = 0.5 and e = 4 to see each reach the model
+    other = robot_delivery(n, fail=0.2, transfer=0.5, expected_packages=4.0)
+    transition, _, reward = other.arrays()
+    deliver = transition[1, above_delivery]
+    assert deliver[state((5, 2), none_left)] == pytest.approx(1 / 4)
+    assert deliver[state((5, 2), waiting)] == pytest.approx(3 / 4 * 0.5)
+    left = transition[2, waiting_state]
+    assert left[state((3, 0), waiting)] == pytest.approx(0.8 * 0.5)
+    assert reward[exit_cell, 3] == pytest.approx(0.8)
+
 
 @pytest.mark.parametrize(
     "kwargs, match",
     [
         ({"n_corridors": 1}, "at least 2"),
         ({"fail": 1.5}, "fail"),
+        ({"fail": -0.1}, "fail"),
+        ({"transfer": 1.01}, "transfer"),
+        ({"expected_packages": 0.5}, "expected_packages must be a finite number >= 1"),
+        ({"expected_packages": float("inf")}, "expected_packages"),
         ({"exit_row": 7}, "exit_row"),
         ({"delivery_column": 9}, "delivery"),
     ],

@@ -52,6 +52,20 @@ def test_runs_and_writes_its_summary(tmp_path, planner, workers):
     )
 
 
+def test_robot_deliverys_f_t_e_reach_the_model_and_the_summary(tmp_path):
+    options = ("domain.fail=0.2", "domain.transfer=0.5", "domain.expected_packages=4", "planner=pomcp")
+    assert planning.domain_options(_config(*options)) == {
+        "n_corridors": 3,
+        "fail": 0.2,
+        "transfer": 0.5,
+        "expected_packages": 4.0,
+    }
+    summary = planning.evaluate(_config(*options, "episodes=1", "max_steps=2", *BUDGETED), tmp_path)
+    assert (summary["fail"], summary["transfer"], summary["expected_packages"]) == (0.2, 0.5, 4.0)
+    with pytest.raises(ValueError, match="fail must be a probability"):
+        planning.evaluate(_config("domain.fail=1.2", "episodes=1"), tmp_path / "bad")
+
+
 def test_describe_without_an_expansion_limit():
     """A time budget alone, as in summaries written before ``max_expansions`` existed."""
     summary = dict(

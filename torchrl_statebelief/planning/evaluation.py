@@ -73,10 +73,24 @@ class EpisodeStats:
         return asdict(self)
 
 
-def make_domain(name: str, *, n_corridors: int = 3) -> tuple[TabularPOMDP, float]:
-    """``(model, the thesis's request cost)``: RobotDelivery-n with c = 0.1, Tag with c = 1."""
+def make_domain(
+    name: str,
+    *,
+    n_corridors: int = 3,
+    fail: float = 0.1,
+    transfer: float = 0.8,
+    expected_packages: float = 3.0,
+) -> tuple[TabularPOMDP, float]:
+    """``(model, the thesis's request cost)``: RobotDelivery-n with c = 0.1, Tag with c = 1.
+
+    ``fail`` (f), ``transfer`` (t) and ``expected_packages`` (e) are RobotDelivery's (the thesis's tables:
+    0.1 or 0.2, 0.8, 3; [Thesis §4.7.1, Tables 4.1–4.5]).
+    """
     if name == "robot_delivery":
-        return domains.robot_delivery(n_corridors), 0.1
+        pomdp = domains.robot_delivery(
+            n_corridors, fail=fail, transfer=transfer, expected_packages=expected_packages
+        )
+        return pomdp, 0.1
     if name == "tag":
         return domains.tag(), 1.0
     raise ValueError(f"domain must be one of {DOMAINS}, got {name!r}.")

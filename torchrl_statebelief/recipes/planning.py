@@ -46,6 +46,17 @@ from torchrl_statebelief.planning.evaluation import (
 )
 
 
+def domain_options(cfg: DictConfig) -> dict[str, Any]:
+    """The RobotDelivery options of ``cfg.domain`` (corridors, f, t, e) for :func:`make_domain`."""
+    domain = cfg.domain
+    return {
+        "n_corridors": int(domain.n_corridors),
+        "fail": float(domain.get("fail", 0.1)),
+        "transfer": float(domain.get("transfer", 0.8)),
+        "expected_packages": float(domain.get("expected_packages", 3.0)),
+    }
+
+
 def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     """Runs ``cfg.episodes`` episodes and writes their records and summary under ``run_dir``.
 
@@ -59,7 +70,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     save_run_config(cfg, run_dir)
     seed_everything(cfg.seed)
     torch.set_num_threads(1)
-    pomdp, default_cost = make_domain(cfg.domain.name, n_corridors=cfg.domain.n_corridors)
+    pomdp, default_cost = make_domain(cfg.domain.name, **domain_options(cfg))
     cost = default_cost if cfg.cost is None else float(cfg.cost)
     started = time.perf_counter()
     bounds = None if cfg.planner == "pomcp" else make_bounds(pomdp, cost, upper=cfg.bounds.upper)
@@ -98,6 +109,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             "budget": float(cfg.budget),
             "max_expansions": evaluation.max_expansions,
             "cost": cost,
+            **({} if cfg.domain.name == "tag" else domain_options(cfg)),
             "upper_bound": cfg.bounds.upper,
             "improve_bounds": bool(cfg.improve_bounds),
             "keep_refinements": bool(cfg.keep_refinements),

@@ -22,7 +22,8 @@ status: at pickup point ``i`` (n values), in the waiting area W, carried, or non
 Dynamics per step: a move fails (the agent stays) with probability ``fail``, except a move
 up into a pickup point holding the package (the agent picks it up and stays in the
 corridor) or down into D (no failure). Entering D while carrying delivers the package:
-reward 1, then no new package with probability ``stop``, else a new one in W with
+reward 1, then no new package with probability ``1 / expected_packages`` (the thesis's ``e = 1/3``, "an
+expected number of 3 packages per episode"), else a new one in W with
 probability ``1 - transfer`` or at a uniformly chosen pickup point with probability
 ``transfer``. A package in W moves to a uniform pickup point with probability ``transfer``
 each step. Moving right from the room cell next to E exits (reward 1, episode ends); that
@@ -55,7 +56,7 @@ def robot_delivery(
     n_corridors: int = 3,
     fail: float = 0.1,
     transfer: float = 0.8,
-    stop: float = 1 / 3,
+    expected_packages: float = 3.0,
     discount: float = 0.99,
     *,
     start: tuple[int, int] | None = None,
@@ -69,7 +70,8 @@ def robot_delivery(
         fail: probability ``f`` that a move fails.
         transfer: probability ``t`` of a package moving from W to a pickup point per step,
             and of a new package appearing directly at a pickup point.
-        stop: probability ``e`` that no new package appears after a delivery.
+        expected_packages: the expected number of packages per episode: no new package appears after a
+            delivery with probability ``1 / expected_packages`` (at least 1; the thesis's tables: 3).
         discount: γ.
 
     Keyword Args:
@@ -86,9 +88,14 @@ def robot_delivery(
     n = int(n_corridors)
     if n < 2:
         raise ValueError(f"n_corridors must be at least 2, got {n_corridors}.")
-    for name, value in (("fail", fail), ("transfer", transfer), ("stop", stop)):
+    for name, value in (("fail", fail), ("transfer", transfer)):
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{name} must be a probability in [0, 1], got {value}.")
+    if not 1.0 <= expected_packages < float("inf"):
+        raise ValueError(
+            f"expected_packages must be a finite number >= 1 (one package at least), got {expected_packages}."
+        )
+    stop = 1.0 / expected_packages
     width = 2 * n - 1
     delivery_column = n - 1 if delivery_column is None else delivery_column
     if not 0 <= delivery_column < width:
