@@ -354,6 +354,56 @@ class ValueDecompositionLoss(EpisodeTDLoss):
             legal = None if k.action_mask is None else require(flat, k.action_mask, name)[steps.following]
         return q_values, next_online_q, next_target_q, legal, at_t, at_next
 
+    def _values_from_extended(
+        self, tensordict: TensorDictBase, extended: TensorDictBase
+    ) -> tuple[torch.Tensor | TensorDictBase | None, ...]:
+        """The Q-values at ``t`` and ``t + 1`` from one pass over the ``T + 1`` steps ``extended``.
+
+        Returns:
+            ``(Q_t, online Q_{t+1}, target Q_{t+1}, legal actions at t + 1, the steps at t, at t + 1)``.
+        """
+        name, k, net = type(self).__name__, self.tensor_keys, self.local_value_network
+        time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
+        online = extended.copy()
+        with self.local_value_network_params.to_module(net):
+            net(online)
+        q_values, next_online_q = split_time(require(online, k.action_value, name), time_dim, steps)
+        with torch.no_grad():
+            target = extended.copy()
+            with self.target_local_value_network_params.to_module(net):
+                net(target)
+            target_next = target[..., 1:]
+            next_target_q = require(target_next, k.action_value, name)
+            legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
+        return q_values, next_online_q, next_target_q, legal, online[..., :steps], target_next
+
+    def _values_step_by_step(
+        self, tensordict: TensorDictBase
+    ) -> tuple[torch.Tensor | TensorDictBase | None, ...]:
+        """The Q-values of a sequence pass at ``t``, then of one step from each ``t``'s hidden state to
+        ``t + 1`` (the outputs of :meth:`_values_from_extended`; online ``Q_{t+1}`` only with double Q)."""
+        name, k, net = type(self).__name__, self.tensor_keys, self.local_value_network
+        online = tensordict.copy()
+        with self.local_value_network_params.to_module(net):
+            net(online)
+        q_values = require(online, k.action_value, name)
+        with torch.no_grad():
+            target = tensordict.copy()
+            with self.target_local_value_network_params.to_module(net):
+                net(target)
+            target_next = next_step(target, name)
+            with set_recurrent_mode(False), self.target_local_value_network_params.to_module(net):
+                net(target_next)
+            next_target_q = require(target_next, k.action_value, name)
+            legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
+            next_online_q = None
+            if self.double_q:
+                online_next = next_step(online, name)
+                with set_recurrent_mode(False), self.local_value_network_params.data.to_module(net):
+                    net(online_next)
+                next_online_q = require(online_next, k.action_value, name)
+        return q_values, next_online_q, next_target_q, legal, online, target_next
+
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Computes the loss on a ``[*B, T]`` batch of sequences (or a flat batch)."""
@@ -374,39 +424,13 @@ class ValueDecompositionLoss(EpisodeTDLoss):
                 extended, packed
             )
         elif extended is not None:  # one pass over T + 1 steps gives t and t + 1
-            time_dim, steps = tensordict.batch_dims - 1, tensordict.shape[-1]
-            online = extended.copy()
-            with self.local_value_network_params.to_module(net):
-                net(online)
-            q_values, next_online_q = split_time(require(online, k.action_value, name), time_dim, steps)
-            online = online[..., :steps]
-            with torch.no_grad():
-                target = extended.copy()
-                with self.target_local_value_network_params.to_module(net):
-                    net(target)
-                target_next = target[..., 1:]
-                next_target_q = require(target_next, k.action_value, name)
-                legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
+            q_values, next_online_q, next_target_q, legal, online, target_next = self._values_from_extended(
+                tensordict, extended
+            )
         else:  # sequence pass, then one step from each t's hidden state to t + 1
-            online = tensordict.copy()
-            with self.local_value_network_params.to_module(net):
-                net(online)
-            q_values = require(online, k.action_value, name)
-            with torch.no_grad():
-                target = tensordict.copy()
-                with self.target_local_value_network_params.to_module(net):
-                    net(target)
-                target_next = next_step(target, name)
-                with set_recurrent_mode(False), self.target_local_value_network_params.to_module(net):
-                    net(target_next)
-                next_target_q = require(target_next, k.action_value, name)
-                legal = None if k.action_mask is None else require(target_next, k.action_mask, name)
-                next_online_q = None
-                if self.double_q:
-                    online_next = next_step(online, name)
-                    with set_recurrent_mode(False), self.local_value_network_params.data.to_module(net):
-                        net(online_next)
-                    next_online_q = require(online_next, k.action_value, name)
+            q_values, next_online_q, next_target_q, legal, online, target_next = self._values_step_by_step(
+                tensordict
+            )
 
         sizes = (1,) if self.has_mixer else (1, q_values.shape[-2])  # a mixer gives one team value
         action, reward, terminated, weights, rows = step_entries(
