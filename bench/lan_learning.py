@@ -136,19 +136,18 @@ def _final_evaluation(run_dir: Path, episodes: int) -> dict[str, float]:
 
 
 def _parameter_rows() -> list[dict]:
-    from torchrl.modules.models.multiagent import QMixer
-
     from torchrl_statebelief.envs.microbattle import MicroBattleEnv, available_maps
     from torchrl_statebelief.modules.lan import CentralizedValue, count_parameters
-    from torchrl_statebelief.modules.qmix import HypernetQMixer
-    from torchrl_statebelief.modules.qplex import QPLEXMixer
+    from torchrl_statebelief.objectives.value_decomposition import make_mixer
 
     def counts(agents, obs, actions, state, state_last_action, unit) -> dict[str, int]:
+        """The centralized components as the trainer builds them (``make_mixer``)."""
+        qplex = make_mixer("qplex", agents, state_last_action, n_actions=actions, agent_features=unit)
         return {
             "lan_value": count_parameters(CentralizedValue(64, obs, actions, agents, state)),
-            "qplex": count_parameters(QPLEXMixer(agents, actions, state_last_action, unit)),
-            "qmix_pymarl": count_parameters(HypernetQMixer((state_last_action,), 32, agents)),
-            "qmix_torchrl": count_parameters(QMixer((state_last_action,), 32, agents, "cpu")),
+            "qplex": count_parameters(qplex),
+            "qmix_pymarl": count_parameters(make_mixer("qmix", agents, state_last_action, hypernet_embed=64)),
+            "qmix_torchrl": count_parameters(make_mixer("qmix", agents, state_last_action)),
         }
 
     rows = []

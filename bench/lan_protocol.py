@@ -27,12 +27,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shutil
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from bench.report import machine_description, write_report
 from torchrl_statebelief.experiment.aggregate import (
     aggregate_runs,
     find_runs,
@@ -99,11 +98,6 @@ PROTOCOLS = {
 }
 
 
-def machine() -> str:
-    """This machine in words (no host name)."""
-    return f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
-
-
 def collect(sweep_dirs: list[Path], records: Path = RECORDS) -> list[Path]:
     """Copies every finished run's config, summary and evaluation logs below ``sweep_dirs`` into ``records``.
 
@@ -124,7 +118,7 @@ def collect(sweep_dirs: list[Path], records: Path = RECORDS) -> list[Path]:
         shutil.copytree(run_dir / EVAL_LOGS, record / EVAL_LOGS)
         shutil.copy2(run_dir / RUN_CONFIG_FILENAME, record / RUN_CONFIG_FILENAME)
         summary["run_dir"] = record.relative_to(records).as_posix()  # no local path in the repository
-        summary.setdefault("machine", machine())
+        summary.setdefault("machine", machine_description())
         (record / SUMMARY_FILENAME).write_text(json.dumps(summary, indent=2) + "\n")
         written.append(record)
     return written
@@ -167,12 +161,11 @@ def report(records: Path = RECORDS, out: Path = RESULTS, *, reps: int = 2000) ->
         )
         result["protocols"][name] = aggregated
         plot_curves(loaded, out / protocol.curves, metric=protocol.metric)
-    (out / "lan_protocol.json").write_text(json.dumps(result, indent=2) + "\n")
-    (out / "lan_protocol.md").write_text(_markdown(result))
+    write_report(out / "lan_protocol.json", result, _markdown(result))
     return result
 
 
-def _markdown(result: dict) -> str:
+def _markdown(result: dict) -> list[str]:
     lines = [
         "# LAN's protocol, the part run here",
         "",
@@ -197,7 +190,7 @@ def _markdown(result: dict) -> str:
             *[f"* {line}" for line in protocol.thesis],
             "",
         ]
-    return "\n".join(lines)
+    return lines
 
 
 def main(argv: list[str] | None = None) -> dict:
